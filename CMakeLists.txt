@@ -1,0 +1,56 @@
+cmake_minimum_required(VERSION 3.18)
+project(tsfm VERSION 0.1.0 DESCRIPTION "Self-supervised depth and ego-motion from thermal video"
+        LANGUAGES CXX)
+
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+set(TSFM_TOP_LEVEL OFF)
+if(CMAKE_SOURCE_DIR STREQUAL PROJECT_SOURCE_DIR)
+  set(TSFM_TOP_LEVEL ON)
+endif()
+
+option(TSFM_NATIVE "Compile for this machine's CPU (-march=native)" ON)
+option(TSFM_BUILD_TESTS "Build the tests" ${TSFM_TOP_LEVEL})
+option(TSFM_BUILD_BENCH "Build the benchmarks" ${TSFM_TOP_LEVEL})
+option(TSFM_BUILD_EXAMPLES "Build the example programs" ${TSFM_TOP_LEVEL})
+
+include(GNUInstallDirs)
+list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
+include(tsfmDependencies)  # Eigen3, OpenMP, nlohmann_json, stb
+
+add_library(tsfm INTERFACE)
+add_library(tsfm::tsfm ALIAS tsfm)
+target_compile_features(tsfm INTERFACE cxx_std_17)
+target_include_directories(tsfm INTERFACE
+  $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_link_libraries(tsfm INTERFACE Eigen3::Eigen OpenMP::OpenMP_CXX nlohmann_json::nlohmann_json
+                      tsfm::stb)
+if(TSFM_NATIVE)
+  target_compile_options(tsfm INTERFACE -march=native)
+endif()
+
+# ---- install: headers and a package config for find_package(tsfm CONFIG) ----
+include(CMakePackageConfigHelpers)
+install(DIRECTORY include/tsfm DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(TARGETS tsfm EXPORT tsfmTargets)
+install(EXPORT tsfmTargets NAMESPACE tsfm:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/tsfm)
+configure_package_config_file(cmake/tsfmConfig.cmake.in
+  ${PROJECT_BINARY_DIR}/tsfmConfig.cmake INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/tsfm)
+write_basic_package_version_file(${PROJECT_BINARY_DIR}/tsfmConfigVersion.cmake
+  COMPATIBILITY SameMinorVersion ARCH_INDEPENDENT)
+install(FILES ${PROJECT_BINARY_DIR}/tsfmConfig.cmake ${PROJECT_BINARY_DIR}/tsfmConfigVersion.cmake
+        cmake/tsfmDependencies.cmake DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/tsfm)
+
+if(TSFM_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()
+if(TSFM_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()
+if(TSFM_BUILD_EXAMPLES)
+  add_subdirectory(examples)
+endif()

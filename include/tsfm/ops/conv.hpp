@@ -1,0 +1,259 @@
+// 2-D convolution (cross-correlation, PyTorch Conv2d): any kernel size, stride s, zero padding p,
+// optional bias. out(n, co, oi, oj) = b(co) + Σ_{ci,ky,kx} w(co, ci, ky, kx) · x(n, ci, oi·s-p+ky, oj·s-p+kx).
+//
+// Two implementations with one interface:
+// - naive: the loop above, the reference that tests hold the fast one to;
+// - fast: im2col over a band of output rows (kept small enough for L2), then one GEMM per band.
+//   Per image, with col (K, P), w (Cout, K) and out (Cout, P) row-major:
+//     out = w·col,  dcol = wᵀ·dout (then col2im),  dw += dout·colᵀ,  db += Σ_p dout.
+//   Eigen sees the transposes: row-major (Cout, P) is column-major (P, Cout).
+// Threading: forward splits (image, band) tasks between threads; backward splits images, each
+// thread adding dW into its own buffer, and the buffers are summed in thread order. With fewer
+// images than threads the loop runs serially and Eigen's GEMM uses the threads instead.
+#pragma once
+#include <Eigen/Core>
+#include <vector>
+
+#include "../core/parallel.hpp"
+#include "../core/tape.hpp"
+#include "detail/im2col.hpp"
+
+namespace tsfm {
+
+enum class ConvImpl { Fast, Naive };
+
+struct Conv2dArgs {
+  Index stride = 1;
+  Index pad = 0;
+};
+
+namespace detail {
+inline ConvGeom conv_geom(const Shape& x, const Shape& w, Index stride, Index pad) {
+  ConvGeom g{x[1], x[2], x[3], w[0], w[2], w[3], stride, pad, 0, 0};
+  g.Ho = (g.H + 2 * pad - g.kh) / stride + 1;
+  g.Wo = (g.W + 2 * pad - g.kw) / stride + 1;
+  return g;
+}
+
+// Output rows per band: about 64 K floats of col (256 KB in float), at least one row.
+inline Index band_rows(const ConvGeom& g) {
+  const Index target = Index(1) << 16;
+  return std::max<Index>(1, std::min<Index>(g.Ho, target / std::max<Index>(1, g.K() * g.Wo)));
+}
+
+template <class T>
+using MatC = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor>;
+using Stride = Eigen::OuterStride<>;
+
+inline bool is_pointwise(const ConvGeom& g) {
+  return g.kh == 1 && g.kw == 1 && g.stride == 1 && g.pad == 0;
+}
+}  // namespace detail
+
+// ---- naive reference -------------------------------------------------------------------------
+
+// x (N, Cin, H, W), w (Cout, Cin, kh, kw), b (Cout) or null -> out (N, Cout, Ho, Wo)
+template <class T>
+void conv2d_forward_naive(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w,
+                          const Tensor<T>* b, Index stride, Index pad) {
+  const detail::ConvGeom g = detail::conv_geom(x.shape(), w.shape(), stride, pad);
+  parallel_for(x.n(), [&](Index n) {
+    for (Index co = 0; co < g.Cout; ++co)
+      for (Index oi = 0; oi < g.Ho; ++oi)
+        for (Index oj = 0; oj < g.Wo; ++oj) {
+          T acc = b ? (*b)[co] : T(0);
+          for (Index ci = 0; ci < g.Cin; ++ci)
+            for (Index ky = 0; ky < g.kh; ++ky) {
+              const Index i = oi * stride - pad + ky;
+              if (i < 0 || i >= g.H) continue;
+              for (Index kx = 0; kx < g.kw; ++kx) {
+                const Index j = oj * stride - pad + kx;
+                if (j < 0 || j >= g.W) continue;
+                acc += w.at(co, ci, ky, kx) * x.at(n, ci, i, j);
+              }
+            }
+          out.at(n, co, oi, oj) = acc;
+        }
+  });
+}
+
+// dX += Σ w·dout over the windows that read x; dW += Σ dout·x; dB += Σ dout. Any may be null.
+template <class T>
+void conv2d_backward_naive(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Tensor<T>& dOut,
+                           const Tensor<T>& x, const Tensor<T>& w, Index stride, Index pad) {
+  const detail::ConvGeom g = detail::conv_geom(x.shape(), w.shape(), stride, pad);
+  for (Index n = 0; n < x.n(); ++n)
+    for (Index co = 0; co < g.Cout; ++co)
+      for (Index oi = 0; oi < g.Ho; ++oi)
+        for (Index oj = 0; oj < g.Wo; ++oj) {
+          const T go = dOut.at(n, co, oi, oj);
+          if (dB) (*dB)[co] += go;
+          for (Index ci = 0; ci < g.Cin; ++ci)
+            for (Index ky = 0; ky < g.kh; ++ky) {
+              const Index i = oi * stride - pad + ky;
+              if (i < 0 || i >= g.H) continue;
+              for (Index kx = 0; kx < g.kw; ++kx) {
+                const Index j = oj * stride - pad + kx;
+                if (j < 0 || j >= g.W) continue;
+                if (dX) dX->at(n, ci, i, j) += w.at(co, ci, ky, kx) * go;
+                if (dW) dW->at(co, ci, ky, kx) += x.at(n, ci, i, j) * go;
+              }
+            }
+        }
+}
+
+// ---- fast: banded im2col + GEMM ---------------------------------------------------------------
+
+template <class T>
+void conv2d_forward_fast(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w,
+                         const Tensor<T>* b, Index stride, Index pad) {
+  using namespace detail;
+  const ConvGeom g = conv_geom(x.shape(), w.shape(), stride, pad);
+  const Index K = g.K(), HoWo = g.Ho * g.Wo, rows = band_rows(g);
+  const Index bands = (g.Ho + rows - 1) / rows, tasks = x.n() * bands;
+  const bool pointwise = is_pointwise(g);
+  const Eigen::Map<const MatC<T>> Wt(w.data(), K, g.Cout);  // wᵀ (K, Cout)
+  const int threads = max_threads();
+  const bool outer = tasks >= threads;  // else: serial tasks, threaded GEMM
+  std::vector<std::vector<T, detail::TrackedAllocator<T>>> cols(
+      static_cast<std::size_t>(outer ? threads : 1));
+  auto task = [&](Index t, int tid) {
+    const Index n = t / bands, r0 = (t % bands) * rows, r1 = std::min(g.Ho, r0 + rows);
+    const Index P = (r1 - r0) * g.Wo;
+    const T* xn = x.data() + n * g.Cin * g.H * g.W;
+    Eigen::Map<MatC<T>, 0, Stride> Ot(out.data() + n * g.Cout * HoWo + r0 * g.Wo, P, g.Cout,
+                                      Stride(HoWo));
+    if (pointwise) {
+      Eigen::Map<const MatC<T>, 0, Stride> Xt(xn + r0 * g.Wo, P, K, Stride(HoWo));
+      Ot.noalias() = Xt * Wt;
+    } else {
+      auto& col = cols[static_cast<std::size_t>(tid)];
+      col.resize(static_cast<std::size_t>(K * P));
+      im2col(col.data(), xn, g, r0, r1);
+      Ot.noalias() = Eigen::Map<const MatC<T>>(col.data(), P, K) * Wt;
+    }
+    if (b)
+      for (Index co = 0; co < g.Cout; ++co) Ot.col(co).array() += (*b)[co];
+  };
+  if (outer) {
+#pragma omp parallel for schedule(static) if (threads > 1)
+    for (Index t = 0; t < tasks; ++t) task(t, thread_id());
+  } else {
+    for (Index t = 0; t < tasks; ++t) task(t, 0);
+  }
+}
+
+template <class T>
+void conv2d_backward_fast(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Tensor<T>& dOut,
+                          const Tensor<T>& x, const Tensor<T>& w, Index stride, Index pad) {
+  using namespace detail;
+  const ConvGeom g = conv_geom(x.shape(), w.shape(), stride, pad);
+  const Index K = g.K(), HoWo = g.Ho * g.Wo, rows = band_rows(g), N = x.n();
+  const bool pointwise = is_pointwise(g);
+  const Eigen::Map<const MatC<T>> Wt(w.data(), K, g.Cout);
+  const int threads = max_threads();
+  const bool outer = N >= threads;
+  const int slots = outer ? threads : 1;
+  // Per-thread dWᵀ (K, Cout), col and dcol buffers.
+  std::vector<MatC<T>> dWt(static_cast<std::size_t>(dW ? slots : 0), MatC<T>::Zero(K, g.Cout));
+  std::vector<std::vector<T, detail::TrackedAllocator<T>>> cols(static_cast<std::size_t>(slots)),
+      dcols(static_cast<std::size_t>(slots));
+  auto image = [&](Index n, int tid) {
+    const T* xn = x.data() + n * g.Cin * g.H * g.W;
+    T* dxn = dX ? dX->data() + n * g.Cin * g.H * g.W : nullptr;
+    auto& col = cols[static_cast<std::size_t>(tid)];
+    auto& dcol = dcols[static_cast<std::size_t>(tid)];
+    for (Index r0 = 0; r0 < g.Ho; r0 += rows) {
+      const Index r1 = std::min(g.Ho, r0 + rows), P = (r1 - r0) * g.Wo;
+      Eigen::Map<const MatC<T>, 0, Stride> Gt(dOut.data() + n * g.Cout * HoWo + r0 * g.Wo, P,
+                                              g.Cout, Stride(HoWo));
+      if (pointwise) {
+        Eigen::Map<const MatC<T>, 0, Stride> Xt(xn + r0 * g.Wo, P, K, Stride(HoWo));
+        if (dW) dWt[static_cast<std::size_t>(tid)].noalias() += Xt.transpose() * Gt;
+        if (dxn) {
+          Eigen::Map<MatC<T>, 0, Stride> dXt(dxn + r0 * g.Wo, P, K, Stride(HoWo));
+          dXt.noalias() += Gt * Wt.transpose();
+        }
+        continue;
+      }
+      if (dW) {
+        col.resize(static_cast<std::size_t>(K * P));
+        im2col(col.data(), xn, g, r0, r1);
+        dWt[static_cast<std::size_t>(tid)].noalias() +=
+            Eigen::Map<const MatC<T>>(col.data(), P, K).transpose() * Gt;
+      }
+      if (dxn) {
+        dcol.resize(static_cast<std::size_t>(K * P));
+        Eigen::Map<MatC<T>>(dcol.data(), P, K).noalias() = Gt * Wt.transpose();
+        col2im_add(dxn, dcol.data(), g, r0, r1);
+      }
+    }
+  };
+  if (outer) {
+#pragma omp parallel for schedule(static) if (threads > 1)
+    for (Index n = 0; n < N; ++n) image(n, thread_id());
+  } else {
+    for (Index n = 0; n < N; ++n) image(n, 0);
+  }
+  if (dW) {
+    Eigen::Map<MatC<T>> dWmap(dW->data(), K, g.Cout);
+    for (const auto& part : dWt) dWmap += part;
+  }
+  if (dB)
+    for (Index n = 0; n < N; ++n)
+      for (Index co = 0; co < g.Cout; ++co) {
+        const T* p = dOut.data() + (n * g.Cout + co) * HoWo;
+        double s = 0;
+        for (Index i = 0; i < HoWo; ++i) s += p[i];
+        (*dB)[co] += T(s);
+      }
+}
+
+// ---- op --------------------------------------------------------------------------------------
+
+namespace detail {
+template <class T>
+void check_conv(const Tensor<T>& x, const Tensor<T>& w, const Tensor<T>* b, Index stride,
+                Index pad) {
+  check_rank4(x, "conv2d", "input");
+  check(w.rank() == 4, "conv2d: weight must be (Cout, Cin, kh, kw), got ", w.shape().str());
+  check(x.c() == w.dim(1), "conv2d: input ", x.shape().str(), " has ", x.c(),
+        " channels but weight ", w.shape().str(), " expects ", w.dim(1));
+  check(!b || b->shape() == Shape{w.dim(0)}, "conv2d: bias ", b ? b->shape().str() : "",
+        " must be (", w.dim(0), ") for weight ", w.shape().str());
+  check(stride >= 1 && pad >= 0, "conv2d: stride ", stride, " must be >= 1 and padding ", pad,
+        " >= 0");
+  check(x.h() + 2 * pad >= w.dim(2) && x.w() + 2 * pad >= w.dim(3), "conv2d: input ",
+        x.shape().str(), " with padding ", pad, " is smaller than the kernel of weight ",
+        w.shape().str());
+}
+}  // namespace detail
+
+// x (N, Cin, H, W), w (Cout, Cin, kh, kw), b (Cout) or undefined -> (N, Cout, Ho, Wo)
+template <class T>
+Var<T> conv2d(const Var<T>& x, const Var<T>& w, const Var<T>& b, Conv2dArgs a,
+              ConvImpl impl = ConvImpl::Fast) {
+  const Tensor<T>* bias = b.defined() ? &b.value() : nullptr;
+  detail::check_conv(x.value(), w.value(), bias, a.stride, a.pad);
+  const detail::ConvGeom g = detail::conv_geom(x.shape(), w.shape(), a.stride, a.pad);
+  Tensor<T> out(Shape{x.value().n(), g.Cout, g.Ho, g.Wo});
+  if (impl == ConvImpl::Fast)
+    conv2d_forward_fast(out, x.value(), w.value(), bias, a.stride, a.pad);
+  else
+    conv2d_forward_naive(out, x.value(), w.value(), bias, a.stride, a.pad);
+  std::vector<Var<T>> inputs{x, w};
+  if (bias) inputs.push_back(b);
+  return detail::record<T>("conv2d", std::move(out), std::move(inputs), [a, impl](Node<T>& self) {
+    Tensor<T>* dB = self.inputs.size() > 2 ? detail::input_grad(self, 2) : nullptr;
+    const auto run = impl == ConvImpl::Fast ? conv2d_backward_fast<T> : conv2d_backward_naive<T>;
+    run(detail::input_grad(self, 0), detail::input_grad(self, 1), dB, self.grad,
+        detail::input_value(self, 0), detail::input_value(self, 1), a.stride, a.pad);
+  });
+}
+
+template <class T>
+Var<T> conv2d(const Var<T>& x, const Var<T>& w, Conv2dArgs a, ConvImpl impl = ConvImpl::Fast) {
+  return conv2d(x, w, Var<T>(), a, impl);
+}
+
+}  // namespace tsfm

@@ -1,0 +1,59 @@
+// Reflection padding of H and W by p on every side (PyTorch ReflectionPad2d): index -k maps to k
+// and H-1+k maps to H-1-k, so the border pixel itself is not repeated. Needs p < H and p < W.
+// Backward adds each output gradient into the input pixel it was copied from.
+// Threading: over N·C planes.
+#pragma once
+#include "../core/parallel.hpp"
+#include "../core/tape.hpp"
+
+namespace tsfm {
+namespace detail {
+inline Index reflect(Index i, Index n) {
+  if (i < 0) return -i;
+  if (i >= n) return 2 * (n - 1) - i;
+  return i;
+}
+}  // namespace detail
+
+// x (N, C, H, W) -> (N, C, H + 2p, W + 2p)
+template <class T>
+void reflection_pad_forward(Tensor<T>& out, const Tensor<T>& x, Index p) {
+  const Index H = x.h(), W = x.w(), Ho = H + 2 * p, Wo = W + 2 * p;
+  parallel_for(x.n() * x.c(), [&](Index nc) {
+    const T* src = x.data() + nc * H * W;
+    T* dst = out.data() + nc * Ho * Wo;
+    for (Index i = 0; i < Ho; ++i) {
+      const Index si = detail::reflect(i - p, H);
+      for (Index j = 0; j < Wo; ++j) dst[i * Wo + j] = src[si * W + detail::reflect(j - p, W)];
+    }
+  }, out.numel());
+}
+
+// dX += scatter of dOut onto the source pixels.
+template <class T>
+void reflection_pad_backward(Tensor<T>& dX, const Tensor<T>& dOut, Index p) {
+  const Index H = dX.h(), W = dX.w(), Ho = H + 2 * p, Wo = W + 2 * p;
+  parallel_for(dX.n() * dX.c(), [&](Index nc) {
+    T* dst = dX.data() + nc * H * W;
+    const T* g = dOut.data() + nc * Ho * Wo;
+    for (Index i = 0; i < Ho; ++i) {
+      const Index si = detail::reflect(i - p, H);
+      for (Index j = 0; j < Wo; ++j) dst[si * W + detail::reflect(j - p, W)] += g[i * Wo + j];
+    }
+  }, dOut.numel());
+}
+
+template <class T>
+Var<T> reflection_pad(const Var<T>& x, Index p) {
+  check_rank4(x.value(), "reflection_pad", "x");
+  check(p >= 0 && p < x.value().h() && p < x.value().w(), "reflection_pad: padding ", p,
+        " must be non-negative and below H and W of ", x.shape().str());
+  const Tensor<T>& v = x.value();
+  Tensor<T> out(Shape{v.n(), v.c(), v.h() + 2 * p, v.w() + 2 * p});
+  reflection_pad_forward(out, v, p);
+  return detail::record<T>("reflection_pad", std::move(out), {x}, [p](Node<T>& self) {
+    reflection_pad_backward(*detail::input_grad(self, 0), self.grad, p);
+  });
+}
+
+}  // namespace tsfm

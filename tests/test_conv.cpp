@@ -1,0 +1,121 @@
+#include "test_util.hpp"
+
+using namespace tsfm;
+using test::check_fixture;
+using V = Var<double>;
+using Vs = std::vector<V>;
+
+TEST_CASE("conv2d matches the PyTorch fixtures, fast and naive, double and float") {
+  struct Fx {
+    const char* name;
+    Index stride, pad;
+    bool bias;
+  };
+  const Fx fixtures[] = {{"conv_k7s2p3", 2, 3, false}, {"conv_k3s1p1", 1, 1, true},
+                         {"conv_k3s2p1", 2, 1, false}, {"conv_k1s2p0", 2, 0, false},
+                         {"conv_k1s1p0", 1, 0, true}};
+  for (const Fx& fx : fixtures)
+    for (ConvImpl impl : {ConvImpl::Fast, ConvImpl::Naive}) {
+      CAPTURE(fx.name);
+      CAPTURE(impl == ConvImpl::Fast);
+      std::vector<std::string> in{"x", "weight"};
+      if (fx.bias) in.push_back("bias");
+      auto f = [&](const auto& v) {
+        using VT = std::decay_t<decltype(v[0])>;
+        return std::vector<VT>{fx.bias ? conv2d(v[0], v[1], v[2], {fx.stride, fx.pad}, impl)
+                                       : conv2d(v[0], v[1], {fx.stride, fx.pad}, impl)};
+      };
+      check_fixture<double>(fx.name, in, in, {"out"}, f, 1e-12);
+      check_fixture<float>(fx.name, in, in, {"out"}, f, 2e-6);
+    }
+}
+
+TEST_CASE("conv2d: fast equals naive over a table of shapes") {
+  struct Case {
+    Index N, Cin, H, W, Cout, kh, kw, stride, pad;
+  };
+  const Case cases[] = {
+      {1, 1, 9, 11, 3, 7, 7, 2, 3}, {2, 3, 10, 12, 4, 3, 3, 1, 1}, {3, 4, 9, 7, 5, 3, 3, 2, 1},
+      {2, 5, 8, 8, 6, 1, 1, 1, 0},  {2, 5, 9, 9, 6, 1, 1, 2, 0},  {1, 2, 6, 13, 3, 3, 5, 1, 2},
+      {4, 3, 33, 40, 8, 3, 3, 1, 1}, {2, 16, 40, 50, 8, 3, 3, 2, 1}, {5, 2, 7, 7, 2, 2, 2, 3, 0},
+  };
+  Rng rng(31);
+  for (const Case& c : cases) {
+    CAPTURE(c.N); CAPTURE(c.Cin); CAPTURE(c.H); CAPTURE(c.W); CAPTURE(c.Cout);
+    CAPTURE(c.kh); CAPTURE(c.kw); CAPTURE(c.stride); CAPTURE(c.pad);
+    const Tensor<float> x = Tensor<float>::normal({c.N, c.Cin, c.H, c.W}, rng);
+    const Tensor<float> w = Tensor<float>::normal({c.Cout, c.Cin, c.kh, c.kw}, rng);
+    const Tensor<float> b = Tensor<float>::normal({c.Cout}, rng);
+    Tensor<float> seed;
+    Tensor<float> grads[2][3], outs[2];
+    for (int k = 0; k < 2; ++k) {
+      auto xv = parameter(x), wv = parameter(w), bv = parameter(b);
+      Var<float> y = conv2d(xv, wv, bv, {c.stride, c.pad}, k == 0 ? ConvImpl::Fast : ConvImpl::Naive);
+      if (k == 0) seed = Tensor<float>::normal(y.shape(), rng);
+      outs[k] = y.value();
+      backward<float>({y}, {seed});
+      grads[k][0] = xv.grad(), grads[k][1] = wv.grad(), grads[k][2] = bv.grad();
+    }
+    TSFM_CHECK_CLOSE(outs[0], outs[1], 1e-5);
+    for (int g = 0; g < 3; ++g) {
+      CAPTURE(g);
+      TSFM_CHECK_CLOSE(grads[0][g], grads[1][g], 1e-5);
+    }
+  }
+}
+
+TEST_CASE("conv2d: gradient checks") {
+  struct Case {
+    Index kh, kw, stride, pad;
+    bool bias;
+  };
+  const Case cases[] = {{3, 3, 1, 1, true}, {3, 3, 2, 1, false}, {7, 7, 2, 3, false},
+                        {1, 1, 1, 0, true}, {1, 1, 2, 0, false}, {2, 3, 2, 2, true}};
+  Rng rng(32);
+  for (const Case& c : cases)
+    for (ConvImpl impl : {ConvImpl::Fast, ConvImpl::Naive}) {
+      CAPTURE(c.kh); CAPTURE(c.kw); CAPTURE(c.stride); CAPTURE(c.pad);
+      const Tensor<double> x = Tensor<double>::normal({2, 3, 9, 8}, rng);
+      const Tensor<double> w = Tensor<double>::normal({4, 3, c.kh, c.kw}, rng);
+      const Tensor<double> b = Tensor<double>::normal({4}, rng);
+      auto f = [&](const Vs& v) {
+        return Vs{c.bias ? conv2d(v[0], v[1], v[2], {c.stride, c.pad}, impl)
+                         : conv2d(v[0], v[1], {c.stride, c.pad}, impl)};
+      };
+      TSFM_CHECK_GRADCHECK(gradcheck(f, {x, w, b}, {true, true, c.bias}));
+    }
+}
+
+TEST_CASE("conv2d: results do not depend on the run") {
+  Rng rng(33);
+  const Tensor<float> x = Tensor<float>::normal({4, 16, 24, 20}, rng);
+  const Tensor<float> w = Tensor<float>::normal({8, 16, 3, 3}, rng);
+  Tensor<float> first[2];
+  for (int run = 0; run < 3; ++run) {
+    auto xv = parameter(x), wv = parameter(w);
+    Var<float> y = conv2d(xv, wv, {1, 1});
+    mean(square(y)).backward();
+    if (run == 0) {
+      first[0] = xv.grad(), first[1] = wv.grad();
+    } else {
+      CHECK((xv.grad().vec() == first[0].vec()).all());
+      CHECK((wv.grad().vec() == first[1].vec()).all());
+    }
+  }
+}
+
+TEST_CASE("conv2d: errors name the op and the shapes") {
+  V x(Tensor<double>({2, 3, 8, 8})), w(Tensor<double>({4, 5, 3, 3}));
+  CHECK_THROWS_WITH_AS(conv2d(x, w, {1, 1}),
+                       "conv2d: input (2, 3, 8, 8) has 3 channels but weight (4, 5, 3, 3) expects 5",
+                       Error);
+  V w3(Tensor<double>({4, 3, 3, 3}));
+  CHECK_THROWS_WITH_AS(conv2d(x, w3, V(Tensor<double>({5})), {1, 1}),
+                       "conv2d: bias (5) must be (4) for weight (4, 3, 3, 3)", Error);
+  CHECK_THROWS_WITH_AS(conv2d(x, w3, {0, 1}), "conv2d: stride 0 must be >= 1 and padding 1 >= 0", Error);
+  CHECK_THROWS_WITH_AS(conv2d(V(Tensor<double>({1, 3, 2, 2})), w3, {1, 0}),
+                       "conv2d: input (1, 3, 2, 2) with padding 0 is smaller than the kernel of weight (4, 3, 3, 3)",
+                       Error);
+  CHECK_THROWS_WITH_AS(conv2d(V(Tensor<double>({3, 8, 8})), w3, {1, 1}),
+                       "conv2d: input must be (N, C, H, W), got (3, 8, 8)", Error);
+}

@@ -1,0 +1,81 @@
+// Shared test helpers: fixture loading and closeness checks with a message naming the worst element.
+#pragma once
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <string>
+#include <tsfm/io/safetensors.hpp>
+#include <tsfm/tsfm.hpp>
+
+namespace tsfm::test {
+
+inline std::string data_path(const std::string& rel) { return std::string(TSFM_DATA_DIR) + "/" + rel; }
+inline io::SafeTensors fixture(const std::string& name) {
+  return io::SafeTensors::read(data_path("fixtures/" + name + ".safetensors"));
+}
+
+// Empty when |a - b| <= rtol·(|b| + max|b|) everywhere; otherwise says where and by how much.
+template <class A, class B>
+std::string mismatch(const Tensor<A>& a, const Tensor<B>& b, double rtol) {
+  if (a.shape() != b.shape()) return "shape " + a.shape().str() + " vs " + b.shape().str();
+  double scale = 0;
+  for (Index i = 0; i < b.numel(); ++i) scale = std::max(scale, std::abs(double(b[i])));
+  for (Index i = 0; i < a.numel(); ++i) {
+    const double x = a[i], y = b[i];
+    if (!(std::abs(x - y) <= rtol * (std::abs(y) + scale)))
+      return "element " + std::to_string(i) + ": " + std::to_string(x) + " vs " + std::to_string(y) +
+             " (scale " + std::to_string(scale) + ")";
+  }
+  return "";
+}
+
+#define TSFM_CHECK_CLOSE(a, b, rtol)                               \
+  do {                                                             \
+    const std::string tsfm_mm_ = ::tsfm::test::mismatch(a, b, rtol); \
+    CHECK_MESSAGE(tsfm_mm_.empty(), tsfm_mm_);                     \
+  } while (0)
+
+#define TSFM_CHECK_GRADCHECK(res)                                             \
+  do {                                                                        \
+    const ::tsfm::GradcheckResult& tsfm_gc_ = (res);                          \
+    CHECK_MESSAGE(tsfm_gc_.ok, tsfm_gc_.report);                              \
+    CHECK(tsfm_gc_.checked > 0);                                              \
+  } while (0)
+
+// Runs the op `f` on the fixture's inputs (in T), checks each output against the fixture, then
+// back-propagates the fixture's upstream weights w_<output> and checks d_<input> for the inputs
+// listed in `grads`.
+template <class T, class F>
+void check_fixture(const std::string& name, const std::vector<std::string>& inputs,
+                   const std::vector<std::string>& grads, const std::vector<std::string>& outputs,
+                   F&& f, double rtol) {
+  CAPTURE(name);
+  const io::SafeTensors st = fixture(name);
+  std::vector<Var<T>> in;
+  for (const auto& k : inputs) {
+    const bool g = std::find(grads.begin(), grads.end(), k) != grads.end();
+    in.emplace_back(st.tensor<T>(k), g);
+  }
+  std::vector<Var<T>> out = f(in);
+  REQUIRE(out.size() == outputs.size());
+  std::vector<Tensor<T>> seeds;
+  for (std::size_t i = 0; i < outputs.size(); ++i) {
+    CAPTURE(outputs[i]);
+    Tensor<double> ref = st.tensor<double>(outputs[i]);
+    TSFM_CHECK_CLOSE(out[i].value(), ref.reshaped(out[i].shape()), rtol);
+    seeds.push_back(st.tensor<T>("w_" + outputs[i]).reshaped(out[i].shape()));
+  }
+  backward(out, seeds);
+  for (std::size_t i = 0; i < inputs.size(); ++i) {
+    if (std::find(grads.begin(), grads.end(), inputs[i]) == grads.end()) continue;
+    CAPTURE(inputs[i]);
+    TSFM_CHECK_CLOSE(in[i].grad(), st.tensor<double>("d_" + inputs[i]), rtol);
+  }
+}
+
+template <class T>
+std::vector<Tensor<double>> as_inputs(std::initializer_list<Tensor<T>> ts) {
+  return std::vector<Tensor<double>>(ts);
+}
+
+}  // namespace tsfm::test
