@@ -1,3 +1,5 @@
 find_package(benchmark REQUIRED)
 add_executable(bench_conv bench_conv.cpp)
 target_link_libraries(bench_conv PRIVATE tsfm::tsfm benchmark::benchmark)
+add_executable(bench_warp bench_warp.cpp)
+target_link_libraries(bench_warp PRIVATE tsfm::tsfm benchmark::benchmark)

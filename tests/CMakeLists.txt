@@ -9,7 +9,13 @@ add_executable(tsfm_tests
   test_layers.cpp
   test_conv.cpp
   test_basic_block.cpp
-  test_safetensors.cpp)
+  test_safetensors.cpp
+  test_sampler.cpp
+  test_pose.cpp
+  test_inverse_warp.cpp
+  test_flow_reversal.cpp
+  test_forward_warp.cpp
+  test_ssim.cpp)
 target_link_libraries(tsfm_tests PRIVATE tsfm::tsfm doctest::doctest)
 # GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 intrinsics.
 target_compile_options(tsfm_tests PRIVATE -Wall -Wextra -Wno-maybe-uninitialized)

@@ -1,0 +1,3 @@
+// Placeholder; the warping-kernel benchmarks land here.
+#include <benchmark/benchmark.h>
+BENCHMARK_MAIN();

@@ -1,0 +1,1 @@
+// Placeholder; the warping-kernel tests land here.
