@@ -1,2 +1,6 @@
 add_executable(tsfm-gradcheck gradcheck_demo.cpp)
 target_link_libraries(tsfm-gradcheck PRIVATE tsfm::tsfm)
+
+find_package(CLI11 REQUIRED)
+add_executable(tsfm-synth tsfm_synth.cpp)
+target_link_libraries(tsfm-synth PRIVATE tsfm::tsfm CLI11::CLI11)

@@ -15,7 +15,11 @@ add_executable(tsfm_tests
   test_inverse_warp.cpp
   test_flow_reversal.cpp
   test_forward_warp.cpp
-  test_ssim.cpp)
+  test_ssim.cpp
+  test_thermal.cpp
+  test_image_npy.cpp
+  test_dataset.cpp
+  test_synth.cpp)
 target_link_libraries(tsfm_tests PRIVATE tsfm::tsfm doctest::doctest)
 # GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 intrinsics.
 target_compile_options(tsfm_tests PRIVATE -Wall -Wextra -Wno-maybe-uninitialized)

@@ -1,0 +1,2 @@
+// Placeholder; the synthetic-world renderer's command line lands here.
+int main() { return 0; }
