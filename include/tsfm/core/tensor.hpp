@@ -77,6 +77,10 @@ inline std::atomic<std::int64_t>& live_bytes_counter() {
   static std::atomic<std::int64_t> n{0};
   return n;
 }
+inline std::atomic<std::int64_t>& peak_bytes_counter() {
+  static std::atomic<std::int64_t> n{0};
+  return n;
+}
 
 // 64-byte aligned allocator that keeps a count of the bytes alive.
 template <class T>
@@ -86,7 +90,10 @@ struct TrackedAllocator {
   template <class U>
   TrackedAllocator(const TrackedAllocator<U>&) {}
   T* allocate(std::size_t n) {
-    live_bytes_counter() += static_cast<std::int64_t>(n * sizeof(T));
+    const std::int64_t now = live_bytes_counter() += static_cast<std::int64_t>(n * sizeof(T));
+    std::int64_t peak = peak_bytes_counter().load();
+    while (now > peak && !peak_bytes_counter().compare_exchange_weak(peak, now)) {
+    }
     return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t{64}));
   }
   void deallocate(T* p, std::size_t n) {
@@ -100,8 +107,10 @@ struct TrackedAllocator {
 };
 }  // namespace detail
 
-// Bytes held by all tensors alive now.
+// Bytes held by all tensors alive now, and the most held at once since the last reset.
 inline std::int64_t live_tensor_bytes() { return detail::live_bytes_counter().load(); }
+inline std::int64_t peak_tensor_bytes() { return detail::peak_bytes_counter().load(); }
+inline void reset_peak_tensor_bytes() { detail::peak_bytes_counter() = live_tensor_bytes(); }
 
 template <class T>
 class Tensor {

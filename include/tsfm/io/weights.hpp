@@ -1,0 +1,144 @@
+// Network weights in safetensors with PyTorch's state_dict names, both ways.
+// - load_state: a checkpoint exported by `safetensors.torch.save_file(model.state_dict(), path)`.
+//   fc.* and *.num_batches_tracked are ignored; every other key must match a parameter or
+//   buffer of the network by name and shape, and every one of those must be present. Otherwise
+//   the error lists the missing, unexpected and mis-shaped keys. Values convert from any float
+//   dtype the reader takes.
+// - save_state: every parameter and buffer, as F32 (float networks) or F64.
+// - init_encoder_from_imagenet: torchvision's resnet18 names (conv1.weight, layer1.0...). conv1
+//   becomes the mean over the RGB filters when images have one channel, is repeated for each
+//   input image and divided by their number (reference-notes §2).
+#pragma once
+#include <algorithm>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "../nn/module.hpp"
+#include "../nn/resnet.hpp"
+#include "safetensors.hpp"
+
+namespace tsfm::io {
+
+inline bool ignored_key(const std::string& k) {
+  const std::string nbt = "num_batches_tracked";
+  const bool is_nbt = k.size() >= nbt.size() && k.compare(k.size() - nbt.size(), nbt.size(), nbt) == 0;
+  return is_nbt || k.rfind("fc.", 0) == 0 || k.find(".fc.") != std::string::npos;
+}
+
+namespace detail {
+inline std::string shape_of(const std::vector<std::int64_t>& s) {
+  std::string r = "(";
+  for (std::size_t i = 0; i < s.size(); ++i) r += (i ? ", " : "") + std::to_string(s[i]);
+  return r + ")";
+}
+
+inline void append_list(std::ostringstream& os, const char* what, const std::vector<std::string>& ks) {
+  if (ks.empty()) return;
+  os << "\n  " << what << " (" << ks.size() << "):";
+  for (std::size_t i = 0; i < ks.size() && i < 20; ++i) os << " " << ks[i];
+  if (ks.size() > 20) os << " ...";
+}
+
+// Copies st[name] into every entry that `visit` walks, strictly; `convert` may reshape a value
+// before the shape check. Keys starting with `other_prefix` belong to someone else and are not
+// unexpected. Nothing changes unless everything matches.
+template <class T, class Visit, class Convert>
+void load_strict(const SafeTensors& st, const std::string& file, Visit&& visit, Convert&& convert,
+                 const std::string& other_prefix = "") {
+  std::vector<std::string> missing, misshaped, unexpected;
+  std::vector<std::string> used;
+  std::vector<std::pair<Tensor<T>*, Tensor<T>>> staged;
+  visit([&](const std::string& key, nn::StateRef<T> r) {
+    if (!st.has(key)) {
+      missing.push_back(key);
+      return;
+    }
+    used.push_back(key);
+    const TensorInfo& info = st.info(key);
+    if (info.shape.size() > 4 || info.dtype == DType::I64) {
+      misshaped.push_back(key + " " + shape_of(info.shape) + " " + dtype_name(info.dtype));
+      return;
+    }
+    Tensor<T> v = convert(key, st.tensor<T>(key));
+    if (v.shape() != r.tensor->shape()) {
+      misshaped.push_back(key + " " + v.shape().str() + " (expected " + r.tensor->shape().str() + ")");
+      return;
+    }
+    staged.emplace_back(r.tensor, std::move(v));
+  });
+  std::sort(used.begin(), used.end());
+  for (const std::string& k : st.keys())
+    if (!ignored_key(k) && !std::binary_search(used.begin(), used.end(), k) &&
+        (other_prefix.empty() || k.rfind(other_prefix, 0) != 0))
+      unexpected.push_back(k);
+  if (!missing.empty() || !misshaped.empty() || !unexpected.empty()) {
+    std::ostringstream os;
+    os << file << ": does not match the network";
+    append_list(os, "missing", missing);
+    append_list(os, "unexpected", unexpected);
+    append_list(os, "mis-shaped", misshaped);
+    throw Error(os.str());
+  }
+  for (auto& [dst, v] : staged) *dst = std::move(v);  // only once everything matched
+}
+}  // namespace detail
+
+// Loads every parameter and buffer of `net` (a DispResNet, PoseResNet or any module with visit);
+// `file` names the source in errors.
+template <class T, class Net>
+void load_state(Net& net, const SafeTensors& st, const std::string& file) {
+  detail::load_strict<T>(
+      st, file, [&](auto&& f) { net.visit("", f); },
+      [](const std::string&, Tensor<T> v) { return v; });
+}
+
+template <class T, class Net>
+void load_state(Net& net, const std::string& path) {
+  load_state<T>(net, SafeTensors::read(path), path);
+}
+
+// The network's entries (with `prefix` before each name) for write_safetensors.
+template <class T, class Net>
+std::vector<WriteEntry> state_entries(Net& net, const std::string& prefix = "") {
+  std::vector<WriteEntry> es;
+  net.visit(prefix, [&](const std::string& name, nn::StateRef<T> r) {
+    es.push_back(WriteEntry::of(name, *r.tensor));
+  });
+  return es;
+}
+
+template <class T, class Net>
+void save_state(Net& net, const std::string& path) {
+  write_safetensors(path, state_entries<T>(net), {{"format", "pt"}});
+}
+
+// encoder: a ResNet18Encoder whose input is n images of image_channels each (1 or 3).
+template <class T>
+void init_encoder_from_imagenet(nn::ResNet18Encoder<T>& encoder, const std::string& path,
+                                Index image_channels) {
+  check(image_channels == 1 || image_channels == 3, path, ": images must have 1 or 3 channels, got ",
+        image_channels);
+  check(encoder.in_channels % image_channels == 0, path, ": encoder input of ", encoder.in_channels,
+        " channels is not a whole number of ", image_channels, "-channel images");
+  const Index images = encoder.in_channels / image_channels;
+  const SafeTensors st = SafeTensors::read(path);
+  auto convert = [&](const std::string& key, Tensor<T> v) {
+    if (key != "conv1.weight" || v.rank() != 4 || v.dim(1) != 3) return v;
+    const Index O = v.dim(0), K = v.dim(2) * v.dim(3);
+    Tensor<T> w({O, encoder.in_channels, v.dim(2), v.dim(3)});
+    for (Index o = 0; o < O; ++o)
+      for (Index c = 0; c < encoder.in_channels; ++c)
+        for (Index k = 0; k < K; ++k) {
+          const T* src = v.data() + o * 3 * K + k;
+          const T val = image_channels == 1 ? (src[0] + src[K] + src[2 * K]) / T(3)
+                                            : src[(c % 3) * K];
+          w.data()[(o * encoder.in_channels + c) * K + k] = val / T(images);
+        }
+    return w;
+  };
+  detail::load_strict<T>(
+      st, path, [&](auto&& f) { encoder.visit("", f); }, convert);
+}
+
+}  // namespace tsfm::io

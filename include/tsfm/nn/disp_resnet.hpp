@@ -1,0 +1,69 @@
+// DispResNet: the ResNet-18 encoder and the Monodepth2 depth decoder (reference-notes §2).
+// For level i = 4..0: y = ELU(conv3x3_reflect(y)) → nearest ×2 → concat encoder feature i-1
+// (i > 0) → ELU(conv3x3_reflect). Channels 256, 128, 64, 32, 16. At levels 3..0 a
+// conv3x3_reflect to one channel gives disp = 10·sigmoid(·) + 0.01. Returns the disparities
+// [scale 0 (full resolution), 1, 2, 3]; depth = 1 / disp.
+// Parameter names: encoder.encoder.*, decoder.decoder.{0..9}.conv.conv.*, decoder.decoder.{10..13}.conv.*
+#pragma once
+#include <vector>
+
+#include "../ops/activation.hpp"
+#include "../ops/shape.hpp"
+#include "../ops/upsample.hpp"
+#include "resnet.hpp"
+
+namespace tsfm::nn {
+
+// Reflection pad 1, then a 3×3 convolution with bias (PyTorch's default init).
+template <class T>
+struct Conv3x3Reflect {
+  Conv2d<T> conv;
+  Conv3x3Reflect() = default;
+  Conv3x3Reflect(Index cin, Index cout, Rng& rng) : conv(cin, cout, 3, 1, 0, true, Init::TorchDefault, rng) {}
+  Var<T> operator()(const Var<T>& x) const { return conv(reflection_pad(x, 1)); }
+  template <class F>
+  void visit(const std::string& p, F&& f) { conv.visit(p + "conv.", f); }
+};
+
+template <class T>
+struct DispResNet {
+  static constexpr Index kDec[5] = {16, 32, 64, 128, 256};
+  Mode mode = Mode::Train;
+  ResNet18Encoder<T> encoder;
+  std::vector<Conv3x3Reflect<T>> decoder;  // 10 conv blocks (ELU after each), then 4 disp convs
+
+  DispResNet() = default;
+  explicit DispResNet(Index in_ch, std::uint64_t seed = 0) {
+    Rng rng(seed);
+    encoder = ResNet18Encoder<T>(in_ch, rng);
+    const Index* enc = ResNet18Encoder<T>::kChannels;
+    for (int i = 4; i >= 0; --i) {
+      decoder.emplace_back(i == 4 ? enc[4] : kDec[i + 1], kDec[i], rng);
+      decoder.emplace_back(kDec[i] + (i > 0 ? enc[i - 1] : 0), kDec[i], rng);
+    }
+    for (int s = 0; s < 4; ++s) decoder.emplace_back(kDec[s], 1, rng);
+  }
+
+  // x (N, in_ch, H, W) -> disparities (N, 1, H / 2^s, W / 2^s) for s = 0..3
+  std::vector<Var<T>> operator()(const Var<T>& x) {
+    const std::array<Var<T>, 5> f = encoder(x, mode);
+    std::vector<Var<T>> disp(4);
+    Var<T> y = f[4];
+    for (int k = 0, i = 4; i >= 0; ++k, --i) {
+      y = upsample_nearest2(elu(decoder[2 * k](y)));
+      if (i > 0) y = concat_channels(std::vector<Var<T>>{y, f[i - 1]});
+      y = elu(decoder[2 * k + 1](y));
+      if (i < 4) disp[i] = sigmoid(decoder[10 + i](y)) * T(10) + T(0.01);
+    }
+    return disp;
+  }
+
+  template <class F>
+  void visit(const std::string& p, F&& f) {
+    encoder.visit(p + "encoder.encoder.", f);
+    for (std::size_t k = 0; k < decoder.size(); ++k)
+      decoder[k].visit(p + "decoder.decoder." + std::to_string(k) + (k < 10 ? ".conv." : "."), f);
+  }
+};
+
+}  // namespace tsfm::nn

@@ -1,0 +1,86 @@
+#include <filesystem>
+#include <tsfm/nn/resnet.hpp>
+#include <tsfm/train/checkpoint.hpp>
+
+#include "test_util.hpp"
+
+using namespace tsfm;
+namespace fs = std::filesystem;
+
+TEST_CASE("Adam makes torch.optim.Adam's update") {
+  // f(p) = ½ Σ a·p², lr 0.1, betas (0.9, 0.999), eps 1e-8, weight decay 0.01. Step 1 by hand:
+  // g = a·p + 0.01·p = (1.01, -4.02, 1.505); m̂ = g, v̂ = g², so p -= 0.1·g / (|g| + 1e-8) ≈ 0.1·sign(g).
+  // Later steps: torch.optim.Adam in double (PyTorch 1.13).
+  auto p = parameter(Tensor<double>({3}, std::vector<double>{1.0, -2.0, 0.5}));
+  const Tensor<double> a({3}, std::vector<double>{1, 2, 3});
+  Adam<double> opt({{"p", &p}}, {0.1, 0.9, 0.999, 1e-8, 0.01});
+  const double want[4][3] = {{0.900000000990099, -1.9000000002487563, 0.40000000066445185},
+                             {0.8004122296921293, -1.8001664861131867, 0.3011874209640877},
+                             {0.7015862744735559, -1.700623392042656, 0.20487125149354113},
+                             {0.6039390626403581, -1.6015048952842958, 0.11291539676401371}};
+  for (int step = 0; step < 4; ++step) {
+    CAPTURE(step);
+    opt.zero_grad();
+    sum(Var<double>(a) * square(p) * 0.5).backward();
+    opt.step();
+    for (int i = 0; i < 3; ++i) CHECK(p.value()[i] == doctest::Approx(want[step][i]).epsilon(1e-12));
+  }
+  CHECK(opt.steps() == 4);
+}
+
+namespace {
+struct Model {
+  nn::BasicBlock<float> block;
+  template <class F>
+  void visit(const std::string& p, F&& f) { block.visit(p + "block.", f); }
+};
+
+// One training step on data drawn from the trainer's Rng; returns the loss.
+float train_step(Model& m, Adam<float>& opt, Rng& rng) {
+  const Tensor<float> x = Tensor<float>::normal({2, 4, 8, 8}, rng);
+  opt.zero_grad();
+  Var<float> loss = mean(square(m.block(Var<float>(x), Mode::Train) - 0.5f));
+  loss.backward();
+  opt.step();
+  return loss.value()[0];
+}
+}  // namespace
+
+TEST_CASE("checkpoint: resume reproduces the next steps bit for bit") {
+  const std::string path = (fs::temp_directory_path() / ("tsfm_ckpt_" + std::to_string(::getpid()) + ".safetensors")).string();
+  Rng init(9);
+  Model a{nn::BasicBlock<float>(4, 8, 2, init)};
+  Adam<float> opt_a(named_parameters<float>(a), {1e-2, 0.9, 0.999, 1e-8, 1e-4});
+  Rng rng(123);
+  for (int i = 0; i < 3; ++i) train_step(a, opt_a, rng);
+  save_checkpoint(path, a, opt_a, TrainState{3, 1, rng.state()});
+  CHECK(fs::exists(path));
+  for (const auto& e : fs::directory_iterator(fs::temp_directory_path()))
+    CHECK(e.path().string().find(path + ".tmp") == std::string::npos);
+
+  std::vector<float> losses;
+  for (int i = 0; i < 4; ++i) losses.push_back(train_step(a, opt_a, rng));
+
+  Rng other(77);
+  Model b{nn::BasicBlock<float>(4, 8, 2, other)};
+  Adam<float> opt_b(named_parameters<float>(b), {1e-2, 0.9, 0.999, 1e-8, 1e-4});
+  const TrainState s = load_checkpoint(path, b, opt_b);
+  CHECK(s.step == 3);
+  CHECK(s.epoch == 1);
+  CHECK(opt_b.steps() == 3);
+  Rng resumed(0);
+  resumed.set_state(s.rng);
+  for (int i = 0; i < 4; ++i) CHECK(train_step(b, opt_b, resumed) == losses[static_cast<std::size_t>(i)]);
+  CHECK((a.block.conv2.weight.value().vec() == b.block.conv2.weight.value().vec()).all());
+  CHECK((a.block.bn2.running_mean.vec() == b.block.bn2.running_mean.vec()).all());
+  CHECK((opt_a.slots()[3].exp_avg_sq.vec() == opt_b.slots()[3].exp_avg_sq.vec()).all());
+
+  // A file without the optimiser state is refused, naming what is missing.
+  io::write_safetensors(path, io::state_entries<float>(a), {{"step", "1"}, {"epoch", "0"}, {"rng", "5"}, {"adam_step", "1"}});
+  CHECK_THROWS_WITH_AS(load_checkpoint(path, b, opt_b),
+                       (path + ": checkpoint has no optimiser state 'adam.exp_avg.block.conv1.weight'").c_str(), Error);
+  io::write_safetensors(path, io::state_entries<float>(a), {{"step", "x1"}});
+  CHECK_THROWS_WITH_AS(load_checkpoint(path, b, opt_b),
+                       (path + ": checkpoint metadata 'step' is 'x1', expected a non-negative integer").c_str(), Error);
+  fs::remove(path);
+}
