@@ -31,7 +31,7 @@ target_compile_definitions(tsfm_tests PRIVATE TSFM_DATA_DIR="${PROJECT_SOURCE_DI
 doctest_discover_tests(tsfm_tests)
 
 # The parsers of untrusted files (truncated, corrupted) again under AddressSanitizer and UBSan.
-add_executable(tsfm_io_asan test_main.cpp test_safetensors.cpp)
+add_executable(tsfm_io_asan test_main.cpp test_safetensors.cpp test_image_npy.cpp test_dataset.cpp)
 target_link_libraries(tsfm_io_asan PRIVATE tsfm::tsfm doctest::doctest)
 target_compile_options(tsfm_io_asan PRIVATE -O1 -g -fno-omit-frame-pointer
                        -fsanitize=address,undefined -fno-sanitize-recover=all -Wno-maybe-uninitialized)

@@ -3,7 +3,7 @@
 //
 // Two implementations with one interface:
 // - naive: the loop above, the reference that tests hold the fast one to;
-// - fast: im2col over a band of output rows (kept small enough for L2), then one GEMM per band.
+// - fast: im2col over a band of output rows (sized for L2), then one GEMM per band.
 //   Per image, with col (K, P), w (Cout, K) and out (Cout, P) row-major:
 //     out = w·col,  dcol = wᵀ·dout (then col2im),  dw += dout·colᵀ,  db += Σ_p dout.
 //   Eigen sees the transposes: row-major (Cout, P) is column-major (P, Cout).
@@ -35,10 +35,12 @@ inline ConvGeom conv_geom(const Shape& x, const Shape& w, Index stride, Index pa
   return g;
 }
 
-// Output rows per band: about 64 K floats of col (256 KB in float), at least one row.
+// Output rows per band: at least 256 output pixels (the GEMM's inner dimension; smaller is
+// slow) and otherwise about 256 K floats of col (1 MB in float, within L2), never past the image.
 inline Index band_rows(const ConvGeom& g) {
-  const Index target = Index(1) << 16;
-  return std::max<Index>(1, std::min<Index>(g.Ho, target / std::max<Index>(1, g.K() * g.Wo)));
+  const Index by_size = (Index(1) << 18) / std::max<Index>(1, g.K() * g.Wo);
+  const Index by_width = (256 + g.Wo - 1) / std::max<Index>(1, g.Wo);
+  return std::max<Index>(1, std::min<Index>(g.Ho, std::max(by_size, by_width)));
 }
 
 template <class T>
