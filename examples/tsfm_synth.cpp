@@ -1,2 +1,88 @@
-// Placeholder; the synthetic-world renderer's command line lands here.
-int main() { return 0; }
+// tsfm-synth: renders the synthetic RGB-thermal world in the prepared ViViD layout (with GT depth
+// and poses), and/or a contact sheet of what it looks like.
+//   tsfm-synth --out data/synth                 the demo dataset (4 train + 2 test x 200 frames)
+//   tsfm-synth --preview sheet.png              one frame of each sequence: RGB | thermal | depth
+#include <CLI/CLI.hpp>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <tsfm/core/parallel.hpp>
+#include <tsfm/data/synth.hpp>
+
+int main(int argc, char** argv) {
+  CLI::App app{"Render the synthetic RGB-thermal world in the prepared ViViD layout"};
+  tsfm::synth::SynthOptions o;
+  std::string out, preview;
+  int threads = 0;
+  bool quiet = false;
+  app.add_option("--out", out, "Dataset root to write (created)");
+  app.add_option("--preview", preview, "Write a contact-sheet PNG here");
+  app.add_option("--seed", o.seed, "World seed")->capture_default_str();
+  app.add_option("--frames", o.frames, "Frames per sequence")
+      ->capture_default_str()
+      ->check(CLI::Range(3, 100000));
+  app.add_option("--width", o.width, "Image width")
+      ->capture_default_str()
+      ->check(CLI::Range(16, 4096));
+  app.add_option("--height", o.height, "Image height")
+      ->capture_default_str()
+      ->check(CLI::Range(16, 4096));
+  app.add_option("--indoor-train", o.indoor_train, "Indoor training sequences (well-lit, varying)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 100));
+  app.add_option("--indoor-test", o.indoor_test, "Indoor val/test sequences (dark)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 100));
+  app.add_option("--outdoor-train", o.outdoor_train, "Outdoor training sequences (day)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 100));
+  app.add_option("--outdoor-test", o.outdoor_test, "Outdoor val/test sequences (night)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 100));
+  app.add_option("--netd", o.sensor.netd, "Thermal noise (NETD), °C")->capture_default_str();
+  app.add_option("--blur", o.sensor.blur_sigma, "Thermal optics blur sigma, px")
+      ->capture_default_str();
+  app.add_option("--threads", threads, "OpenMP threads (0: all)");
+  app.add_flag("--compact", o.compact, "Compress the PNGs at full effort (smaller, slower)");
+  app.add_flag("--quiet", quiet, "Print nothing but errors");
+  CLI11_PARSE(app, argc, argv);
+  if (out.empty() && preview.empty()) {
+    std::fprintf(stderr, "tsfm-synth: nothing to do; give --out DIR and/or --preview FILE\n");
+    return 2;
+  }
+  tsfm::set_threads(threads);
+  try {
+    const auto t0 = std::chrono::steady_clock::now();
+    if (!out.empty()) {
+      const auto specs = tsfm::synth::write_dataset(out, o, [&](const auto& s, double sec) {
+        if (!quiet) std::printf("  %-32s %5d frames  %6.2f s\n", s.name.c_str(), s.frames, sec);
+        std::fflush(stdout);
+      });
+      const double sec =
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      std::uintmax_t bytes = 0;
+      for (const auto& e : std::filesystem::recursive_directory_iterator(out))
+        if (e.is_regular_file()) bytes += e.file_size();
+      if (!quiet)
+        std::printf(
+            "tsfm-synth: %zu sequences x %d frames at %d x %d in %.2f s (%d threads), %.1f MB in "
+            "%s\n",
+            specs.size(), o.frames, o.height, o.width, sec, tsfm::max_threads(), bytes / 1e6,
+            out.c_str());
+    }
+    if (!preview.empty()) {
+      const auto specs = tsfm::synth::demo_sequences(o);
+      const auto rig = tsfm::synth::make_rig(o.width, o.height, o.seed);
+      tsfm::io::write_png(preview, tsfm::synth::contact_sheet(specs, rig, o.sensor));
+      if (!quiet) {
+        std::printf("tsfm-synth: contact sheet %s, rows:", preview.c_str());
+        for (const auto& s : specs) std::printf(" %s", s.name.c_str());
+        std::printf("; columns: RGB | thermal N_CC | disparity\n");
+      }
+    }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "tsfm-synth: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}

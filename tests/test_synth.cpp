@@ -1,1 +1,447 @@
-// Placeholder; the data-layer tests land here.
+// The synthetic world: a dataset it writes reads back through the loader with its ground truth;
+// rendering is deterministic; the thermal and visible images have the intended statistics; and
+// the ground truth is geometrically consistent through the engine's own warps:
+//  (a) warping frame t+k to t with GT depth and GT pose gives a photometric error far below what a
+//      perturbed pose gives, in thermal and in RGB;
+//  (b) thermal depth carried into the RGB camera with the GT extrinsic (forward_depth_warp) agrees
+//      with depth rendered directly in the RGB camera.
+#include <doctest/doctest.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <string>
+#include <tsfm/core/parallel.hpp>
+#include <tsfm/data/dataset.hpp>
+#include <tsfm/data/loader.hpp>
+#include <tsfm/data/pose.hpp>
+#include <tsfm/data/synth.hpp>
+#include <tsfm/geometry/forward_warp.hpp>
+#include <tsfm/geometry/inverse_warp.hpp>
+#include <vector>
+
+using namespace tsfm;
+namespace fs = std::filesystem;
+
+namespace {
+struct World {
+  std::string root;
+  synth::SynthOptions opt;
+  std::vector<synth::SequenceSpec> specs;
+  synth::Rig rig;
+};
+
+// One small dataset (one sequence per split group, 128 x 160, 8 frames), written once.
+const World& world() {
+  static const World w = [] {
+    World x;
+    x.root =
+        (fs::temp_directory_path() / ("tsfm_test_synth_" + std::to_string(::getpid()))).string();
+    fs::remove_all(x.root);
+    x.opt.width = 160;
+    x.opt.height = 128;
+    x.opt.frames = 8;
+    x.opt.seed = 11;
+    x.opt.indoor_train = x.opt.indoor_test = x.opt.outdoor_train = x.opt.outdoor_test = 1;
+    x.specs = synth::write_dataset(x.root, x.opt);
+    std::atexit([] {
+      fs::remove_all(fs::temp_directory_path() / ("tsfm_test_synth_" + std::to_string(::getpid())));
+    });
+    x.rig = synth::make_rig(x.opt.width, x.opt.height, x.opt.seed);
+    return x;
+  }();
+  return w;
+}
+
+const synth::SequenceSpec& spec_named(const std::string& name) {
+  for (const auto& s : world().specs)
+    if (s.name == name) return s;
+  throw Error("no spec " + name);
+}
+
+data::DatasetOptions options_for(const std::string& split) {
+  data::DatasetOptions o;
+  o.split = split;
+  o.height = world().opt.height;
+  o.width = world().opt.width;
+  o.range = data::range_for_split(split);
+  return o;
+}
+
+Eigen::Matrix4d mat4(const Tensor<float>& t, Index n) {
+  Eigen::Matrix4d m;
+  for (int i = 0; i < 16; ++i) m(i / 4, i % 4) = t[n * 16 + i];
+  return m;
+}
+
+// Mean over channels and over pixels where mask > 0 of |a - b|.
+double masked_l1(const Tensor<float>& a, const Tensor<float>& b, const Tensor<float>& mask) {
+  const Index C = a.c(), hw = a.h() * a.w();
+  double s = 0, n = 0;
+  for (Index i = 0; i < hw; ++i) {
+    if (mask[i] <= 0) continue;
+    for (Index c = 0; c < C; ++c) s += std::abs(a[c * hw + i] - b[c * hw + i]);
+    n += double(C);
+  }
+  return n > 0 ? s / n : 0;
+}
+}  // namespace
+
+TEST_CASE("synth: a written dataset reads back through the loader with its ground truth") {
+  const World& w = world();
+  for (const char* f : {"train_indoor.txt", "val_indoor.txt", "test_indoor.txt",
+                        "train_outdoor.txt", "val_outdoor.txt", "synth.json"})
+    CHECK(fs::exists(w.root + "/" + f));
+  for (const std::string split :
+       {"train_indoor.txt", "val_indoor.txt", "train_outdoor.txt", "val_outdoor.txt"}) {
+    CAPTURE(split);
+    const data::Dataset ds = data::Dataset::open(w.root, options_for(split));
+    REQUIRE(ds.sequences().size() == 1);
+    const data::Sequence& seq = ds.sequences()[0];
+    const synth::SequenceSpec& spec = spec_named(seq.name);
+    CHECK(seq.size() == w.opt.frames);
+    CHECK(ds.size() == w.opt.frames - 2);
+    CHECK((seq.K_T - w.rig.thermal.K).cwiseAbs().maxCoeff() < 1e-9);
+    CHECK((seq.K_RGB - w.rig.rgb.K).cwiseAbs().maxCoeff() < 1e-9);
+    CHECK((seq.T_T2RGB - w.rig.T_T2RGB).cwiseAbs().maxCoeff() < 1e-12);
+    const synth::Scene sc = synth::make_scene(spec);
+    const auto poses = synth::make_trajectory(sc, spec);
+    data::LoaderOptions lo;
+    lo.batch_size = 2;
+    lo.shuffle = false;
+    data::BatchLoader loader(ds, lo);
+    const data::Batch b = loader.next();
+    REQUIRE(b.has_depth());
+    REQUIRE(b.has_poses());
+    for (Index n = 0; n < b.size(); ++n)
+      for (int v = 0; v < b.views(); ++v) {
+        const int f = int(b.info[std::size_t(n)].frames[std::size_t(v)]);
+        const auto& P = poses[std::size_t(f)];
+        for (int i = 0; i < 12; ++i)
+          CHECK(b.pose[std::size_t(v)][n * 12 + i] ==
+                doctest::Approx(P(i / 4, i % 4)).epsilon(1e-6));
+        std::vector<float> depth(std::size_t(w.opt.width) * w.opt.height);
+        synth::render_depth(sc, P, w.rig.thermal, depth.data());
+        const Index hw = Index(depth.size());
+        Index same = 0;
+        for (Index i = 0; i < hw; ++i)
+          same += b.depth[std::size_t(v)][n * hw + i] == depth[std::size_t(i)];
+        CHECK(same == hw);
+      }
+    // The stored frames are exactly what the renderer makes for them.
+    const int f = 3;
+    std::vector<std::uint16_t> raw(std::size_t(w.opt.width) * w.opt.height);
+    synth::render_thermal(sc, poses[f], w.rig.thermal, w.opt.sensor, synth::frame_seed(spec, f, 0),
+                          raw.data());
+    CHECK(io::read_thermal_png(seq.thermal_path(f)).data == raw);
+    std::vector<std::uint8_t> rgb(raw.size() * 3);
+    synth::render_rgb(sc, synth::rgb_pose(poses[f], w.rig), w.rig.rgb,
+                      synth::light_state(sc, spec.lighting, f), synth::frame_seed(spec, f, 1),
+                      rgb.data());
+    CHECK(io::read_rgb_png(seq.rgb_path(f)).data == rgb);
+  }
+}
+
+TEST_CASE("synth: deterministic by seed, whatever the thread count") {
+  synth::SequenceSpec s;
+  s.scene = synth::SceneKind::Street;
+  s.lighting = synth::Lighting::Day;
+  s.frames = 4;
+  s.seed = 5;
+  const synth::Rig rig = synth::make_rig(96, 64, 2);
+  const synth::Scene sc = synth::make_scene(s);
+  const auto P = synth::make_trajectory(sc, s)[2];
+  const auto render = [&](int threads, std::uint64_t seed) {
+    const int prev = max_threads();
+    set_threads(threads);
+    std::vector<std::uint16_t> t(96 * 64);
+    std::vector<std::uint8_t> c(96 * 64 * 3);
+    synth::render_thermal(sc, P, rig.thermal, {}, seed, t.data());
+    synth::render_rgb(sc, synth::rgb_pose(P, rig), rig.rgb, synth::light_state(sc, s.lighting, 2),
+                      seed, c.data());
+    set_threads(prev);
+    return std::make_pair(t, c);
+  };
+  const auto a = render(1, 9), b = render(2, 9), c = render(2, 10);
+  CHECK(a.first == b.first);
+  CHECK(a.second == b.second);
+  CHECK(a.first != c.first);
+  CHECK(a.second != c.second);
+  synth::SequenceSpec s2 = s;
+  s2.seed = 6;
+  CHECK(synth::make_scene(s2).boxes.size() != sc.boxes.size());
+  const auto specs1 = synth::demo_sequences(world().opt),
+             specs2 = synth::demo_sequences(world().opt);
+  CHECK(specs1[0].seed == specs2[0].seed);
+  CHECK(specs1[0].seed != specs1[1].seed);
+}
+
+TEST_CASE(
+    "synth: thermal is smooth and low-contrast around ambient, with hot objects; NETD as set") {
+  const World& w = world();
+  for (const auto& spec : w.specs) {
+    CAPTURE(spec.name);
+    const synth::Scene sc = synth::make_scene(spec);
+    const auto poses = synth::make_trajectory(sc, spec);
+    synth::ThermalSensor clean = w.opt.sensor;
+    clean.netd = 0;
+    clean.blur_sigma = 0;
+    const int W = w.opt.width, H = w.opt.height;
+    std::vector<std::uint16_t> raw(std::size_t(W) * H), noisy2(raw.size()), noisy1(raw.size());
+    std::vector<float> depth(raw.size());
+    std::vector<double> near_ambient;
+    for (int f = 0; f < spec.frames; f += 2) {
+      synth::render_thermal(sc, poses[std::size_t(f)], w.rig.thermal, clean, 0, raw.data(),
+                            depth.data());
+      for (std::size_t i = 0; i < raw.size(); ++i)
+        if (depth[i] > 0)
+          near_ambient.push_back(std::abs(clean.planck.celsius(raw[i]) - sc.ambient_c));
+    }
+    // Hot objects: a look around from the first pose, level and upwards.
+    double hottest = -100;
+    for (int k = 0; k < 16; ++k) {
+      Eigen::Matrix4d P = poses[0];
+      P.topLeftCorner<3, 3>() = (Eigen::AngleAxisd(0.785 * k, Eigen::Vector3d::UnitY()) *
+                                 Eigen::AngleAxisd(k % 2 ? 0.6 : -0.2, Eigen::Vector3d::UnitX()))
+                                    .toRotationMatrix();
+      synth::render_thermal(sc, P, w.rig.thermal, clean, 0, raw.data(), depth.data());
+      for (std::size_t i = 0; i < raw.size(); ++i)
+        if (depth[i] > 0) hottest = std::max(hottest, clean.planck.celsius(raw[i]));
+    }
+    std::sort(near_ambient.begin(), near_ambient.end());
+    CHECK(near_ambient[near_ambient.size() / 2] < 5.0);       // median within 5 °C of ambient
+    CHECK(near_ambient[near_ambient.size() * 8 / 10] < 7.0);  // most of the scene too
+    CHECK(hottest >= 35.0);                                   // hot objects
+    CHECK(hottest <= 46.5);
+    // Sensor noise: two noise draws of one frame differ by sqrt(2)·NETD per pixel.
+    synth::render_thermal(sc, poses[1], w.rig.thermal, w.opt.sensor, 1, noisy1.data(),
+                          depth.data());
+    synth::render_thermal(sc, poses[1], w.rig.thermal, w.opt.sensor, 2, noisy2.data());
+    double s2 = 0;
+    int n = 0;
+    for (std::size_t i = 0; i < raw.size(); ++i) {
+      if (depth[i] <= 0) continue;
+      const double c = w.opt.sensor.planck.celsius(noisy1[i]);
+      const double d = (double(noisy1[i]) - noisy2[i]) / w.opt.sensor.planck.counts_per_kelvin(c);
+      s2 += d * d;
+      ++n;
+    }
+    CHECK(std::sqrt(s2 / n) / std::sqrt(2.0) == doctest::Approx(0.05).epsilon(0.2));
+  }
+}
+
+TEST_CASE("synth: RGB is richly textured where thermal is smooth; dark and night RGB near-black") {
+  const World& w = world();
+  for (const auto& spec : w.specs) {
+    CAPTURE(spec.name);
+    const data::Sequence seq = data::open_sequence(w.root + "/" + spec.name, spec.name);
+    const io::Image8 c = io::read_rgb_png(seq.rgb_path(4));
+    const io::ThermalImage t = io::read_thermal_png(seq.thermal_path(4));
+    const thermal::ThermalRange range =
+        spec.outdoor() ? thermal::ThermalRange::outdoor() : thermal::ThermalRange::indoor();
+    const double lo = w.opt.sensor.planck.raw(range.min_c),
+                 hi = w.opt.sensor.planck.raw(range.max_c);
+    double mean = 0, grad_rgb = 0, grad_t = 0;
+    const int W = c.width, H = c.height;
+    const auto lum = [&](int y, int x) {
+      const std::size_t i = (std::size_t(y) * W + x) * 3;
+      return (0.299 * c.data[i] + 0.587 * c.data[i + 1] + 0.114 * c.data[i + 2]) / 255.0;
+    };
+    const auto nc = [&](int y, int x) {
+      return (std::clamp<double>(t.data[std::size_t(y) * W + x], lo, hi) - lo) / (hi - lo);
+    };
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x + 1 < W; ++x) {
+        mean += lum(y, x);
+        grad_rgb += std::abs(lum(y, x + 1) - lum(y, x));
+        grad_t += std::abs(nc(y, x + 1) - nc(y, x));
+      }
+    mean /= double(W - 1) * H;
+    grad_rgb /= double(W - 1) * H;
+    grad_t /= double(W - 1) * H;
+    MESSAGE(spec.name << ": RGB mean " << mean << ", mean |dx| RGB " << grad_rgb << " thermal N_NC "
+                      << grad_t);
+    if (spec.lighting == synth::Lighting::Dark || spec.lighting == synth::Lighting::Night) {
+      CHECK(mean < (spec.lighting == synth::Lighting::Dark ? 0.06 : 0.2));
+    } else {
+      CHECK(mean > 0.2);
+      CHECK(grad_rgb > 2.5 * grad_t);
+    }
+  }
+}
+
+TEST_CASE("synth: the rig and the depth ranges") {
+  const synth::Rig r = synth::make_rig(320, 256, 1);
+  const double baseline = r.T_T2RGB.topRightCorner<3, 1>().norm();
+  CHECK(baseline >= 0.05);
+  CHECK(baseline <= 0.10);
+  const double angle = Eigen::AngleAxisd(Eigen::Matrix3d(r.T_T2RGB.topLeftCorner<3, 3>())).angle();
+  CHECK(angle > 0.005);
+  CHECK(angle < 0.035);
+  CHECK(r.rgb.K(0, 0) != r.thermal.K(0, 0));
+  CHECK(r.rgb.K(0, 2) != r.thermal.K(0, 2));
+  const World& w = world();
+  for (const auto& spec : w.specs) {
+    CAPTURE(spec.name);
+    const synth::Scene sc = synth::make_scene(spec);
+    const auto poses = synth::make_trajectory(sc, spec);
+    std::vector<float> d(std::size_t(w.opt.width) * w.opt.height);
+    float lo = 1e9f, hi = 0;
+    int sky = 0;
+    for (const auto& P : poses) {
+      synth::render_depth(sc, P, w.rig.thermal, d.data());
+      for (float v : d) {
+        if (v <= 0)
+          ++sky;
+        else
+          lo = std::min(lo, v), hi = std::max(hi, v);
+      }
+    }
+    CHECK(lo > 0.2f);
+    if (spec.outdoor()) {
+      CHECK(sky > 0);
+      CHECK(hi > 50.0f);
+      CHECK(hi < 200.0f);
+    } else {
+      CHECK(sky == 0);
+      CHECK(hi > 3.0f);
+      CHECK(hi < 30.0f);
+    }
+  }
+  const io::Image8 sheet = synth::contact_sheet({w.specs[0], w.specs[2]}, w.rig, w.opt.sensor);
+  CHECK(sheet.width == 3 * w.opt.width + 16);
+  CHECK(sheet.height == 2 * (w.opt.height + 4) + 4);
+}
+
+TEST_CASE("consistency (a): warping t+k to t with GT depth and pose beats a perturbed pose") {
+  const World& w = world();
+  for (const auto& spec : w.specs) {
+    CAPTURE(spec.name);
+    const std::string split = std::string(spec.train ? "train_" : "val_") +
+                              (spec.outdoor() ? "outdoor" : "indoor") + ".txt";
+    data::DatasetOptions o = options_for(split);
+    const data::Dataset ds = data::Dataset::open(w.root, o);
+    const synth::Scene sc = synth::make_scene(spec);
+    const auto poses = synth::make_trajectory(sc, spec);
+    std::vector<data::Batch> items;
+    for (Index i = 0; i < ds.size(); ++i) items.push_back(ds.get(i));
+    const data::Batch b = data::collate(items);
+    const Index N = b.size();
+    const int ref = 2;  // t + k
+    const Tensor<float> pose = data::gt_relative_pose(b, ref);
+    Tensor<float> bad = pose;
+    for (Index n = 0; n < N; ++n) bad[n * 6 + 0] += 0.05f, bad[n * 6 + 4] += 0.01f;  // 5 cm, 0.57°
+    // Pixels with a GT depth (not sky).
+    Tensor<float> has(b.depth[0].shape());
+    for (Index i = 0; i < has.numel(); ++i) has[i] = b.depth[0][i] > 0 ? 1.0f : 0.0f;
+    const auto thermal_err = [&](const Tensor<float>& P) {
+      const WarpResult<float> r =
+          inverse_warp(Var<float>(b.thermal_loss[ref]), Var<float>(b.depth[0]),
+                       Var<float>(b.depth[ref]), Var<float>(P), b.K_T);
+      Tensor<float> m = r.valid;
+      for (Index i = 0; i < m.numel(); ++i) m[i] *= has[i];
+      double e = 0;
+      const Index chw = b.thermal_loss[0].numel() / N, hw = m.numel() / N;
+      for (Index n = 0; n < N; ++n) {
+        Tensor<float> a({1, 3, o.height, o.width}), c = a, mm({1, 1, o.height, o.width});
+        std::copy(b.thermal_loss[0].data() + n * chw, b.thermal_loss[0].data() + (n + 1) * chw,
+                  a.data());
+        std::copy(r.warped.value().data() + n * chw, r.warped.value().data() + (n + 1) * chw,
+                  c.data());
+        std::copy(m.data() + n * hw, m.data() + (n + 1) * hw, mm.data());
+        e += masked_l1(a, c, mm) / double(N);
+      }
+      return e;
+    };
+    const double t_gt = thermal_err(pose), t_bad = thermal_err(bad);
+    // RGB: depth rendered in the RGB camera, the pose carried into it, P_V = T·P_T·T⁻¹.
+    Tensor<float> dv({N, 1, o.height, o.width}), dvr = dv, pv({N, 3, 4}), pvb = pv;
+    const Index hw = Index(o.height) * o.width;
+    for (Index n = 0; n < N; ++n) {
+      const auto& fr = b.info[std::size_t(n)].frames;
+      synth::render_depth(sc, synth::rgb_pose(poses[std::size_t(fr[0])], w.rig), w.rig.rgb,
+                          dv.data() + n * hw);
+      synth::render_depth(sc, synth::rgb_pose(poses[std::size_t(fr[ref])], w.rig), w.rig.rgb,
+                          dvr.data() + n * hw);
+      const Eigen::Matrix4d T = mat4(b.T_T2RGB, n), Ti = data::rigid_inverse(T);
+      data::Vec6 g, q;
+      for (int i = 0; i < 6; ++i) g(i) = pose[n * 6 + i], q(i) = bad[n * 6 + i];
+      const Eigen::Matrix4d Pg = T * data::pose_mat(g) * Ti, Pb = T * data::pose_mat(q) * Ti;
+      for (int i = 0; i < 12; ++i)
+        pv[n * 12 + i] = float(Pg(i / 4, i % 4)), pvb[n * 12 + i] = float(Pb(i / 4, i % 4));
+    }
+    const auto rgb_err = [&](const Tensor<float>& P) {
+      const WarpResult<float> r = inverse_warp(Var<float>(b.rgb[ref]), Var<float>(dv),
+                                               Var<float>(dvr), Var<float>(P), b.K_RGB);
+      Tensor<float> m = r.valid;
+      for (Index i = 0; i < m.numel(); ++i) m[i] *= dv[i] > 0 ? 1.0f : 0.0f;
+      double e = 0;
+      const Index chw = 3 * hw;
+      for (Index n = 0; n < N; ++n) {
+        Tensor<float> a({1, 3, o.height, o.width}), c = a, mm({1, 1, o.height, o.width});
+        std::copy(b.rgb[0].data() + n * chw, b.rgb[0].data() + (n + 1) * chw, a.data());
+        std::copy(r.warped.value().data() + n * chw, r.warped.value().data() + (n + 1) * chw,
+                  c.data());
+        std::copy(m.data() + n * hw, m.data() + (n + 1) * hw, mm.data());
+        e += masked_l1(a, c, mm) / double(N);
+      }
+      return e;
+    };
+    const double c_gt = rgb_err(pv), c_bad = rgb_err(pvb);
+    MESSAGE(spec.name << ": thermal L1 GT " << t_gt << " vs perturbed " << t_bad << " (ratio "
+                      << t_gt / t_bad << "); RGB L1 GT " << c_gt << " vs perturbed " << c_bad
+                      << " (ratio " << c_gt / c_bad << ")");
+    CHECK(t_gt < 0.6 * t_bad);
+    if (spec.train) CHECK(c_gt < 0.35 * c_bad);  // dark and night RGB is mostly noise
+  }
+}
+
+TEST_CASE(
+    "consistency (b): thermal depth carried into the RGB camera agrees with depth rendered there") {
+  const World& w = world();
+  for (const auto& spec : w.specs) {
+    CAPTURE(spec.name);
+    const synth::Scene sc = synth::make_scene(spec);
+    const auto poses = synth::make_trajectory(sc, spec);
+    const int W = w.opt.width, H = w.opt.height, N = 3;
+    const Index hw = Index(W) * H;
+    Tensor<float> dt({N, 1, H, W}), dv = dt, T({N, 4, 4}), Kv({N, 3, 3}), Kt({N, 3, 3});
+    for (int n = 0; n < N; ++n) {
+      const auto& P = poses[std::size_t(2 * n + 1)];
+      synth::render_depth(sc, P, w.rig.thermal, dt.data() + n * hw);
+      synth::render_depth(sc, synth::rgb_pose(P, w.rig), w.rig.rgb, dv.data() + n * hw);
+      for (int i = 0; i < 16; ++i) T[n * 16 + i] = float(w.rig.T_T2RGB(i / 4, i % 4));
+      for (int i = 0; i < 9; ++i)
+        Kv[n * 9 + i] = float(w.rig.rgb.K(i / 3, i % 3)),
+                   Kt[n * 9 + i] = float(w.rig.thermal.K(i / 3, i % 3));
+    }
+    const auto compare = [&](const ForwardWarpOptions& opt, const std::string& what) {
+      const ForwardWarpResult<float> r = forward_depth_warp(Var<float>(dt), T, Kv, Kt, opt);
+      std::vector<double> rel;
+      for (Index i = 0; i < dt.numel(); ++i) {
+        const float got = r.depth_v.value()[i], want = dv[i];
+        if (r.hole_mask[i] <= 0 || want <= 0 || got <= 0) continue;
+        rel.push_back(std::abs(got - want) / want);
+      }
+      std::sort(rel.begin(), rel.end());
+      const double median = rel[rel.size() / 2];
+      const double within =
+          double(std::lower_bound(rel.begin(), rel.end(), 0.05) - rel.begin()) / double(rel.size());
+      MESSAGE(spec.name << " " << what << ": median |D~_V - D_V| / D_V " << median << ", "
+                        << 100 * within << " % of " << rel.size() << " pixels within 5 %");
+      return std::make_pair(median, within);
+    };
+    const auto paper = compare({}, "paper (thermal Z, no ordering)");
+    ForwardWarpOptions best;
+    best.mask_holes = true;
+    best.carried = CarriedDepth::Visible;
+    best.depth_order = true;
+    const auto fixed = compare(best, "visible Z + depth order");
+    CHECK(paper.first < 0.03);
+    CHECK(paper.second > 0.75);
+    CHECK(fixed.first < 0.01);
+    CHECK(fixed.second > 0.9);
+  }
+}

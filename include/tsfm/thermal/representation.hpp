@@ -1,0 +1,117 @@
+// The thermal image representations of the paper's ablation, from raw counts to [0, 1]:
+//   Whole       N_whole  raw / 2^14
+//   MinMax      N_MM     per-image min-max (what 8-bit thermal cameras output)
+//   WideClip    N_WC     clipped to [raw(0 °C), raw(60 °C)], scaled to [0, 1]
+//   NarrowClip  N_NC     clipped to [raw(τmin), raw(τmax)], scaled to [0, 1]; one channel
+//   ClipColour  N_CC     N_NC through matplotlib's jet; three channels
+// τ is 10-40 °C indoors and 0-30 °C outdoors. The network input is the N_NC image and the thermal
+// loss image the N_CC one, each then normalised as (x - 0.45) / 0.225.
+#pragma once
+#include <algorithm>
+#include <cmath>
+#include <string>
+
+#include "../core/error.hpp"
+#include "../core/parallel.hpp"
+#include "../core/tensor.hpp"
+#include "colormap.hpp"
+#include "radiometry.hpp"
+
+namespace tsfm::thermal {
+
+enum class Representation { Whole, MinMax, WideClip, NarrowClip, ClipColour };
+
+inline const char* representation_name(Representation r) {
+  switch (r) {
+    case Representation::Whole: return "N_whole";
+    case Representation::MinMax: return "N_MM";
+    case Representation::WideClip: return "N_WC";
+    case Representation::NarrowClip: return "N_NC";
+    case Representation::ClipColour: return "N_CC";
+  }
+  return "?";
+}
+
+inline int representation_channels(Representation r) {
+  return r == Representation::ClipColour ? 3 : 1;
+}
+
+// The clipping range τ in °C.
+struct ThermalRange {
+  double min_c = 10, max_c = 40;
+  static ThermalRange indoor() { return {10, 40}; }
+  static ThermalRange outdoor() { return {0, 30}; }
+  static ThermalRange wide() { return {0, 60}; }
+};
+
+inline constexpr float kNormMean = 0.45f, kNormStd = 0.225f;
+
+// x <- (x - 0.45) / 0.225 over n values.
+inline void normalise(float* x, Index n) {
+  for (Index i = 0; i < n; ++i) x[i] = (x[i] - kNormMean) / kNormStd;
+}
+
+namespace detail {
+// Clips raw counts to [lo, hi] and scales them to [0, 1].
+inline void clip_scale(const float* raw, Index n, double lo, double hi, float* out) {
+  const double s = hi > lo ? 1.0 / (hi - lo) : 0.0;
+  for (Index i = 0; i < n; ++i)
+    out[i] = static_cast<float>((std::clamp(static_cast<double>(raw[i]), lo, hi) - lo) * s);
+}
+}  // namespace detail
+
+// One image of n raw counts to the representation's planes: out holds
+// representation_channels(rep) planes of n values.
+inline void thermal_representation(const float* raw, Index n, Representation rep,
+                                   const ThermalRange& range, const Planck& planck, float* out) {
+  check(range.max_c > range.min_c, "thermal_representation: range must have min < max, got [",
+        range.min_c, ", ", range.max_c, "] °C");
+  switch (rep) {
+    case Representation::Whole:
+      for (Index i = 0; i < n; ++i) out[i] = raw[i] / 16384.0f;
+      return;
+    case Representation::MinMax: {
+      if (n == 0) return;
+      const auto [lo, hi] = std::minmax_element(raw, raw + n);
+      detail::clip_scale(raw, n, *lo, *hi, out);
+      return;
+    }
+    case Representation::WideClip:
+      detail::clip_scale(raw, n, planck.raw(ThermalRange::wide().min_c),
+                         planck.raw(ThermalRange::wide().max_c), out);
+      return;
+    case Representation::NarrowClip:
+      detail::clip_scale(raw, n, planck.raw(range.min_c), planck.raw(range.max_c), out);
+      return;
+    case Representation::ClipColour:
+      // The clipped image goes into the last plane, then is colourised over all three.
+      detail::clip_scale(raw, n, planck.raw(range.min_c), planck.raw(range.max_c), out + 2 * n);
+      for (Index i = 0; i < n; ++i) {
+        const int k = colormap_index(out[2 * n + i]);
+        for (int c = 2; c >= 0; --c)  // plane 2 is read above before it is overwritten
+          out[c * n + i] = k < 0 ? 0.0f : static_cast<float>(color_table(Colormap::Jet)[k][c]);
+      }
+      return;
+  }
+}
+
+// raw (N, 1, H, W) counts -> (N, C, H, W) in [0, 1], C = representation_channels(rep).
+inline Tensor<float> thermal_representation(const Tensor<float>& raw, Representation rep,
+                                            const ThermalRange& range = ThermalRange::indoor(),
+                                            const Planck& planck = {}) {
+  check_rank4(raw, "thermal_representation", "raw");
+  check(raw.c() == 1, "thermal_representation: raw must have 1 channel, got ", raw.shape().str());
+  const int C = representation_channels(rep);
+  Tensor<float> out({raw.n(), C, raw.h(), raw.w()});
+  const Index hw = raw.h() * raw.w();
+  parallel_for(
+      raw.n(),
+      [&](Index n) {
+        thermal_representation(raw.data() + n * hw, hw, rep, range, planck,
+                               out.data() + n * C * hw);
+      },
+      raw.numel() * 8);
+  return out;
+}
+
+}  // namespace tsfm::thermal
