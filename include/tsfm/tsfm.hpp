@@ -1,5 +1,6 @@
 // tsfm: self-supervised depth and ego-motion from monocular thermal video, in C++17.
-// The umbrella header; each layer includes only those beneath it.
+// The umbrella header; each layer includes only those beneath it:
+// core → ops → geometry → nn → data, io, thermal → train.
 #pragma once
 
 #include "core/error.hpp"
@@ -16,5 +17,37 @@
 #include "ops/pad.hpp"
 #include "ops/pool.hpp"
 #include "ops/reduce.hpp"
+#include "ops/sampler.hpp"
 #include "ops/shape.hpp"
+#include "ops/ssim.hpp"
 #include "ops/upsample.hpp"
+
+#include "geometry/flow_reversal.hpp"
+#include "geometry/forward_warp.hpp"
+#include "geometry/inverse_warp.hpp"
+#include "geometry/pose.hpp"
+
+#include "nn/disp_resnet.hpp"
+#include "nn/module.hpp"
+#include "nn/pose_resnet.hpp"
+#include "nn/resnet.hpp"
+
+#include "thermal/colormap.hpp"
+#include "thermal/radiometry.hpp"
+#include "thermal/representation.hpp"
+
+#include "io/image.hpp"
+#include "io/npy.hpp"
+#include "io/safetensors.hpp"
+#include "io/weights.hpp"
+
+#include "data/augment.hpp"
+#include "data/calib.hpp"
+#include "data/dataset.hpp"
+#include "data/layout.hpp"
+#include "data/loader.hpp"
+#include "data/pose.hpp"
+#include "data/synth.hpp"
+
+#include "train/adam.hpp"
+#include "train/checkpoint.hpp"
