@@ -52,3 +52,18 @@ TEST_CASE("tensor: live bytes are counted") {
   }
   CHECK(live_tensor_bytes() == before);
 }
+
+TEST_CASE("tensor: freed large blocks are reused, and can be released") {
+  release_cached_tensor_memory();
+  const float* first;
+  {
+    Tensor<float> t({1 << 18});
+    first = t.data();
+  }
+  CHECK(cached_tensor_bytes() == (1 << 20));
+  Tensor<float> u({1 << 18});
+  CHECK(u.data() == first);  // the same block, zero-filled again
+  CHECK(u.vec().abs().maxCoeff() == 0);
+  CHECK(cached_tensor_bytes() == 0);
+  release_cached_tensor_memory();
+}

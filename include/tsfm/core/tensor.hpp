@@ -1,7 +1,7 @@
 // Tensor<T>: an owned, contiguous, row-major (NCHW) buffer of rank 1 to 4, seen through
 // Eigen::Map. No strides and no views: slicing copies. T is float for training and double for
 // gradient checks. Storage is 64-byte aligned and counted (live_tensor_bytes), so tests can see
-// that memory stays flat across training steps.
+// that memory stays flat across training steps; freed large blocks are cached for reuse.
 #pragma once
 #include <Eigen/Core>
 #include <algorithm>
@@ -10,8 +10,10 @@
 #include <cstddef>
 #include <cstdint>
 #include <initializer_list>
+#include <mutex>
 #include <new>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include "error.hpp"
@@ -82,7 +84,55 @@ inline std::atomic<std::int64_t>& peak_bytes_counter() {
   return n;
 }
 
-// 64-byte aligned allocator that keeps a count of the bytes alive.
+// Freed large blocks, kept by exact size for the next allocation of that size. Training repeats
+// the same shapes every step, and on many machines first touching fresh pages from the system
+// costs more than the arithmetic done on them. At most kMaxCached bytes are kept; the rest go
+// back to the system. Thread-safe.
+class BlockCache {
+ public:
+  static constexpr std::size_t kMinBlock = std::size_t(1) << 16;
+  static constexpr std::size_t kMaxCached = std::size_t(1) << 30;
+  static BlockCache& instance() {
+    static BlockCache cache;
+    return cache;
+  }
+  void* take(std::size_t bytes) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = free_.find(bytes);
+    if (it == free_.end() || it->second.empty()) return nullptr;
+    void* p = it->second.back();
+    it->second.pop_back();
+    cached_ -= bytes;
+    return p;
+  }
+  bool give(void* p, std::size_t bytes) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (cached_ + bytes > kMaxCached) return false;
+    free_[bytes].push_back(p);
+    cached_ += bytes;
+    return true;
+  }
+  // Returns every cached block to the system.
+  void release() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    for (auto& [bytes, blocks] : free_)
+      for (void* p : blocks) ::operator delete(p, std::align_val_t{64});
+    free_.clear();
+    cached_ = 0;
+  }
+  std::size_t cached_bytes() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return cached_;
+  }
+  ~BlockCache() { release(); }
+
+ private:
+  std::mutex mutex_;
+  std::unordered_map<std::size_t, std::vector<void*>> free_;
+  std::size_t cached_ = 0;
+};
+
+// 64-byte aligned allocator that keeps a count of the bytes alive, and reuses large blocks.
 template <class T>
 struct TrackedAllocator {
   using value_type = T;
@@ -90,14 +140,19 @@ struct TrackedAllocator {
   template <class U>
   TrackedAllocator(const TrackedAllocator<U>&) {}
   T* allocate(std::size_t n) {
-    const std::int64_t now = live_bytes_counter() += static_cast<std::int64_t>(n * sizeof(T));
+    const std::size_t bytes = n * sizeof(T);
+    const std::int64_t now = live_bytes_counter() += static_cast<std::int64_t>(bytes);
     std::int64_t peak = peak_bytes_counter().load();
     while (now > peak && !peak_bytes_counter().compare_exchange_weak(peak, now)) {
     }
-    return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t{64}));
+    if (bytes >= BlockCache::kMinBlock)
+      if (void* p = BlockCache::instance().take(bytes)) return static_cast<T*>(p);
+    return static_cast<T*>(::operator new(bytes, std::align_val_t{64}));
   }
   void deallocate(T* p, std::size_t n) {
-    live_bytes_counter() -= static_cast<std::int64_t>(n * sizeof(T));
+    const std::size_t bytes = n * sizeof(T);
+    live_bytes_counter() -= static_cast<std::int64_t>(bytes);
+    if (bytes >= BlockCache::kMinBlock && BlockCache::instance().give(p, bytes)) return;
     ::operator delete(p, std::align_val_t{64});
   }
   template <class U>
@@ -111,6 +166,11 @@ struct TrackedAllocator {
 inline std::int64_t live_tensor_bytes() { return detail::live_bytes_counter().load(); }
 inline std::int64_t peak_tensor_bytes() { return detail::peak_bytes_counter().load(); }
 inline void reset_peak_tensor_bytes() { detail::peak_bytes_counter() = live_tensor_bytes(); }
+// Bytes of freed tensor storage kept for reuse, and a way to hand them back to the system.
+inline std::int64_t cached_tensor_bytes() {
+  return static_cast<std::int64_t>(detail::BlockCache::instance().cached_bytes());
+}
+inline void release_cached_tensor_memory() { detail::BlockCache::instance().release(); }
 
 template <class T>
 class Tensor {

@@ -7,9 +7,11 @@
 //   Per image, with col (K, P), w (Cout, K) and out (Cout, P) row-major:
 //     out = w·col,  dcol = wᵀ·dout (then col2im),  dw += dout·colᵀ,  db += Σ_p dout.
 //   Eigen sees the transposes: row-major (Cout, P) is column-major (P, Cout).
+//   Small images (the deep layers) instead stack the whole batch: col (K, N·P), one GEMM each
+//   for out, dcol and dW, so the GEMM's inner dimension is N·P rather than P.
 // Threading: forward splits (image, band) tasks between threads; backward splits images, each
 // thread adding dW into its own buffer, and the buffers are summed in thread order. With fewer
-// images than threads the loop runs serially and Eigen's GEMM uses the threads instead.
+// images than threads, and on the stacked path, Eigen's GEMM uses the threads instead.
 #pragma once
 #include <Eigen/Core>
 #include <vector>
@@ -106,11 +108,79 @@ void conv2d_backward_naive(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Te
 
 // ---- fast: banded im2col + GEMM ---------------------------------------------------------------
 
+namespace detail {
+// The stacked path pays off where a band would be the whole image and still small.
+// dB += Σ over images and pixels of dOut, in double.
+template <class T>
+void conv2d_backward_bias(Tensor<T>& dB, const Tensor<T>& dOut, const ConvGeom& g) {
+  const Index HoWo = g.Ho * g.Wo;
+  for (Index co = 0; co < g.Cout; ++co) {
+    double s = 0;
+    for (Index n = 0; n < dOut.n(); ++n) {
+      const T* p = dOut.data() + (n * g.Cout + co) * HoWo;
+      for (Index i = 0; i < HoWo; ++i) s += p[i];
+    }
+    dB[co] += T(s);
+  }
+}
+
+inline bool use_stacked(const ConvGeom& g, Index N) {
+  return g.Ho * g.Wo <= 1024 && N > 1 && N * g.Ho * g.Wo * g.K() <= (Index(1) << 24);
+}
+
+// Stacked forward: colT (N·P, K) from every image, outT (N·P, Cout) = colT · wᵀ, then scattered.
+template <class T>
+void conv2d_forward_stacked(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w,
+                            const Tensor<T>* b, const ConvGeom& g) {
+  const Index N = x.n(), P = g.Ho * g.Wo, NP = N * P, K = g.K();
+  std::vector<T, TrackedAllocator<T>> col(static_cast<std::size_t>(NP * K)),
+      res(static_cast<std::size_t>(NP * g.Cout));
+  parallel_for(N, [&](Index n) { im2col(col.data() + n * P, x.data() + n * g.Cin * g.H * g.W, g, 0, g.Ho, NP); }, NP * K);
+  Eigen::Map<MatC<T>> R(res.data(), NP, g.Cout);
+  R.noalias() = Eigen::Map<const MatC<T>>(col.data(), NP, K) * Eigen::Map<const MatC<T>>(w.data(), K, g.Cout);
+  parallel_for(N, [&](Index n) {
+    for (Index co = 0; co < g.Cout; ++co) {
+      const T bias = b ? (*b)[co] : T(0);
+      const T* src = res.data() + co * NP + n * P;
+      T* dst = out.data() + (n * g.Cout + co) * P;
+      for (Index p = 0; p < P; ++p) dst[p] = src[p] + bias;
+    }
+  }, NP * g.Cout);
+}
+
+// Stacked backward: G (N·P, Cout) gathered from dOut; dWᵀ += colᵀ·G; dcolT = G·w, then col2im.
+template <class T>
+void conv2d_backward_stacked(Tensor<T>* dX, Tensor<T>* dW, const Tensor<T>& dOut,
+                             const Tensor<T>& x, const Tensor<T>& w, const ConvGeom& g) {
+  const Index N = x.n(), P = g.Ho * g.Wo, NP = N * P, K = g.K();
+  std::vector<T, TrackedAllocator<T>> G(static_cast<std::size_t>(NP * g.Cout)),
+      col(static_cast<std::size_t>(NP * K));
+  parallel_for(N, [&](Index n) {
+    for (Index co = 0; co < g.Cout; ++co)
+      std::copy_n(dOut.data() + (n * g.Cout + co) * P, P, G.data() + co * NP + n * P);
+  }, NP * g.Cout);
+  const Eigen::Map<const MatC<T>> Gm(G.data(), NP, g.Cout);
+  if (dW) {
+    parallel_for(N, [&](Index n) { im2col(col.data() + n * P, x.data() + n * g.Cin * g.H * g.W, g, 0, g.Ho, NP); }, NP * K);
+    Eigen::Map<MatC<T>>(dW->data(), K, g.Cout).noalias() +=
+        Eigen::Map<const MatC<T>>(col.data(), NP, K).transpose() * Gm;
+  }
+  if (dX) {
+    Eigen::Map<MatC<T>>(col.data(), NP, K).noalias() =
+        Gm * Eigen::Map<const MatC<T>>(w.data(), K, g.Cout).transpose();
+    parallel_for(N, [&](Index n) {
+      col2im_add(dX->data() + n * g.Cin * g.H * g.W, col.data() + n * P, g, 0, g.Ho, NP);
+    }, NP * K);
+  }
+}
+}  // namespace detail
+
 template <class T>
 void conv2d_forward_fast(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w,
                          const Tensor<T>* b, Index stride, Index pad) {
   using namespace detail;
   const ConvGeom g = conv_geom(x.shape(), w.shape(), stride, pad);
+  if (use_stacked(g, x.n())) return conv2d_forward_stacked(out, x, w, b, g);
   const Index K = g.K(), HoWo = g.Ho * g.Wo, rows = band_rows(g);
   const Index bands = (g.Ho + rows - 1) / rows, tasks = x.n() * bands;
   const bool pointwise = is_pointwise(g);
@@ -151,6 +221,11 @@ void conv2d_backward_fast(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Ten
   using namespace detail;
   const ConvGeom g = conv_geom(x.shape(), w.shape(), stride, pad);
   const Index K = g.K(), HoWo = g.Ho * g.Wo, rows = band_rows(g), N = x.n();
+  if (use_stacked(g, N)) {
+    conv2d_backward_stacked(dX, dW, dOut, x, w, g);
+    if (dB) conv2d_backward_bias(*dB, dOut, g);
+    return;
+  }
   const bool pointwise = is_pointwise(g);
   const Eigen::Map<const MatC<T>> Wt(w.data(), K, g.Cout);
   const int threads = max_threads();
@@ -201,14 +276,7 @@ void conv2d_backward_fast(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Ten
     Eigen::Map<MatC<T>> dWmap(dW->data(), K, g.Cout);
     for (const auto& part : dWt) dWmap += part;
   }
-  if (dB)
-    for (Index n = 0; n < N; ++n)
-      for (Index co = 0; co < g.Cout; ++co) {
-        const T* p = dOut.data() + (n * g.Cout + co) * HoWo;
-        double s = 0;
-        for (Index i = 0; i < HoWo; ++i) s += p[i];
-        (*dB)[co] += T(s);
-      }
+  if (dB) conv2d_backward_bias(*dB, dOut, g);
 }
 
 // ---- op --------------------------------------------------------------------------------------

@@ -21,10 +21,11 @@ struct ConvGeom {
   }
 };
 
-// x: one image (Cin, H, W); rows [r0, r1) of the output; col: (K, (r1 - r0)·Wo).
+// x: one image (Cin, H, W); rows [r0, r1) of the output; col: (K, (r1 - r0)·Wo) with rows ld
+// apart (ld = 0: packed).
 template <class T>
-void im2col(T* col, const T* x, const ConvGeom& g, Index r0, Index r1) {
-  const Index P = (r1 - r0) * g.Wo;
+void im2col(T* col, const T* x, const ConvGeom& g, Index r0, Index r1, Index ld = 0) {
+  const Index P = ld ? ld : (r1 - r0) * g.Wo;
   for (Index ci = 0; ci < g.Cin; ++ci)
     for (Index ky = 0; ky < g.kh; ++ky)
       for (Index kx = 0; kx < g.kw; ++kx) {
@@ -52,8 +53,8 @@ void im2col(T* col, const T* x, const ConvGeom& g, Index r0, Index r1) {
 
 // The adjoint of im2col: dx(ci, i, j) += col(k, p) for every (k, p) that im2col read from (i, j).
 template <class T>
-void col2im_add(T* dx, const T* col, const ConvGeom& g, Index r0, Index r1) {
-  const Index P = (r1 - r0) * g.Wo;
+void col2im_add(T* dx, const T* col, const ConvGeom& g, Index r0, Index r1, Index ld = 0) {
+  const Index P = ld ? ld : (r1 - r0) * g.Wo;
   for (Index ci = 0; ci < g.Cin; ++ci)
     for (Index ky = 0; ky < g.kh; ++ky)
       for (Index kx = 0; kx < g.kw; ++kx) {
