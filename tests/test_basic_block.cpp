@@ -1,5 +1,7 @@
 // A torchvision ResNet BasicBlock (4 -> 8, stride 2, 1x1 downsample) composed from the core ops,
 // against PyTorch: its output and the gradient of every parameter and of the input.
+#include <tsfm/nn/resnet.hpp>
+
 #include "test_util.hpp"
 
 using namespace tsfm;
@@ -33,4 +35,23 @@ void check_block(double tol) {
 TEST_CASE("basic block (stride 2, downsample) matches PyTorch: output and every gradient") {
   SUBCASE("double") { check_block<double>(1e-10); }
   SUBCASE("float") { check_block<float>(1e-4); }
+}
+
+TEST_CASE("basic block fixture through the encoder's own block type, loaded by name") {
+  const io::SafeTensors st = test::fixture("basic_block_s2");
+  Rng rng(1);
+  nn::BasicBlock<double> block(4, 8, 2, rng);
+  block.visit("", [&](const std::string& name, nn::StateRef<double> r) {
+    if (r.is_param()) *r.tensor = st.tensor<double>("param." + name);
+  });
+  auto x = parameter(st.tensor<double>("x"));
+  Var<double> out = block(x, Mode::Train);
+  TSFM_CHECK_CLOSE(out.value(), st.tensor<double>("out"), 1e-10);
+  backward<double>({out}, {st.tensor<double>("w_out")});
+  TSFM_CHECK_CLOSE(x.grad(), st.tensor<double>("d_x"), 1e-10);
+  block.visit("", [&](const std::string& name, nn::StateRef<double> r) {
+    if (!r.is_param()) return;
+    CAPTURE(name);
+    TSFM_CHECK_CLOSE(r.param->grad(), st.tensor<double>("d_param." + name), 1e-10);
+  });
 }
