@@ -5,7 +5,6 @@
 // bounds; every failure is a tsfm::Error whose message starts with the file name. Data is
 // little-endian and so must the host be.
 #pragma once
-#include <unistd.h>
 
 #include <algorithm>
 #include <cstdint>
@@ -22,6 +21,7 @@
 
 #include "../core/error.hpp"
 #include "../core/tensor.hpp"
+#include "detail/file.hpp"
 
 #if defined(__BYTE_ORDER__)
 static_assert(__BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__, "safetensors: host must be little-endian");
@@ -172,17 +172,7 @@ inline TensorInfo parse_info(const std::string& file, const std::string& name, c
 class SafeTensors {
  public:
   // Reads the whole file into memory, then parses it.
-  static SafeTensors read(const std::string& path) {
-    std::ifstream in(path, std::ios::binary | std::ios::ate);
-    check(in.good(), path, ": cannot open for reading");
-    const std::streamoff size = in.tellg();
-    check(size >= 0, path, ": cannot read its size");
-    std::vector<std::uint8_t> bytes(static_cast<std::size_t>(size));
-    in.seekg(0);
-    in.read(reinterpret_cast<char*>(bytes.data()), size);
-    check(in.good(), path, ": read failed");
-    return parse(std::move(bytes), path);
-  }
+  static SafeTensors read(const std::string& path) { return parse(detail::read_file(path), path); }
 
   static SafeTensors parse(std::vector<std::uint8_t> bytes, const std::string& name_for_errors) {
     const std::string& f = name_for_errors;
@@ -341,27 +331,14 @@ inline void write_safetensors(const std::string& path, const std::vector<WriteEn
   }
   header.resize((header.size() + 7) / 8 * 8, ' ');  // keeps the data buffer 8-byte aligned
 
-  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
-  bool ok;
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    check(out.is_open(), path, ": cannot open temporary file '", tmp, "' for writing");
+  detail::write_file_atomic_with(path, [&](std::ostream& out) {
     const std::uint64_t n = header.size();
     out.write(reinterpret_cast<const char*>(&n), 8);
     out.write(header.data(), static_cast<std::streamsize>(header.size()));
     for (const WriteEntry& e : entries)
       out.write(reinterpret_cast<const char*>(e.bytes.data()),
                 static_cast<std::streamsize>(e.bytes.size()));
-    out.flush();
-    ok = out.good();
-    out.close();
-    ok = ok && !out.fail();
-  }
-  if (!ok || std::rename(tmp.c_str(), path.c_str()) != 0) {
-    std::remove(tmp.c_str());
-    throw Error(tsfm::detail::cat(path, ": ",
-                                  ok ? "cannot rename temporary file onto it" : "write failed"));
-  }
+  });
 }
 
 // Every tensor of the map, in name order, as F32 (float) or F64 (double).

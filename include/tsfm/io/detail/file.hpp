@@ -28,7 +28,9 @@ inline std::vector<std::uint8_t> read_file(const std::string& path) {
   return bytes;
 }
 
-inline void write_file_atomic(const std::string& path, const void* data, std::size_t size) {
+// write(std::ostream&) writes the whole content; it lands at path only if everything succeeded.
+template <class Write>
+void write_file_atomic_with(const std::string& path, Write&& write) {
   static std::atomic<unsigned> counter{0};
   const std::string tmp =
       path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter++);
@@ -37,7 +39,7 @@ inline void write_file_atomic(const std::string& path, const void* data, std::si
     std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
     check(out.is_open(), path, ": cannot open temporary file '", tmp, "' for writing (",
           std::strerror(errno), ")");
-    out.write(static_cast<const char*>(data), static_cast<std::streamsize>(size));
+    write(out);
     out.flush();
     ok = out.good();
     out.close();
@@ -48,6 +50,12 @@ inline void write_file_atomic(const std::string& path, const void* data, std::si
     throw Error(tsfm::detail::cat(path, ": ",
                                   ok ? "cannot rename temporary file onto it" : "write failed"));
   }
+}
+
+inline void write_file_atomic(const std::string& path, const void* data, std::size_t size) {
+  write_file_atomic_with(path, [&](std::ostream& out) {
+    out.write(static_cast<const char*>(data), static_cast<std::streamsize>(size));
+  });
 }
 
 inline void write_file_atomic(const std::string& path, const std::string& text) {
