@@ -122,6 +122,18 @@ template <class T>
 const Tensor<T>& input_value(const Node<T>& n, std::size_t i) {
   return n.inputs[i]->value;
 }
+
+// A further output of a multi-output op whose main result is `main`. The node depends on `main`,
+// so its backward runs first; it hands its gradient to `slot` for main's backward to read (and
+// makes sure that backward runs) instead of adding into main's gradient.
+template <class T>
+Var<T> side_output(const char* op, Tensor<T> value, const Var<T>& main,
+                   std::shared_ptr<Tensor<T>> slot) {
+  return record<T>(op, std::move(value), {main}, [slot](Node<T>& self) {
+    *slot = std::move(self.grad);
+    input_grad(self, 0);
+  });
+}
 }  // namespace detail
 
 // Backward from several outputs at once, each with its upstream gradient `seeds[i]` (same shape

@@ -472,11 +472,10 @@ inline void check_flow_reversal(const Shape& values, const Shape& flow) {
         flow.str());
 }
 
-// The splat node's saved state, and the weight node's gradient handed over to it.
+// The splat node's saved state.
 template <class T>
 struct FlowReversalState {
   SplatSaved<T> saved;
-  Tensor<T> dweight;
 };
 
 }  // namespace detail
@@ -491,14 +490,15 @@ SplatResult<T> flow_reversal(const Var<T>& values, const Var<T>& flow,
   const Tensor<T>& v = values.value();
   Tensor<T> splat(v.shape()), weight(Shape{v.n(), 1, v.h(), v.w()});
   auto state = std::make_shared<detail::FlowReversalState<T>>();
+  auto dweight = std::make_shared<Tensor<T>>();  // the weight output's gradient, once it arrives
   if (impl == SplatImpl::Fast)
     detail::splat_forward<T>(splat, weight, state->saved, v, flow.value(), nullptr, T(0));
   else
     detail::splat_forward_naive<T>(splat, weight, v, flow.value(), nullptr, T(0));
   SplatResult<T> r;
   r.splat = detail::record<T>("flow_reversal", std::move(splat), {values, flow},
-                              [state, impl](Node<T>& self) {
-    const Tensor<T>* dW = state->dweight.empty() ? nullptr : &state->dweight;
+                              [state, dweight, impl](Node<T>& self) {
+    const Tensor<T>* dW = dweight->empty() ? nullptr : dweight.get();
     Tensor<T>* dV = detail::input_grad(self, 0);
     Tensor<T>* dF = detail::input_grad(self, 1);
     const Tensor<T>& v = detail::input_value(self, 0);
@@ -508,10 +508,7 @@ SplatResult<T> flow_reversal(const Var<T>& values, const Var<T>& flow,
     else
       detail::splat_backward_naive<T>(dV, dF, nullptr, &self.grad, dW, v, f, nullptr, T(0));
   });
-  r.weight = detail::record<T>("flow_reversal_weight", std::move(weight), {r.splat},
-                               [state](Node<T>& self) {
-    if (detail::input_grad(self, 0)) state->dweight = std::move(self.grad);
-  });
+  r.weight = detail::side_output<T>("flow_reversal_weight", std::move(weight), r.splat, dweight);
   return r;
 }
 

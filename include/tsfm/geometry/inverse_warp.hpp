@@ -57,18 +57,6 @@ struct Projection {
 
 namespace detail {
 
-// A further output of a multi-output op whose main result is `main`. The node depends on `main`,
-// so its backward runs first; it hands its gradient to `slot` for main's backward to read (and
-// makes sure that backward runs) instead of adding into main's gradient.
-template <class T>
-Var<T> side_output(const char* op, Tensor<T> value, const Var<T>& main,
-                   std::shared_ptr<Tensor<T>> slot) {
-  return record<T>(op, std::move(value), {main}, [slot](Node<T>& self) {
-    *slot = std::move(self.grad);
-    input_grad(self, 0);
-  });
-}
-
 // Throws unless K is (N, 3, 3) of finite, invertible pinhole matrices (last row [0 0 1]).
 template <class T>
 void check_intrinsics(const Tensor<T>& K, Index N, const char* op) {
