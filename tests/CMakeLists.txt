@@ -22,7 +22,8 @@ add_executable(tsfm_tests
   test_synth.cpp
   test_nets.cpp
   test_weights.cpp
-  test_adam_checkpoint.cpp)
+  test_adam_checkpoint.cpp
+  test_loss.cpp)
 target_link_libraries(tsfm_tests PRIVATE tsfm::tsfm doctest::doctest)
 # GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 intrinsics.
 target_compile_options(tsfm_tests PRIVATE -Wall -Wextra -Wno-maybe-uninitialized)

@@ -24,6 +24,8 @@
 //    (nothing underflows, however far the background). Log depth makes it scale-invariant, as
 //    monocular depth is. σ = 0.02 (default): a surface 10 % nearer takes > 99 % of the weight,
 //    while neighbouring points of one surface (≲ 1 % apart) still average.
+//  - detach_flow: the rigid flow (and the ordering depth) enter the splat as constants, so D_T
+//    gets gradient only through the values sampled (the reference script's ablation).
 //
 // Implementations (ForwardWarpImpl): Fast — the fast splat, normalisation and the fast sampler;
 // Naive — the naive splat and sampler, for tests. The rigid flow is one plain loop either way.
@@ -53,6 +55,7 @@ struct ForwardWarpOptions {
   CarriedDepth carried = CarriedDepth::Thermal;  // which Z D̃_V holds
   bool depth_order = false;                      // nearest surface wins in the splat
   double depth_order_sigma = 0.02;               // σ of the log-depth ordering
+  bool detach_flow = false;  // no gradient through the reversed flow (only through the sampled depth)
 };
 
 template <class T>
@@ -301,13 +304,18 @@ ForwardWarpResult<T> forward_depth_warp(const Var<T>& depth_t, const Tensor<T>& 
         "forward_depth_warp: depth_order_sigma must be positive, got ", opt.depth_order_sigma);
 
   const auto co = detail::rigid_coeffs(T_t2v, K_v, K_t);
-  const Var<T> flow = detail::rigid_project(depth_t, co, detail::RigidOutput::Flow);
+  Var<T> flow = detail::rigid_project(depth_t, co, detail::RigidOutput::Flow);
   const bool need_z = opt.carried == CarriedDepth::Visible || opt.depth_order;
   const Var<T> z =
       need_z ? detail::rigid_project(depth_t, co, detail::RigidOutput::Depth) : Var<T>();
+  Var<T> z_order = opt.depth_order ? z : Var<T>();
+  if (opt.detach_flow) {  // constants: the grid then passes no gradient back to depth_t
+    flow = Var<T>(flow.value());
+    if (opt.depth_order) z_order = Var<T>(z.value());
+  }
   const bool fast = impl == ForwardWarpImpl::Fast;
   ForwardWarpResult<T> r;
-  const Var<T> grid = detail::reverse_flow_grid(flow, opt.depth_order ? z : Var<T>(),
+  const Var<T> grid = detail::reverse_flow_grid(flow, z_order,
                                                 T(opt.depth_order_sigma),
                                                 fast ? SplatImpl::Fast : SplatImpl::Naive,
                                                 r.hole_mask);

@@ -1,0 +1,49 @@
+// DispResNet and PoseResNet from weight files (load_state's safetensors, PyTorch names), built
+// with the input channel count the file's conv1 holds: 1 thermal or 3 RGB per image.
+#pragma once
+#include <string>
+
+#include "../nn/disp_resnet.hpp"
+#include "../nn/pose_resnet.hpp"
+#include "weights.hpp"
+
+namespace tsfm::io {
+
+namespace detail {
+constexpr const char* kConv1 = "encoder.encoder.conv1.weight";
+
+// conv1's input channels, checked to be one of `allowed`.
+inline Index conv1_channels(const SafeTensors& st, const std::string& path, const char* net,
+                            std::initializer_list<Index> allowed) {
+  check(st.has(kConv1), path, ": not a ", net, " weight file (no tensor '", kConv1, "')");
+  const auto& s = st.info(kConv1).shape;
+  check(s.size() == 4, path, ": '", kConv1, "' must have rank 4, got rank ", s.size());
+  for (Index c : allowed)
+    if (s[1] == c) return c;
+  throw Error(tsfm::detail::cat(path, ": ", net, " conv1 takes ", s[1],
+                                " input channels, expected one of those of 1 or 3 channels per "
+                                "image"));
+}
+}  // namespace detail
+
+// In eval mode; in_ch from the file.
+template <class T>
+nn::DispResNet<T> open_disp_net(const std::string& path) {
+  const SafeTensors st = SafeTensors::read(path);
+  nn::DispResNet<T> net(detail::conv1_channels(st, path, "DispResNet", {1, 3}));
+  load_state<T>(net, st, path);
+  net.mode = Mode::Eval;
+  return net;
+}
+
+// In eval mode; image channels from the file (conv1 takes two images).
+template <class T>
+nn::PoseResNet<T> open_pose_net(const std::string& path) {
+  const SafeTensors st = SafeTensors::read(path);
+  nn::PoseResNet<T> net(detail::conv1_channels(st, path, "PoseResNet", {2, 6}) / 2);
+  load_state<T>(net, st, path);
+  net.mode = Mode::Eval;
+  return net;
+}
+
+}  // namespace tsfm::io
