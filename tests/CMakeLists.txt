@@ -23,7 +23,10 @@ add_executable(tsfm_tests
   test_nets.cpp
   test_weights.cpp
   test_adam_checkpoint.cpp
-  test_loss.cpp)
+  test_loss.cpp
+  test_train.cpp
+  test_eval.cpp)
+)
 target_link_libraries(tsfm_tests PRIVATE tsfm::tsfm doctest::doctest)
 # GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 intrinsics.
 target_compile_options(tsfm_tests PRIVATE -Wall -Wextra -Wno-maybe-uninitialized)

@@ -1,0 +1,72 @@
+// One training step as tsfm-train takes it: B = 4, 256×320, 3 views, mode MS (both networks on
+// every view, the full multi-spectral loss with forward depth warping, backward, Adam), and mode
+// T for comparison. The batch comes from a small synthetic dataset rendered into a temporary
+// folder first. Counters: peak tensor memory of a step (MB, the engine's allocator) and the
+// process's peak RSS (MB); for one benchmark's process figure run it alone under
+// /usr/bin/time -v with --benchmark_filter.
+#include <benchmark/benchmark.h>
+#include <sys/resource.h>
+#include <unistd.h>
+
+#include <filesystem>
+
+#include <tsfm/data/synth.hpp>
+#include <tsfm/train/checkpoint.hpp>
+#include <tsfm/train/step.hpp>
+
+using namespace tsfm;
+
+namespace {
+constexpr Index kB = 4;
+constexpr int kH = 256, kW = 320;
+
+double rss_mb() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return double(u.ru_maxrss) / 1024.0;
+}
+
+const data::Batch& batch() {
+  static const data::Batch b = [] {
+    const std::string root = (std::filesystem::temp_directory_path() /
+                              ("tsfm_bench_step_" + std::to_string(getpid()))).string();
+    synth::SynthOptions o;
+    o.width = kW, o.height = kH, o.frames = 7;
+    o.indoor_train = 1, o.indoor_test = 0, o.outdoor_train = 0, o.outdoor_test = 0;
+    synth::write_dataset(root, o);
+    data::DatasetOptions d;
+    d.height = kH, d.width = kW;
+    d.load_depth = d.load_poses = false;
+    const data::Dataset ds = data::Dataset::open(root, d);
+    std::vector<data::Batch> items;
+    for (Index i = 0; i < kB; ++i) items.push_back(ds.get(i % ds.size()));
+    std::filesystem::remove_all(root);
+    return data::collate(items);
+  }();
+  return b;
+}
+
+void step(benchmark::State& state, loss::LossMode mode) {
+  const data::Batch& b = batch();
+  train::TrainModel m(1, 0);
+  Adam<float> opt(named_parameters<float>(m), AdamOptions{});
+  const loss::LossConfig cfg = loss::LossConfig::preset(false, mode);
+  train::StepResult r = train::train_step(m, opt, b, cfg);  // warm-up: first-touch allocations
+  reset_peak_tensor_bytes();
+  const std::int64_t base = live_tensor_bytes();
+  for (auto _ : state) {
+    r = train::train_step(m, opt, b, cfg);
+    if (!r.applied) state.SkipWithError(r.problem.c_str());
+  }
+  state.counters["loss"] = r.loss;
+  state.counters["peak_tensor_MB"] = double(peak_tensor_bytes() - base) / 1e6;
+  state.counters["peak_rss_MB"] = rss_mb();
+}
+
+void BM_StepMS(benchmark::State& s) { step(s, loss::LossMode::MS); }
+void BM_StepT(benchmark::State& s) { step(s, loss::LossMode::T); }
+}  // namespace
+
+BENCHMARK(BM_StepMS)->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime();
+BENCHMARK(BM_StepT)->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime();
+BENCHMARK_MAIN();

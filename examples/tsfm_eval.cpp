@@ -1,0 +1,93 @@
+// tsfm-eval: depth (and pose) errors of trained networks on a test split of the prepared ViViD
+// layout, as the paper's Table I (reference-notes §6, §7).
+//   tsfm-eval DATA --pretrained-disp disp.safetensors [--pretrained-pose pose.safetensors]
+//             [--scene-type indoor|outdoor] [--split test_indoor.txt] [--json]
+// The scene type picks the split (test_<type>.txt), the depth cap (10 m indoor, 80 m outdoor) and
+// the thermal range τ; without it they follow the split's name. The disp file's conv1 decides the
+// input: 3 channels is the RGB baseline, 1 is thermal.
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <filesystem>
+#include <string>
+#include <tsfm/core/parallel.hpp>
+#include <tsfm/eval/evaluate.hpp>
+#include <tsfm/io/net_files.hpp>
+
+int main(int argc, char** argv) {
+  CLI::App app{"Depth and pose errors of trained networks on a test split (ViViD layout)"};
+  std::string root, scene, disp_file, pose_file, name;
+  tsfm::eval::EvalOptions opt;
+  opt.data.split.clear();
+  double cap = 0;
+  int threads = 0;
+  bool json = false;
+  app.add_option("data", root, "Dataset root (prepared ViViD layout)")->required();
+  app.add_option("--scene-type", scene, "indoor or outdoor: split test_<type>.txt, cap 10 / 80 m")
+      ->check(CLI::IsMember({"indoor", "outdoor"}));
+  app.add_option("--split", opt.data.split, "Split file under the root (default test_indoor.txt)");
+  app.add_option("--pretrained-disp", disp_file, "DispResNet weights (safetensors)")->required();
+  app.add_option("--pretrained-pose", pose_file, "PoseResNet weights (safetensors)");
+  app.add_option("--height", opt.data.height, "Network input height")
+      ->capture_default_str()
+      ->check(CLI::Range(32, 4096));
+  app.add_option("--width", opt.data.width, "Network input width")
+      ->capture_default_str()
+      ->check(CLI::Range(32, 4096));
+  app.add_option("--depth-cap", cap, "GT depth cap in metres (default 10 indoor, 80 outdoor)")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--frame-step", opt.frame_step,
+                 "Depth on every k-th frame; pose snippets start every k-th frame")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1000000));
+  app.add_option("--max-frames", opt.max_frames, "Only the first N frames of a sequence (0: all)")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
+  app.add_option("--batch", opt.batch, "Frames per network call")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1024));
+  app.add_option("--threads", threads, "OpenMP threads (0: all)")->check(CLI::NonNegativeNumber);
+  app.add_flag("--json", json, "Print the results as JSON only");
+  app.add_option("--name", name, "Method name in the table (default: the disp file's name)");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    if (e.get_exit_code() == 0) return app.exit(e);  // --help
+    std::fprintf(stderr, "tsfm-eval: %s\nRun with --help for more information.\n", e.what());
+    return 1;
+  }
+  tsfm::set_threads(threads);
+  try {
+    if (opt.data.split.empty())
+      opt.data.split = "test_" + (scene.empty() ? "indoor" : scene) + ".txt";
+    const bool outdoor =
+        scene.empty() ? opt.data.split.find("outdoor") != std::string::npos : scene == "outdoor";
+    opt.data.range =
+        outdoor ? tsfm::thermal::ThermalRange::outdoor() : tsfm::thermal::ThermalRange::indoor();
+    opt.depth_cap = cap > 0 ? cap : outdoor ? 80 : 10;
+    if (name.empty()) name = std::filesystem::path(disp_file).stem().string();
+
+    tsfm::nn::DispResNet<float> disp = tsfm::io::open_disp_net<float>(disp_file);
+    opt.rgb_input = disp.encoder.in_channels == 3;
+    tsfm::nn::PoseResNet<float> pose;
+    if (!pose_file.empty()) {
+      pose = tsfm::io::open_pose_net<float>(pose_file);
+      tsfm::check(pose.image_channels == disp.encoder.in_channels, pose_file,
+                  ": the PoseResNet takes ", pose.image_channels, "-channel images, but ",
+                  disp_file, " takes ", disp.encoder.in_channels);
+    }
+    const tsfm::eval::EvalResult r =
+        tsfm::eval::evaluate(disp, pose_file.empty() ? nullptr : &pose, root, opt);
+    if (json) {
+      std::printf("%s\n", tsfm::eval::to_json(r).dump(2).c_str());
+    } else {
+      std::printf("tsfm-eval: %s on %s/%s, %s input at %d x %d, %d threads\n\n", name.c_str(),
+                  root.c_str(), opt.data.split.c_str(), opt.rgb_input ? "RGB" : "thermal",
+                  opt.data.height, opt.data.width, tsfm::max_threads());
+      std::printf("%s", tsfm::eval::format_table(r, name).c_str());
+    }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "tsfm-eval: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}

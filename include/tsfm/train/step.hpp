@@ -1,0 +1,133 @@
+// One training step of the method: both networks on every view of a batch, the multi-spectral
+// loss, backward, a finiteness guard, Adam. TrainModel holds the two networks under the
+// prefixes "disp." and "pose." (for checkpoints; each network alone saves with PyTorch's names).
+// Predictions follow the reference: the disparity net runs once per view (its batch-norm
+// statistics are per view, as there), the pose net twice per reference, t → r and r → t.
+#pragma once
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include "../data/dataset.hpp"
+#include "../loss/multispectral.hpp"
+#include "../nn/disp_resnet.hpp"
+#include "../nn/pose_resnet.hpp"
+#include "adam.hpp"
+
+namespace tsfm::train {
+
+struct TrainModel {
+  nn::DispResNet<float> disp;
+  nn::PoseResNet<float> pose;
+
+  TrainModel() = default;
+  TrainModel(Index image_channels, std::uint64_t seed)
+      : disp(image_channels, seed), pose(image_channels, seed + 1) {}
+
+  void set_mode(Mode m) { disp.mode = m, pose.mode = m; }
+  template <class F>
+  void visit(const std::string& p, F&& f) {
+    disp.visit(p + "disp.", f);
+    pose.visit(p + "pose.", f);
+  }
+};
+
+// The network input of each view: thermal, or RGB for the RGB baseline.
+inline const std::vector<Tensor<float>>& network_input(const data::Batch& b, loss::LossMode m) {
+  return m == loss::LossMode::RGB ? b.rgb : b.thermal;
+}
+
+inline loss::LossInputs<float> loss_inputs(const data::Batch& b) {
+  return {b.thermal_loss, b.rgb, b.K_T, b.K_RGB, b.T_T2RGB};
+}
+
+inline loss::Predictions<float> predict(TrainModel& m, const data::Batch& b, loss::LossMode mode,
+                                        int num_scales) {
+  const std::vector<Tensor<float>>& x = network_input(b, mode);
+  loss::Predictions<float> p;
+  for (const Tensor<float>& v : x) {
+    std::vector<Var<float>> d = m.disp(Var<float>(v));
+    d.resize(std::size_t(std::max(1, std::min<int>(num_scales, int(d.size())))));
+    p.disp.push_back(std::move(d));
+  }
+  const Var<float> tgt(x[0]);
+  for (std::size_t r = 1; r < x.size(); ++r) {
+    const Var<float> ref(x[r]);
+    p.pose.push_back(m.pose(tgt, ref));
+    p.pose_inv.push_back(m.pose(ref, tgt));
+  }
+  return p;
+}
+
+struct StepResult {
+  bool applied = false;  // false: skipped by the guard, nothing changed
+  std::string problem;   // why it was skipped
+  double loss = 0, rec_T = 0, gc_T = 0, rec_V = 0, gc_V = 0, smooth = 0, valid_T = 0, valid_V = 0;
+};
+
+namespace detail {
+template <class F>
+void for_each_buffer(TrainModel& m, F&& f) {
+  m.visit("", [&](const std::string& name, nn::StateRef<float> r) {
+    if (!r.is_param()) f(name, *r.tensor);
+  });
+}
+}  // namespace detail
+
+// A step that cannot be taken (a non-finite loss or gradient) leaves parameters, batch-norm
+// running statistics and Adam's state as they were.
+inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch& b,
+                             const loss::LossConfig& cfg) {
+  std::vector<Tensor<float>> stats;
+  detail::for_each_buffer(m, [&](const std::string&, Tensor<float>& t) { stats.push_back(t); });
+  const auto restore = [&] {
+    std::size_t k = 0;
+    detail::for_each_buffer(m, [&](const std::string&, Tensor<float>& t) { t = stats[k++]; });
+  };
+  m.set_mode(Mode::Train);
+  opt.zero_grad();
+  StepResult r;
+  {
+    const loss::LossTerms<float> t = loss::multispectral_loss(predict(m, b, cfg.mode, cfg.num_scales),
+                                                              loss_inputs(b), cfg);
+    r.loss = double(t.total.value()[0]);
+    r.rec_T = t.rec_T, r.gc_T = t.gc_T, r.rec_V = t.rec_V, r.gc_V = t.gc_V, r.smooth = t.smooth;
+    r.valid_T = t.valid_T, r.valid_V = t.valid_V;
+    if (!std::isfinite(r.loss)) {
+      restore();
+      r.problem = "the loss is " + std::to_string(r.loss);
+      return r;
+    }
+    t.total.backward();
+  }
+  std::string bad;
+  m.visit("", [&](const std::string& name, nn::StateRef<float> s) {
+    if (bad.empty() && s.is_param() && !s.param->grad().vec().allFinite()) bad = name;
+  });
+  m.visit("", [&](const std::string& name, nn::StateRef<float> s) {
+    if (bad.empty() && !s.is_param() && !s.tensor->vec().allFinite()) bad = name + " (running statistics)";
+  });
+  if (!bad.empty()) {
+    restore();
+    opt.zero_grad();
+    r.problem = "a non-finite gradient in " + bad;
+    return r;
+  }
+  opt.step();
+  r.applied = true;
+  return r;
+}
+
+// Stops a run after `limit` skipped steps in a row.
+struct NanGuard {
+  int limit = 5;
+  int in_a_row = 0, total = 0;
+  // True when the run must stop.
+  bool record(bool applied) {
+    if (applied) return in_a_row = 0, false;
+    ++total;
+    return ++in_a_row >= limit;
+  }
+};
+
+}  // namespace tsfm::train

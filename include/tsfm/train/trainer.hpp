@@ -1,0 +1,375 @@
+// The training run behind tsfm-train: epochs of train_step over a ViViD-layout split, validation
+// after each epoch (with GT: depth and pose metrics, the best model by AbsRel; without: the loss
+// on fixed validation batches, the best by it; training itself never reads GT), a checkpoint
+// every epoch and the best model, CSV logs, a NaN/Inf guard, and resume.
+//
+// Files under save_dir/name:
+//   checkpoint.safetensors        everything a resume needs: both nets (disp.*, pose.*), Adam's
+//                                 moments, step, epoch (train/checkpoint.hpp)
+//   dispnet_checkpoint.safetensors, exp_pose_checkpoint.safetensors
+//                                 each net alone, PyTorch's state_dict names (loads there)
+//   dispnet_model_best.safetensors, exp_pose_model_best.safetensors
+//   validation.json               each epoch's validation figure (the best is taken over those
+//                                 up to the resumed epoch), best.json: the best and its epoch
+//   progress_log_full.csv         a row per step
+//   progress_log_summary.csv      a row per epoch
+// All but the logs are written atomically. The logs are appended to and flushed; a resume cuts
+// them back to the checkpoint's step, so rows written after it (and a torn last line after a
+// kill) are dropped and written again, identically.
+//
+// Determinism: batch j is a pure function of (seed, j) (data/loader.hpp) and every kernel is
+// deterministic for a thread count, so a run resumed from an epoch's checkpoint repeats the
+// uninterrupted run's numbers exactly.
+#pragma once
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "../data/loader.hpp"
+#include "../eval/evaluate.hpp"
+#include "../io/detail/file.hpp"
+#include "../io/weights.hpp"
+#include "checkpoint.hpp"
+#include "step.hpp"
+
+namespace tsfm::train {
+
+struct TrainConfig {
+  std::string data;                 // dataset root (prepared ViViD layout)
+  std::string name = "tsfm";        // run name: the folder under save_dir
+  std::string save_dir = "checkpoints";
+  bool outdoor = false;             // --scene-type
+  loss::LossConfig loss;
+  int epochs = 150;
+  Index epoch_size = 400;           // steps an epoch; 0: one pass over the training split
+  Index batch = 4;
+  AdamOptions adam;
+  std::uint64_t seed = 0;
+  int sequence_length = 3, interval = 1;
+  int height = 256, width = 320;
+  bool augment = true;
+  int print_freq = 10;
+  bool with_gt = false;             // validate with GT depth and poses
+  Index val_frame_step = 5;         // with GT: every k-th validation frame
+  Index val_batches = 8;            // without GT: fixed validation batches
+  std::string pretrained_disp, pretrained_pose, pretrained_encoder;
+  bool resume = false;              // continue from save_dir/name/checkpoint.safetensors
+  Index max_steps = 0;              // stop after this many steps in all (0: epochs × epoch_size)
+  Index visible_warmup = 0;         // MS: steps with λV = 0 first
+  Index visible_ramp = 0;           // MS: then λV rises linearly over this many steps
+  int max_bad_steps = 5;            // the NaN guard stops the run after this many in a row
+
+  std::string split(const char* kind) const {
+    return std::string(kind) + (outdoor ? "_outdoor.txt" : "_indoor.txt");
+  }
+  std::string run_dir() const { return save_dir + "/" + name; }
+};
+
+// What the run reports as it goes; the CLI prints, tests listen.
+struct TrainEvents {
+  std::function<void(Index step, Index epoch, Index iter, Index epoch_size, const StepResult&,
+                     double seconds)>
+      on_step;
+  std::function<void(Index epoch, const std::string& summary)> on_epoch;
+  std::function<void(const std::string&)> on_message;
+};
+
+namespace detail {
+inline std::string fmt(double v) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.6g", v);
+  return b;
+}
+
+// The lines of a CSV whose first field (an integer step or epoch) is at most `last`, plus the
+// header; a malformed line and everything after it are dropped.
+inline std::string csv_upto(const std::string& path, const std::string& header, Index last,
+                            int key_column) {
+  std::string out = header + "\n";
+  std::ifstream f(path);
+  std::string line;
+  bool first = true;
+  while (std::getline(f, line)) {
+    if (first) {
+      first = false;
+      if (line != header) return header + "\n";  // another layout: start over
+      continue;
+    }
+    if (f.eof()) break;  // no newline: a torn last line
+    std::stringstream ss(line);
+    std::string cell;
+    for (int c = 0; c <= key_column && std::getline(ss, cell, ','); ++c) {}
+    char* end = nullptr;
+    const long long k = std::strtoll(cell.c_str(), &end, 10);
+    if (cell.empty() || *end != '\0' || k > last) break;
+    out += line + "\n";
+  }
+  return out;
+}
+
+class CsvLog {
+ public:
+  CsvLog() = default;
+  CsvLog(const std::string& path, const std::string& header, bool resume, Index last, int key)
+      : path_(path) {
+    io::detail::write_file_atomic(path, resume ? csv_upto(path, header, last, key) : header + "\n");
+    out_.open(path, std::ios::app);
+    check(bool(out_), path, ": cannot open for appending");
+  }
+  void row(const std::vector<std::string>& cells) {
+    for (std::size_t i = 0; i < cells.size(); ++i) out_ << (i ? "," : "") << cells[i];
+    out_ << "\n";
+    out_.flush();
+    check(bool(out_), path_, ": write failed");
+  }
+
+ private:
+  std::string path_;
+  std::ofstream out_;
+};
+
+inline const char* kFullHeader =
+    "step,epoch,iter,loss,rec_T,gc_T,rec_V,gc_V,smooth,valid_T,valid_V,lambda_V,skipped";
+inline std::string summary_header(bool with_gt) {
+  return with_gt ? "epoch,step,train_loss,abs_rel,sq_rel,rms,rms_log,a1,a2,a3,ate,re,"
+                   "const_abs_rel,skipped_steps,is_best"
+                 : "epoch,step,train_loss,val_loss,val_rec_T,val_rec_V,skipped_steps,is_best";
+}
+}  // namespace detail
+
+class Trainer {
+ public:
+  Trainer(TrainConfig cfg, TrainEvents ev = {}) : cfg_(std::move(cfg)), ev_(std::move(ev)) {
+    cfg_.loss.validate();
+    check(cfg_.epochs >= 1, "tsfm-train: --epochs must be at least 1, got ", cfg_.epochs);
+    check(cfg_.batch >= 1, "tsfm-train: -b must be at least 1, got ", cfg_.batch);
+    check(cfg_.height % 32 == 0 && cfg_.width % 32 == 0 && cfg_.height > 0 && cfg_.width > 0,
+          "tsfm-train: --height and --width must be positive multiples of 32, got ", cfg_.height,
+          " x ", cfg_.width);
+    check(std::isfinite(cfg_.adam.lr) && cfg_.adam.lr > 0, "tsfm-train: --lr must be positive, got ",
+          cfg_.adam.lr);
+    const Index ch = cfg_.loss.mode == loss::LossMode::RGB ? 3 : 1;
+    model_ = TrainModel(ch, cfg_.seed);
+    if (!cfg_.pretrained_encoder.empty()) {
+      io::init_encoder_from_imagenet(model_.disp.encoder, cfg_.pretrained_encoder, ch);
+      io::init_encoder_from_imagenet(model_.pose.encoder, cfg_.pretrained_encoder, ch);
+    }
+    if (!cfg_.pretrained_disp.empty()) io::load_state<float>(model_.disp, cfg_.pretrained_disp);
+    if (!cfg_.pretrained_pose.empty()) io::load_state<float>(model_.pose, cfg_.pretrained_pose);
+    opt_ = std::make_unique<Adam<float>>(named_parameters<float>(model_), cfg_.adam);
+
+    data::DatasetOptions d;
+    d.split = cfg_.split("train");
+    d.height = cfg_.height, d.width = cfg_.width;
+    d.sequence_length = cfg_.sequence_length, d.interval = cfg_.interval;
+    d.augment = cfg_.augment;
+    d.load_depth = d.load_poses = false;  // training never reads GT
+    train_ = std::make_unique<data::Dataset>(data::Dataset::open(cfg_.data, d));
+    data::LoaderOptions lo;
+    lo.batch_size = cfg_.batch;
+    lo.seed = cfg_.seed;
+    loader_ = std::make_unique<data::BatchLoader>(*train_, lo);
+    if (cfg_.epoch_size <= 0) cfg_.epoch_size = loader_->batches_per_epoch();
+
+    val_opt_ = d;
+    val_opt_.split = cfg_.split("val");
+    val_opt_.augment = false;
+    val_opt_.load_depth = val_opt_.load_poses = cfg_.with_gt;
+    check(std::filesystem::exists(cfg_.data + "/" + val_opt_.split), cfg_.data, "/",
+          val_opt_.split, ": no validation split");
+  }
+
+  TrainModel& model() { return model_; }
+  const TrainConfig& config() const { return cfg_; }
+
+  // λV at a step (the warm-up and ramp schedule).
+  double lambda_V(Index step) const {
+    if (cfg_.loss.mode != loss::LossMode::MS) return cfg_.loss.lambda_V;
+    if (step < cfg_.visible_warmup) return 0;
+    if (cfg_.visible_ramp <= 0) return cfg_.loss.lambda_V;
+    const double f = double(step - cfg_.visible_warmup + 1) / double(cfg_.visible_ramp);
+    return cfg_.loss.lambda_V * std::min(1.0, f);
+  }
+
+  // Runs to the end (or max_steps). Returns the number of steps taken in this call.
+  Index run() {
+    namespace fs = std::filesystem;
+    fs::create_directories(cfg_.run_dir());
+    const std::string dir = cfg_.run_dir();
+    TrainState st;
+    if (cfg_.resume) {
+      const std::string ck = dir + "/checkpoint.safetensors";
+      check(fs::exists(ck), "tsfm-train: --resume: no checkpoint at ", ck);
+      st = load_checkpoint(ck, model_, *opt_);
+      read_history(dir + "/validation.json", st.epoch);
+      say("resumed from " + ck + " at step " + std::to_string(st.step) + ", epoch " +
+          std::to_string(st.epoch));
+    }
+    detail::CsvLog full(dir + "/progress_log_full.csv", detail::kFullHeader, cfg_.resume, st.step, 0);
+    detail::CsvLog summary(dir + "/progress_log_summary.csv", detail::summary_header(cfg_.with_gt),
+                           cfg_.resume, st.epoch, 0);
+    const Index total =
+        cfg_.max_steps > 0 ? cfg_.max_steps : Index(cfg_.epochs) * cfg_.epoch_size;
+    loader_->seek(std::uint64_t(st.step));
+    NanGuard guard{cfg_.max_bad_steps};
+    Index taken = 0;
+    double epoch_loss = 0;
+    Index epoch_steps = 0;
+    int skipped_epoch = 0;
+    const auto t0 = std::chrono::steady_clock::now();
+    while (st.step < total && st.epoch < cfg_.epochs) {
+      const data::Batch b = loader_->next();
+      loss::LossConfig lc = cfg_.loss;
+      lc.lambda_V = lambda_V(st.step);
+      if (lc.mode == loss::LossMode::MS && lc.lambda_V == 0) lc.mode = loss::LossMode::T;
+      const StepResult r = train_step(model_, *opt_, b, lc);
+      const Index iter = st.step % cfg_.epoch_size;
+      ++st.step, ++taken;
+      if (r.applied) {
+        epoch_loss += r.loss;
+        ++epoch_steps;
+      } else {
+        ++skipped_epoch;
+        say("step " + std::to_string(st.step) + " skipped: " + r.problem);
+      }
+      full.row({std::to_string(st.step), std::to_string(st.epoch), std::to_string(iter + 1),
+                detail::fmt(r.loss), detail::fmt(r.rec_T), detail::fmt(r.gc_T),
+                detail::fmt(r.rec_V), detail::fmt(r.gc_V), detail::fmt(r.smooth),
+                detail::fmt(r.valid_T), detail::fmt(r.valid_V), detail::fmt(lc.lambda_V),
+                r.applied ? "0" : "1"});
+      if (ev_.on_step)
+        ev_.on_step(st.step, st.epoch, iter + 1, cfg_.epoch_size, r,
+                    std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+      check(!guard.record(r.applied), "tsfm-train: ", guard.in_a_row,
+            " steps in a row had a non-finite loss or gradient (last: ", r.problem,
+            "); stopped. The last good checkpoint is ", dir, "/checkpoint.safetensors");
+      if (st.step % cfg_.epoch_size == 0 || st.step == total) {
+        ++st.epoch;
+        end_epoch(st, summary, epoch_steps ? epoch_loss / double(epoch_steps) : 0, skipped_epoch);
+        epoch_loss = 0, epoch_steps = 0, skipped_epoch = 0;
+      }
+    }
+    return taken;
+  }
+
+  // Validation without GT: the mean loss over the first val_batches validation batches, nets in
+  // eval mode. Returns {loss, rec_T, rec_V}.
+  std::array<double, 3> validation_loss() {
+    data::Dataset ds = data::Dataset::open(cfg_.data, val_opt_);
+    data::LoaderOptions lo;
+    lo.batch_size = std::min<Index>(cfg_.batch, ds.size());
+    lo.shuffle = false;
+    lo.background = false;
+    data::BatchLoader vl(ds, lo);
+    const Index n = std::min<Index>(cfg_.val_batches, vl.batches_per_epoch());
+    NoGradGuard ng;
+    model_.set_mode(Mode::Eval);
+    std::array<double, 3> s{0, 0, 0};
+    for (Index j = 0; j < n; ++j) {
+      const data::Batch b = vl.batch(std::uint64_t(j));
+      const loss::LossTerms<float> t = loss::multispectral_loss(
+          predict(model_, b, cfg_.loss.mode, cfg_.loss.num_scales), loss_inputs(b), cfg_.loss);
+      s[0] += double(t.total.value()[0]) / double(n);
+      s[1] += t.rec_T / double(n);
+      s[2] += t.rec_V / double(n);
+    }
+    model_.set_mode(Mode::Train);
+    return s;
+  }
+
+  eval::EvalResult validate_with_gt() {
+    eval::EvalOptions eo;
+    eo.data = val_opt_;
+    eo.depth_cap = cfg_.outdoor ? 80 : 10;
+    eo.frame_step = cfg_.val_frame_step;
+    eo.rgb_input = cfg_.loss.mode == loss::LossMode::RGB;
+    return eval::evaluate(model_.disp, &model_.pose, cfg_.data, eo);
+  }
+
+ private:
+  void say(const std::string& s) {
+    if (ev_.on_message) ev_.on_message(s);
+  }
+
+  // The validation history up to `epoch` (later entries were written after the checkpoint).
+  void read_history(const std::string& path, Index epoch) {
+    history_ = nlohmann::json::array();
+    if (!std::filesystem::exists(path)) return;
+    const auto bytes = io::detail::read_file(path);
+    const auto j = nlohmann::json::parse(bytes.begin(), bytes.end(), nullptr, false);
+    check(!j.is_discarded() && j.is_array(), path, ": expected a JSON array of {epoch, value}");
+    for (const auto& e : j) {
+      check(e.is_object() && e.contains("epoch") && e["epoch"].is_number_integer() &&
+                e.contains("value") && e["value"].is_number(),
+            path, ": expected entries {\"epoch\": integer, \"value\": number}, got ", e.dump());
+      if (e["epoch"].get<Index>() > epoch) continue;
+      history_.push_back(e);
+      best_ = std::min(best_, e["value"].get<double>());
+    }
+  }
+
+  void end_epoch(const TrainState& st, detail::CsvLog& summary, double train_loss, int skipped) {
+    const std::string dir = cfg_.run_dir();
+    std::vector<std::string> row{std::to_string(st.epoch), std::to_string(st.step),
+                                 detail::fmt(train_loss)};
+    double figure;
+    std::string text;
+    if (cfg_.with_gt) {
+      const eval::EvalResult e = validate_with_gt();
+      figure = e.depth.abs_rel;
+      const auto& d = e.depth;
+      for (double v : {d.abs_rel, d.sq_rel, d.rms, d.rms_log, d.a1, d.a2, d.a3,
+                       e.has_pose ? e.pose.ate : 0.0, e.has_pose ? e.pose.re : 0.0,
+                       e.constant.abs_rel})
+        row.push_back(detail::fmt(v));
+      text = "AbsRel " + detail::fmt(d.abs_rel) + " (constant " + detail::fmt(e.constant.abs_rel) +
+             ") δ1 " + detail::fmt(d.a1);
+      if (e.has_pose) text += " ATE " + detail::fmt(e.pose.ate) + " RE " + detail::fmt(e.pose.re);
+    } else {
+      const auto v = validation_loss();
+      figure = v[0];
+      for (double x : v) row.push_back(detail::fmt(x));
+      text = "validation loss " + detail::fmt(v[0]);
+    }
+    const bool best = std::isfinite(figure) && figure < best_;
+    if (std::isfinite(figure)) history_.push_back({{"epoch", st.epoch}, {"value", figure}});
+    io::detail::write_file_atomic(dir + "/validation.json", history_.dump(1) + "\n");
+    row.push_back(std::to_string(skipped));
+    row.push_back(best ? "1" : "0");
+    // Weights first, the resume checkpoint last: a kill between them resumes from the previous
+    // epoch, which rewrites these files identically.
+    io::save_state<float>(model_.disp, dir + "/dispnet_checkpoint.safetensors");
+    io::save_state<float>(model_.pose, dir + "/exp_pose_checkpoint.safetensors");
+    if (best) {
+      best_ = figure;
+      io::save_state<float>(model_.disp, dir + "/dispnet_model_best.safetensors");
+      io::save_state<float>(model_.pose, dir + "/exp_pose_model_best.safetensors");
+      const nlohmann::json j{{"value", figure},
+                             {"metric", cfg_.with_gt ? "abs_rel" : "val_loss"},
+                             {"epoch", st.epoch},
+                             {"step", st.step}};
+      io::detail::write_file_atomic(dir + "/best.json", j.dump(2) + "\n");
+    }
+    summary.row(row);
+    save_checkpoint(dir + "/checkpoint.safetensors", model_, *opt_, st);
+    if (ev_.on_epoch) ev_.on_epoch(st.epoch, text + (best ? " (best)" : ""));
+  }
+
+  TrainConfig cfg_;
+  TrainEvents ev_;
+  TrainModel model_;
+  std::unique_ptr<Adam<float>> opt_;
+  std::unique_ptr<data::Dataset> train_;
+  std::unique_ptr<data::BatchLoader> loader_;
+  data::DatasetOptions val_opt_;
+  double best_ = std::numeric_limits<double>::infinity();
+  nlohmann::json history_ = nlohmann::json::array();
+};
+
+}  // namespace tsfm::train

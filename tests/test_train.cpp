@@ -1,0 +1,204 @@
+// The training layer: the loss is lowest at the truth on real (synthetic) data, the step's
+// NaN/Inf guard, and the trainer's files, logs and exact resume on data/sample.
+#include <doctest/doctest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <tsfm/io/net_files.hpp>
+#include <tsfm/data/synth.hpp>
+#include <tsfm/train/trainer.hpp>
+
+#include "test_util.hpp"
+
+using namespace tsfm;
+
+namespace {
+std::string slurp(const std::string& p) {
+  std::ifstream f(p, std::ios::binary);
+  std::stringstream s;
+  s << f.rdbuf();
+  return s.str();
+}
+
+data::Batch sample_batch(const std::string& split, bool gt, const std::string& root = "",
+                         int interval = 1) {
+  data::DatasetOptions o;
+  o.split = split;
+  o.height = 96, o.width = 128;
+  o.interval = interval;
+  o.load_depth = o.load_poses = gt;
+  const data::Dataset ds = data::Dataset::open(root.empty() ? test::data_path("sample") : root, o);
+  std::vector<data::Batch> items;
+  for (Index i = 0; i < ds.size(); ++i) items.push_back(ds.get(i));
+  return data::collate(items);
+}
+
+// Predictions from the ground truth (disp = 1 / depth; GT poses both ways), or a constant depth,
+// or the poses perturbed (5 cm sideways and 0.01 rad about y, each way).
+loss::Predictions<float> truth(const data::Batch& b, bool constant_depth, bool perturb = false) {
+  loss::Predictions<float> p;
+  for (int v = 0; v < b.views(); ++v) {
+    Tensor<float> d = b.depth[std::size_t(v)];
+    double mean = 0;
+    for (Index i = 0; i < d.numel(); ++i) mean += d[i] / double(d.numel());
+    for (Index i = 0; i < d.numel(); ++i) d[i] = constant_depth ? float(1 / mean) : 1 / d[i];
+    p.disp.push_back({Var<float>(d)});
+  }
+  for (int r = 1; r < b.views(); ++r) {
+    p.pose.emplace_back(gt_relative_pose(b, r));
+    Tensor<float> inv({b.size(), 6});
+    for (Index n = 0; n < b.size(); ++n) {
+      data::Mat34 P[2];
+      for (int v = 0; v < 2; ++v)
+        for (int i = 0; i < 12; ++i)
+          P[v](i / 4, i % 4) = b.pose[std::size_t(v ? r : 0)][n * 12 + i];
+      const data::Vec6 q = data::relative_pose_vec(P[1], P[0]);
+      for (int i = 0; i < 6; ++i) inv[n * 6 + i] = float(q(i));
+    }
+    p.pose_inv.emplace_back(inv);
+  }
+  if (perturb)
+    for (auto* ps : {&p.pose, &p.pose_inv})
+      for (Var<float>& v : *ps)
+        for (Index n = 0; n < b.size(); ++n) {
+          v.mutable_value()[n * 6 + 0] += 0.05f;
+          v.mutable_value()[n * 6 + 4] += 0.01f;
+        }
+  return p;
+}
+}  // namespace
+
+TEST_CASE("loss: ground-truth depth and poses cost less than a constant depth or wrong poses") {
+  // A well-lit room (RGB is informative) and aggressive motion, references t ± 2: pixels move
+  // several pixels, so depth matters.
+  namespace fs = std::filesystem;
+  const std::string root = (fs::temp_directory_path() / "tsfm_test_loss_truth").string();
+  fs::remove_all(root);
+  synth::SynthOptions so;
+  so.width = 128, so.height = 96, so.frames = 7;
+  so.indoor_train = 2, so.indoor_test = 0, so.outdoor_train = 0, so.outdoor_test = 0;
+  synth::write_dataset(root, so);
+  io::detail::write_file_atomic(root + "/aggressive.txt", "indoor_varying_aggressive_01\n");
+  const data::Batch b = sample_batch("aggressive.txt", true, root, 2);
+  fs::remove_all(root);
+  REQUIRE(b.has_depth());
+  NoGradGuard ng;
+  loss::LossConfig cfg = loss::LossConfig::preset(false, loss::LossMode::MS);
+  for (const bool paper_warp : {true, false}) {
+    CAPTURE(paper_warp);
+    if (!paper_warp) {
+      cfg.forward_warp.mask_holes = cfg.forward_warp.depth_order = true;
+      cfg.forward_warp.carried = CarriedDepth::Visible;
+    }
+    const auto gt = loss::multispectral_loss(truth(b, false), train::loss_inputs(b), cfg);
+    const auto flat = loss::multispectral_loss(truth(b, true), train::loss_inputs(b), cfg);
+    const auto off = loss::multispectral_loss(truth(b, false, true), train::loss_inputs(b), cfg);
+    MESSAGE("GT rec_T ", gt.rec_T, " gc_T ", gt.gc_T, " rec_V ", gt.rec_V, " gc_V ", gt.gc_V,
+            " | constant rec_T ", flat.rec_T, " rec_V ", flat.rec_V, " | perturbed rec_T ",
+            off.rec_T, " gc_T ", off.gc_T, " rec_V ", off.rec_V, " gc_V ", off.gc_V);
+    CHECK(gt.rec_T < flat.rec_T);
+    CHECK(gt.rec_V < flat.rec_V);
+    CHECK(gt.rec_T < 0.9 * off.rec_T);
+    CHECK(gt.rec_V < 0.9 * off.rec_V);
+    CHECK(gt.gc_T < 0.5 * off.gc_T);
+    CHECK(gt.valid_V > 0.2);
+  }
+}
+
+TEST_CASE("train_step: a non-finite loss skips the step and changes nothing; the guard stops") {
+  data::Batch b = sample_batch("train_indoor.txt", false);
+  train::TrainModel m(1, 3);
+  Adam<float> opt(named_parameters<float>(m), AdamOptions{});
+  const loss::LossConfig cfg = loss::LossConfig::preset(false, loss::LossMode::MS);
+  const Tensor<float> w0 = m.disp.encoder.conv1.weight.value();
+  const Tensor<float> rm0 = m.disp.encoder.bn1.running_mean;
+  data::Batch bad = b;
+  bad.thermal[1][17] = std::numeric_limits<float>::quiet_NaN();
+  const train::StepResult r = train::train_step(m, opt, bad, cfg);
+  CHECK_FALSE(r.applied);
+  CHECK(r.problem.find("non-finite") != std::string::npos);
+  CHECK(opt.steps() == 0);
+  CHECK(test::mismatch(m.disp.encoder.conv1.weight.value(), w0, 0).empty());
+  CHECK(test::mismatch(m.disp.encoder.bn1.running_mean, rm0, 0).empty());
+  const train::StepResult ok = train::train_step(m, opt, b, cfg);
+  CHECK(ok.applied);
+  CHECK(std::isfinite(ok.loss));
+  CHECK(ok.loss > 0);
+  CHECK(opt.steps() == 1);
+  CHECK_FALSE(test::mismatch(m.disp.encoder.conv1.weight.value(), w0, 0).empty());
+
+  train::NanGuard g{3};
+  CHECK_FALSE(g.record(false));
+  CHECK_FALSE(g.record(false));
+  CHECK_FALSE(g.record(true));  // a good step resets the count
+  CHECK_FALSE(g.record(false));
+  CHECK_FALSE(g.record(false));
+  CHECK(g.record(false));
+  CHECK(g.total == 5);
+}
+
+TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats the run exactly") {
+  namespace fs = std::filesystem;
+  const std::string dir = (fs::temp_directory_path() / "tsfm_test_train").string();
+  fs::remove_all(dir);
+  train::TrainConfig c;
+  c.data = test::data_path("sample");
+  c.save_dir = dir;
+  c.height = 96, c.width = 128;
+  c.batch = 1;
+  c.epochs = 2, c.epoch_size = 2;
+  c.val_batches = 1;
+  c.loss = loss::LossConfig::preset(false, loss::LossMode::MS);
+  c.name = "whole";
+  CHECK(train::Trainer(c).run() == 4);
+  for (const char* f : {"checkpoint.safetensors", "dispnet_checkpoint.safetensors",
+                        "exp_pose_checkpoint.safetensors", "dispnet_model_best.safetensors",
+                        "exp_pose_model_best.safetensors", "best.json", "validation.json"})
+    CHECK_MESSAGE(fs::exists(dir + "/whole/" + f), f);
+  // Headers match rows.
+  for (const char* f : {"progress_log_full.csv", "progress_log_summary.csv"}) {
+    CAPTURE(f);
+    std::istringstream s(slurp(dir + "/whole/" + f));
+    std::string line;
+    std::getline(s, line);
+    const auto cols = std::count(line.begin(), line.end(), ',');
+    int rows = 0;
+    while (std::getline(s, line)) {
+      CHECK(std::count(line.begin(), line.end(), ',') == cols);
+      ++rows;
+    }
+    CHECK(rows == (std::string(f).find("full") != std::string::npos ? 4 : 2));
+  }
+  // The networks' files load into PyTorch-named networks.
+  nn::DispResNet<float> d = io::open_disp_net<float>(dir + "/whole/dispnet_checkpoint.safetensors");
+  CHECK(d.encoder.in_channels == 1);
+
+  // One epoch, then a resume: every file as in the whole run, byte for byte.
+  c.name = "resumed";
+  c.max_steps = 2;
+  CHECK(train::Trainer(c).run() == 2);
+  {  // what a kill after step 3 leaves behind: a row past the checkpoint and a torn line
+    std::ofstream f(dir + "/resumed/progress_log_full.csv", std::ios::app);
+    f << "3,1,1,9,9,9,9,9,0,1,1,1,0\n4,1,2,9";
+  }
+  c.max_steps = 0;
+  c.resume = true;
+  CHECK(train::Trainer(c).run() == 2);
+  for (const char* f : {"dispnet_checkpoint.safetensors", "exp_pose_checkpoint.safetensors",
+                        "checkpoint.safetensors", "progress_log_full.csv",
+                        "progress_log_summary.csv", "validation.json"}) {
+    CAPTURE(f);
+    CHECK(slurp(dir + "/whole/" + f) == slurp(dir + "/resumed/" + f));
+  }
+  // Bad configuration is named.
+  train::TrainConfig bad = c;
+  bad.height = 100;
+  CHECK_THROWS_WITH(train::Trainer{bad},
+                    "tsfm-train: --height and --width must be positive multiples of 32, got 100 x 128");
+  bad = c;
+  bad.name = "nothing_here";
+  CHECK_THROWS_WITH(train::Trainer(bad).run(),
+                    doctest::Contains("--resume: no checkpoint at"));
+  fs::remove_all(dir);
+}
