@@ -5,7 +5,7 @@ find_package(CLI11 REQUIRED)
 add_executable(tsfm-synth tsfm_synth.cpp)
 target_link_libraries(tsfm-synth PRIVATE tsfm::tsfm CLI11::CLI11)
 
-foreach(tool train eval)
+foreach(tool train eval infer)
   add_executable(tsfm-${tool} tsfm_${tool}.cpp)
   target_link_libraries(tsfm-${tool} PRIVATE tsfm::tsfm CLI11::CLI11)
 endforeach()

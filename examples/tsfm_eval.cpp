@@ -47,6 +47,10 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(1, 1024));
   app.add_option("--threads", threads, "OpenMP threads (0: all)")->check(CLI::NonNegativeNumber);
   app.add_flag("--json", json, "Print the results as JSON only");
+  bool row = false, row_constant = false;
+  app.add_flag("--row", row, "Print one Markdown row: name, the 7 depth means, ATE, RE");
+  app.add_flag("--row-constant", row_constant,
+               "With --row, also the constant (median-scaled) depth's row");
   app.add_option("--name", name, "Method name in the table (default: the disp file's name)");
   try {
     app.parse(argc, argv);
@@ -79,6 +83,21 @@ int main(int argc, char** argv) {
         tsfm::eval::evaluate(disp, pose_file.empty() ? nullptr : &pose, root, opt);
     if (json) {
       std::printf("%s\n", tsfm::eval::to_json(r).dump(2).c_str());
+    } else if (row) {
+      const auto line = [&](const std::string& label, const tsfm::eval::DepthMetrics& m,
+                            bool with_pose) {
+        std::string t = "| " + label;
+        for (double v : {m.abs_rel, m.sq_rel, m.rms, m.rms_log, m.a1, m.a2, m.a3})
+          t += " | " + tsfm::eval::detail::fixed(v, 3);
+        if (with_pose && r.has_pose)
+          t += " | " + tsfm::eval::detail::fixed(r.pose.ate, 4) + " | " +
+               tsfm::eval::detail::fixed(r.pose.re, 4) + " |";
+        else
+          t += " | – | – |";
+        std::printf("%s\n", t.c_str());
+      };
+      line(name, r.depth, true);
+      if (row_constant) line("constant depth (median-scaled)", r.constant, false);
     } else {
       std::printf("tsfm-eval: %s on %s/%s, %s input at %d x %d, %d threads\n\n", name.c_str(),
                   root.c_str(), opt.data.split.c_str(), opt.rgb_input ? "RGB" : "thermal",

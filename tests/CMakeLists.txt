@@ -25,7 +25,8 @@ add_executable(tsfm_tests
   test_adam_checkpoint.cpp
   test_loss.cpp
   test_train.cpp
-  test_eval.cpp)
+  test_eval.cpp
+  test_infer.cpp)
 )
 target_link_libraries(tsfm_tests PRIVATE tsfm::tsfm doctest::doctest)
 # GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 intrinsics.
@@ -48,3 +49,10 @@ doctest_discover_tests(tsfm_io_asan TEST_PREFIX "asan: ")
 add_test(NAME consumer_find_package
   COMMAND ${CMAKE_COMMAND} -DSRC=${PROJECT_SOURCE_DIR} -DWORK=${CMAKE_CURRENT_BINARY_DIR}/consumer
           -DGENERATOR=${CMAKE_GENERATOR} -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.cmake)
+
+# kill -9 mid-epoch, then --resume: the same final weights and logs as an uninterrupted run.
+if(TSFM_BUILD_EXAMPLES)
+  add_test(NAME resume_after_kill
+    COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/resume_kill.sh $<TARGET_FILE:tsfm-train>
+            ${PROJECT_SOURCE_DIR}/data/sample ${CMAKE_CURRENT_BINARY_DIR}/resume_kill)
+endif()

@@ -31,12 +31,16 @@
 #include "nn/module.hpp"
 #include "nn/pose_resnet.hpp"
 #include "nn/resnet.hpp"
+#include "loss/multispectral.hpp"
+#include "loss/pairwise.hpp"
+#include "loss/smoothness.hpp"
 
 #include "thermal/colormap.hpp"
 #include "thermal/radiometry.hpp"
 #include "thermal/representation.hpp"
 
 #include "io/image.hpp"
+#include "io/net_files.hpp"
 #include "io/npy.hpp"
 #include "io/safetensors.hpp"
 #include "io/weights.hpp"
@@ -51,3 +55,10 @@
 
 #include "train/adam.hpp"
 #include "train/checkpoint.hpp"
+#include "train/step.hpp"
+#include "train/trainer.hpp"
+#include "eval/depth_metrics.hpp"
+#include "eval/evaluate.hpp"
+#include "eval/infer.hpp"
+#include "eval/pose_metrics.hpp"
+#include "eval/trajectory.hpp"

@@ -1,0 +1,128 @@
+// tsfm-infer: depth (and, with a pose network, the camera trajectory) for a folder of 16-bit
+// thermal PNG frames, no ground truth needed. What it writes: include/tsfm/eval/infer.hpp.
+//   tsfm-infer frames/ --out pred --pretrained-disp disp.safetensors
+//   tsfm-infer frames/ --out pred --pretrained-disp d.safetensors --pretrained-pose p.safetensors
+//              --scene-type outdoor --intrinsics cam_T.txt
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <optional>
+#include <string>
+#include <tsfm/core/parallel.hpp>
+#include <tsfm/eval/infer.hpp>
+#include <tsfm/io/net_files.hpp>
+
+namespace {
+
+// Runs f, prefixing any tsfm::Error with the flag whose file it was reading.
+template <class F>
+auto with_flag(const char* flag, F&& f) {
+  try {
+    return f();
+  } catch (const tsfm::Error& e) {
+    throw tsfm::Error(std::string(flag) + ": " + e.what());
+  }
+}
+
+int run(int argc, char** argv) {
+  CLI::App app{"Depth and ego-motion for a folder of thermal frames (16-bit PNG raw counts)"};
+  std::string input, out, disp_path, pose_path, scene = "indoor", intrinsics;
+  std::optional<double> t_min, t_max;
+  tsfm::eval::InferOptions o;
+  int threads = 0;
+  bool quiet = false;
+  app.add_option("input", input, "Folder of thermal PNG frames (taken in name order)")->required();
+  app.add_option("--out", out, "Output folder (created)")->required();
+  app.add_option("--pretrained-disp", disp_path, "DispResNet weights (safetensors)")->required();
+  app.add_option("--pretrained-pose", pose_path,
+                 "PoseResNet weights: also estimate the trajectory");
+  app.add_option("--scene-type", scene, "Thermal range: indoor 10-40 °C, outdoor 0-30 °C")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"indoor", "outdoor"}));
+  app.add_option("--t-min", t_min, "Override the range's low end, °C");
+  app.add_option("--t-max", t_max, "Override the range's high end, °C");
+  app.add_option("--height", o.height, "Network input height (multiple of 32)")
+      ->capture_default_str();
+  app.add_option("--width", o.width, "Network input width (multiple of 32)")->capture_default_str();
+  app.add_option("--intrinsics", intrinsics,
+                 "3 x 3 K of the input frames: write cam.txt (scaled) and point_cloud.ply");
+  app.add_flag("--allow-8bit", o.allow_8bit, "Accept 8-bit thermal frames (no radiometry)");
+  app.add_option("--threads", threads, "OpenMP threads (0: all)");
+  app.add_option("--every", o.every, "Use every N-th frame")->capture_default_str();
+  app.add_option("--batch", o.batch, "Frames per network call")->capture_default_str();
+  app.add_flag("--quiet", quiet, "Print nothing but errors");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForAllHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::ParseError& e) {
+    std::fprintf(stderr, "tsfm-infer: %s (see --help)\n", e.what());
+    return 1;
+  }
+
+  tsfm::set_threads(threads);
+  o.range = scene == "outdoor" ? tsfm::thermal::ThermalRange::outdoor()
+                               : tsfm::thermal::ThermalRange::indoor();
+  if (t_min) o.range.min_c = *t_min;
+  if (t_max) o.range.max_c = *t_max;
+  tsfm::check(o.range.max_c > o.range.min_c,
+              "--t-min/--t-max: the range must have min < max, got [", o.range.min_c, ", ",
+              o.range.max_c, "] °C");
+  tsfm::eval::check_network_size(o.height, o.width);
+  // The frames and K are checked here too (infer_folder checks them again), so that bad input
+  // fails before the weights load.
+  const tsfm::eval::ThermalFolder folder = tsfm::eval::open_thermal_folder(input, o.allow_8bit);
+  if (!intrinsics.empty())
+    with_flag("--intrinsics", [&] {
+      return tsfm::eval::read_input_intrinsics(intrinsics, folder.width, folder.height);
+    });
+  o.intrinsics = intrinsics;
+
+  auto disp =
+      with_flag("--pretrained-disp", [&] { return tsfm::io::open_disp_net<float>(disp_path); });
+  tsfm::check(disp.encoder.in_channels == 1, "--pretrained-disp: ", disp_path,
+              ": the network takes ", disp.encoder.in_channels,
+              "-channel (RGB) input; tsfm-infer takes thermal input (a thermal DispResNet's conv1 "
+              "has 1 input channel)");
+  std::optional<tsfm::nn::PoseResNet<float>> pose;
+  if (!pose_path.empty()) {
+    pose =
+        with_flag("--pretrained-pose", [&] { return tsfm::io::open_pose_net<float>(pose_path); });
+    tsfm::check(pose->image_channels == 1, "--pretrained-pose: ", pose_path, ": the network takes ",
+                pose->image_channels,
+                "-channel (RGB) images; tsfm-infer takes thermal input (1 channel per image)");
+  }
+
+  const bool show = !quiet && ::isatty(STDERR_FILENO);
+  const auto res = tsfm::eval::infer_folder(
+      input, out, disp, pose ? &*pose : nullptr, o, [&](tsfm::Index done, tsfm::Index total) {
+        if (show) std::fprintf(stderr, "\r  %lld / %lld frames", (long long)done, (long long)total);
+      });
+  if (show) std::fprintf(stderr, "\n");
+  if (!quiet)
+    std::printf(
+        "tsfm-infer: %lld frame%s, %d x %d %d-bit -> network %d x %d, %.2f s (%.3f s/frame, %d "
+        "thread%s), %g-%g °C; %zu files in %s%s\n",
+        (long long)res.frames, res.frames == 1 ? "" : "s", res.input_height, res.input_width,
+        res.input_bits, o.height, o.width, res.seconds, res.seconds / double(res.frames),
+        tsfm::max_threads(), tsfm::max_threads() == 1 ? "" : "s", o.range.min_c, o.range.max_c,
+        res.files.size(), out.c_str(), pose ? " (with trajectory)" : "");
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    return run(argc, argv);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "tsfm-infer: %s\n", e.what());
+    return 1;
+  } catch (...) {
+    std::fprintf(stderr, "tsfm-infer: unexpected error\n");
+    return 1;
+  }
+}
