@@ -26,8 +26,8 @@ add_executable(tsfm_tests
   test_loss.cpp
   test_train.cpp
   test_eval.cpp
-  test_infer.cpp)
-)
+  test_infer.cpp
+  test_fused.cpp)
 target_link_libraries(tsfm_tests PRIVATE tsfm::tsfm doctest::doctest)
 # GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 intrinsics.
 target_compile_options(tsfm_tests PRIVATE -Wall -Wextra -Wno-maybe-uninitialized)

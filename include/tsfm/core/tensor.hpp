@@ -87,7 +87,9 @@ inline std::atomic<std::int64_t>& peak_bytes_counter() {
 // Freed large blocks, kept by exact size for the next allocation of that size. Training repeats
 // the same shapes every step, and on many machines first touching fresh pages from the system
 // costs more than the arithmetic done on them. At most kMaxCached bytes are kept; the rest go
-// back to the system. Thread-safe.
+// back to the system. A miss first hands cached blocks back until live + cached bytes stay within
+// the most ever live, so the cache never makes the footprint exceed the peak of live tensors.
+// Thread-safe.
 class BlockCache {
  public:
   static constexpr std::size_t kMinBlock = std::size_t(1) << 16;
@@ -96,14 +98,27 @@ class BlockCache {
     static BlockCache cache;
     return cache;
   }
-  void* take(std::size_t bytes) {
+  // live_after: the bytes live once this block is handed out.
+  void* take(std::size_t bytes, std::size_t live_after) {
     std::lock_guard<std::mutex> lock(mutex_);
+    high_water_ = std::max(high_water_, live_after);
     auto it = free_.find(bytes);
-    if (it == free_.end() || it->second.empty()) return nullptr;
-    void* p = it->second.back();
-    it->second.pop_back();
-    cached_ -= bytes;
-    return p;
+    if (it != free_.end() && !it->second.empty()) {
+      void* p = it->second.back();
+      it->second.pop_back();
+      cached_ -= bytes;
+      return p;
+    }
+    // A miss: the caller allocates `bytes` fresh; make room for them.
+    for (auto f = free_.begin(); f != free_.end() && live_after + cached_ > high_water_;) {
+      while (!f->second.empty() && live_after + cached_ > high_water_) {
+        ::operator delete(f->second.back(), std::align_val_t{64});
+        f->second.pop_back();
+        cached_ -= f->first;
+      }
+      f = f->second.empty() ? free_.erase(f) : std::next(f);
+    }
+    return nullptr;
   }
   bool give(void* p, std::size_t bytes) {
     std::lock_guard<std::mutex> lock(mutex_);
@@ -130,6 +145,7 @@ class BlockCache {
   std::mutex mutex_;
   std::unordered_map<std::size_t, std::vector<void*>> free_;
   std::size_t cached_ = 0;
+  std::size_t high_water_ = 0;  // the most bytes ever live at once
 };
 
 // 64-byte aligned allocator that keeps a count of the bytes alive, and reuses large blocks.
@@ -146,7 +162,8 @@ struct TrackedAllocator {
     while (now > peak && !peak_bytes_counter().compare_exchange_weak(peak, now)) {
     }
     if (bytes >= BlockCache::kMinBlock)
-      if (void* p = BlockCache::instance().take(bytes)) return static_cast<T*>(p);
+      if (void* p = BlockCache::instance().take(bytes, std::size_t(std::max<std::int64_t>(now, 0))))
+        return static_cast<T*>(p);
     return static_cast<T*>(::operator new(bytes, std::align_val_t{64}));
   }
   void deallocate(T* p, std::size_t n) {

@@ -8,19 +8,32 @@
 #include <vector>
 
 #include "../ops/activation.hpp"
+#include "../ops/fused.hpp"
 #include "../ops/shape.hpp"
 #include "../ops/upsample.hpp"
 #include "resnet.hpp"
 
 namespace tsfm::nn {
 
-// Reflection pad 1, then a 3×3 convolution with bias (PyTorch's default init).
+// Reflection pad 1, then a 3×3 convolution with bias (PyTorch's default init). elu() adds the ELU;
+// up_elu(x, skip) first upsamples x by 2 and concatenates skip (undefined: none). Each runs as one
+// fused op (ops/fused.hpp) that keeps neither the copies nor the pre-activation.
 template <class T>
 struct Conv3x3Reflect {
   Conv2d<T> conv;
   Conv3x3Reflect() = default;
   Conv3x3Reflect(Index cin, Index cout, Rng& rng) : conv(cin, cout, 3, 1, 0, true, Init::TorchDefault, rng) {}
-  Var<T> operator()(const Var<T>& x) const { return conv(reflection_pad(x, 1)); }
+  // conv(reflection_pad(x, 1))
+  Var<T> operator()(const Var<T>& x) const {
+    return conv2d_act(x, conv.weight, conv.bias, {1, 1, ConvPadding::Reflect, Activation::None});
+  }
+  // elu(conv(reflection_pad(x, 1)))
+  Var<T> elu(const Var<T>& x) const { return conv2d_reflect_elu(x, conv.weight, conv.bias, 1); }
+  // elu(conv(reflection_pad(concat_channels({upsample_nearest2(x), skip}), 1)))
+  Var<T> up_elu(const Var<T>& x, const Var<T>& skip) const {
+    return conv2d_act(x, skip, conv.weight, conv.bias,
+                      {1, 1, ConvPadding::Reflect, Activation::Elu, true});
+  }
   template <class F>
   void visit(const std::string& p, F&& f) { conv.visit(p + "conv.", f); }
 };
@@ -50,9 +63,7 @@ struct DispResNet {
     std::vector<Var<T>> disp(4);
     Var<T> y = f[4];
     for (int k = 0, i = 4; i >= 0; ++k, --i) {
-      y = upsample_nearest2(elu(decoder[2 * k](y)));
-      if (i > 0) y = concat_channels(std::vector<Var<T>>{y, f[i - 1]});
-      y = elu(decoder[2 * k + 1](y));
+      y = decoder[2 * k + 1].up_elu(decoder[2 * k].elu(y), i > 0 ? f[i - 1] : Var<T>());
       if (i < 4) disp[i] = sigmoid(decoder[10 + i](y)) * T(10) + T(0.01);
     }
     return disp;

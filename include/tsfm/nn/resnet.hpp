@@ -2,15 +2,29 @@
 // (thermal pair), 3 (RGB), 6 (RGB pair). Returns the five feature maps of reference-notes §2:
 // relu(bn1(conv1)) (64, /2), layer1 after the 3×3/2 max pool (64, /4), layer2 (128, /8),
 // layer3 (256, /16), layer4 (512, /32). Input sides must be multiples of 32.
+// Each batch norm and the relu after it (with the residual add between them at a block's tail)
+// run as one fused op (ops/fused.hpp), which keeps the conv output and not the batch-norm output.
 #pragma once
 #include <array>
 #include <optional>
 
 #include "../ops/activation.hpp"
+#include "../ops/fused.hpp"
 #include "../ops/pool.hpp"
 #include "module.hpp"
 
 namespace tsfm::nn {
+
+// relu(bn(x)) and relu(bn(x) + identity), with BatchNorm2d's momentum and eps.
+template <class T>
+Var<T> bn_relu(BatchNorm2d<T>& bn, const Var<T>& x, Mode mode) {
+  return batch_norm2d_relu(x, bn.weight, bn.bias, bn.running_mean, bn.running_var, mode, 0.1, 1e-5);
+}
+template <class T>
+Var<T> bn_add_relu(BatchNorm2d<T>& bn, const Var<T>& x, const Var<T>& identity, Mode mode) {
+  return batch_norm2d_add_relu(x, identity, bn.weight, bn.bias, bn.running_mean, bn.running_var,
+                               mode, 0.1, 1e-5);
+}
 
 template <class T>
 struct BasicBlock {
@@ -33,9 +47,8 @@ struct BasicBlock {
 
   // relu(bn2(conv2(relu(bn1(conv1(x))))) + identity), identity = x or bn(conv1x1(x))
   Var<T> operator()(const Var<T>& x, Mode mode) {
-    Var<T> h = relu(bn1(conv1(x), mode));
-    h = bn2(conv2(h), mode);
-    return relu(h + (down_conv ? (*down_bn)((*down_conv)(x), mode) : x));
+    const Var<T> h = conv2(bn_relu(bn1, conv1(x), mode));
+    return bn_add_relu(bn2, h, down_conv ? (*down_bn)((*down_conv)(x), mode) : x, mode);
   }
 
   template <class F>
@@ -79,7 +92,7 @@ struct ResNet18Encoder {
     check(x.value().h() % 32 == 0 && x.value().w() % 32 == 0 && x.value().h() > 0 && x.value().w() > 0,
           "ResNet18Encoder: input ", x.shape().str(), " must have H and W that are multiples of 32");
     std::array<Var<T>, 5> f;
-    f[0] = relu(bn1(conv1(x), mode));
+    f[0] = bn_relu(bn1, conv1(x), mode);
     Var<T> h = max_pool2d(f[0], 3, 2, 1);
     for (int l = 0; l < 4; ++l) {
       for (auto& block : layers[l]) h = block(h, mode);
