@@ -76,6 +76,7 @@ Eigen::Matrix3d axis_angle(double angle, const Eigen::Vector3d& axis) {
 // and reading 14 M parameters is most of this file's run time).
 nn::DispResNet<float>& fresh_disp_net() {
   static nn::DispResNet<float> net = [] {
+    fs::create_directories(scratch_dir());  // each test case may run in a process of its own
     const std::string file = scratch_dir().string() + "/disp.safetensors";
     nn::DispResNet<float> d(1, 7);
     io::save_state<float>(d, file);
