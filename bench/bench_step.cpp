@@ -1,7 +1,8 @@
 // One training step as tsfm-train takes it: B = 4, 256×320, 3 views, mode MS (both networks on
 // every view, the full multi-spectral loss with forward depth warping, backward, Adam), and mode
-// T for comparison. The batch comes from a small synthetic dataset rendered into a temporary
-// folder first. Counters: peak tensor memory of a step (MB, the engine's allocator) and the
+// T for comparison. The default recomputes the pose net's activations during backward; MS is
+// also run with no recomputation and with both nets' (the same numbers, other memory and time). The batch comes from a small synthetic dataset
+// rendered into a temporary folder first. Counters: peak tensor memory of a step (MB, the engine's allocator) and the
 // process's peak RSS (MB); for one benchmark's process figure run it alone under
 // /usr/bin/time -v with --benchmark_filter.
 #include <benchmark/benchmark.h>
@@ -46,9 +47,10 @@ const data::Batch& batch() {
   return b;
 }
 
-void step(benchmark::State& state, loss::LossMode mode) {
+void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc) {
   const data::Batch& b = batch();
   train::TrainModel m(1, 0);
+  m.recompute = rc;
   Adam<float> opt(named_parameters<float>(m), AdamOptions{});
   const loss::LossConfig cfg = loss::LossConfig::preset(false, mode);
   train::StepResult r = train::train_step(m, opt, b, cfg);  // warm-up: first-touch allocations
@@ -63,10 +65,18 @@ void step(benchmark::State& state, loss::LossMode mode) {
   state.counters["peak_rss_MB"] = rss_mb();
 }
 
-void BM_StepMS(benchmark::State& s) { step(s, loss::LossMode::MS); }
-void BM_StepT(benchmark::State& s) { step(s, loss::LossMode::T); }
+void BM_StepMS(benchmark::State& s) { step(s, loss::LossMode::MS, train::Recompute::Pose); }
+void BM_StepMS_NoRecompute(benchmark::State& s) {
+  step(s, loss::LossMode::MS, train::Recompute::None);
+}
+void BM_StepMS_RecomputeAll(benchmark::State& s) {
+  step(s, loss::LossMode::MS, train::Recompute::All);
+}
+void BM_StepT(benchmark::State& s) { step(s, loss::LossMode::T, train::Recompute::Pose); }
 }  // namespace
 
 BENCHMARK(BM_StepMS)->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime();
+BENCHMARK(BM_StepMS_NoRecompute)->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime();
+BENCHMARK(BM_StepMS_RecomputeAll)->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime();
 BENCHMARK(BM_StepT)->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime();
 BENCHMARK_MAIN();

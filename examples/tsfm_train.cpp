@@ -31,6 +31,7 @@ int main(int argc, char** argv) {
   train::TrainConfig cfg;
   std::string scene = "indoor", mode = "MS";
   int threads = 0;
+  std::string recompute = "pose";
   double alpha = 1, beta_w = 0.5, smooth = 0, lambda_T = -1, lambda_V = -1, gamma_T = -1,
          gamma_V = -1, sigma = 0.02, min_frac = 0.01;
   int with_ssim = 1, thr_mask = 1, rgb_mask = 1, auto_mask = 1, num_scales = 1;
@@ -89,6 +90,7 @@ int main(int argc, char** argv) {
   app.add_option("--val-batches", cfg.val_batches, "Without GT: validation batches")->check(CLI::Range(1, 100000))->capture_default_str();
   app.add_option("--val-frame-step", cfg.val_frame_step, "With GT: every k-th validation frame")->check(CLI::Range(1, 100000))->capture_default_str();
   app.add_option("--max-bad-steps", cfg.max_bad_steps, "Stop after this many non-finite steps in a row")->check(CLI::Range(1, 100000))->capture_default_str();
+  app.add_option("--recompute", recompute, "Recompute activations in backward for less memory: none, pose or all (same numbers, slower)")->check(CLI::IsMember({"none", "pose", "all"}))->capture_default_str();
   app.add_flag("--no-augment", no_augment, "No flip or zoom-crop augmentation");
   app.add_flag("--quiet", quiet, "Print only epoch summaries and errors");
   CLI11_PARSE(app, argc, argv);
@@ -97,6 +99,7 @@ int main(int argc, char** argv) {
     set_threads(threads);
     cfg.outdoor = scene == "outdoor";
     cfg.augment = !no_augment;
+    cfg.recompute = train::parse_recompute(recompute);
     loss::LossConfig& L = cfg.loss;
     L = loss::LossConfig::preset(cfg.outdoor, loss::parse_mode(mode));
     L.alpha = alpha, L.beta = beta_w, L.smooth = smooth;

@@ -100,3 +100,31 @@ TEST_CASE("tape: 100 training steps keep memory flat") {
   }
   CHECK(last < first);  // and it learns
 }
+
+TEST_CASE("tape: recompute gives the direct gradients, with several outputs and unused ones") {
+  auto w = parameter(Tensor<double>({3}, std::vector<double>{0.5, -1.5, 2}));
+  auto x = parameter(Tensor<double>({3}, std::vector<double>{1, 2, -0.25}));
+  Var<double> c(Tensor<double>({3}, 0.75));  // an input that needs no gradient
+  // Three outputs from the inputs and a captured parameter; the third is never used.
+  const auto f = [&](const std::vector<Var<double>>& in) {
+    Var<double> h = sigmoid(in[0] * w) + in[1];
+    return std::vector<Var<double>>{square(h), exp(h * w), h};
+  };
+  const auto loss = [](const std::vector<Var<double>>& o) { return sum(o[0] * o[1]) + sum(o[1]); };
+  loss(f({x, c})).backward();
+  const Tensor<double> gw = w.grad(), gx = x.grad();
+  w.zero_grad();
+  x.zero_grad();
+  const std::vector<Var<double>> r = recompute<double>("f", {x, c}, f);
+  REQUIRE(r.size() == 3);
+  CHECK(r[0].node()->inputs.size() == 2);  // only the inputs are kept, not h
+  CHECK(test::mismatch(r[2].value(), f({x, c})[2].value(), 0).empty());
+  loss(r).backward();
+  CHECK(test::mismatch(w.grad(), gw, 0).empty());
+  CHECK(test::mismatch(x.grad(), gx, 0).empty());
+  CHECK(!c.has_grad());
+  {
+    NoGradGuard off;
+    CHECK(!recompute<double>("f", {x, c}, f)[0].requires_grad());
+  }
+}

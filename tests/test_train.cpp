@@ -138,6 +138,39 @@ TEST_CASE("train_step: a non-finite loss skips the step and changes nothing; the
   CHECK(g.total == 5);
 }
 
+TEST_CASE("train_step: recomputing the networks' activations gives the same step, bit for bit") {
+  const data::Batch b = sample_batch("train_indoor.txt", false);
+  const loss::LossConfig cfg = loss::LossConfig::preset(false, loss::LossMode::MS);
+  // The parameters and running statistics after two steps, in visiting order.
+  const auto run = [&](train::Recompute rc, double* loss) {
+    train::TrainModel m(1, 5);
+    m.recompute = rc;
+    Adam<float> opt(named_parameters<float>(m), AdamOptions{});
+    for (int i = 0; i < 2; ++i) *loss = train::train_step(m, opt, b, cfg).loss;
+    std::vector<Tensor<float>> state;
+    m.visit("", [&](const std::string&, nn::StateRef<float> s) {
+      state.push_back(s.is_param() ? s.param->value() : *s.tensor);
+    });
+    return state;
+  };
+  double l0 = 0, l1 = 0, l2 = 0;
+  const std::vector<Tensor<float>> none = run(train::Recompute::None, &l0);
+  const std::vector<Tensor<float>> pose = run(train::Recompute::Pose, &l1);
+  const std::vector<Tensor<float>> all = run(train::Recompute::All, &l2);
+  CHECK(l0 == l1);
+  CHECK(l0 == l2);
+  REQUIRE(none.size() == all.size());
+  std::size_t differ_pose = 0, differ_all = 0;
+  for (std::size_t i = 0; i < none.size(); ++i) {
+    differ_pose += !test::mismatch(none[i], pose[i], 0).empty();
+    differ_all += !test::mismatch(none[i], all[i], 0).empty();
+  }
+  CHECK(differ_pose == 0);
+  CHECK(differ_all == 0);
+  CHECK(train::parse_recompute("pose") == train::Recompute::Pose);
+  CHECK_THROWS_WITH_AS(train::parse_recompute("some"), doctest::Contains("none, pose or all"), Error);
+}
+
 TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats the run exactly") {
   namespace fs = std::filesystem;
   const std::string dir = (fs::temp_directory_path() / "tsfm_test_train").string();

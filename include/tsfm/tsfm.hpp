@@ -6,6 +6,7 @@
 #include "core/error.hpp"
 #include "core/gradcheck.hpp"
 #include "core/parallel.hpp"
+#include "core/recompute.hpp"
 #include "core/rng.hpp"
 #include "core/tape.hpp"
 #include "core/tensor.hpp"

@@ -1,13 +1,14 @@
 // Batch norm over (N, H, W) per channel (PyTorch BatchNorm2d).
 // Training: y = (x - μ) / sqrt(σ² + eps) · γ + β with the batch mean μ and biased variance σ²;
 // the running stats move by momentum m: r_μ ← (1 - m) r_μ + m μ, r_σ² ← (1 - m) r_σ² + m σ² M/(M-1)
-// (M = N·H·W, the unbiased variance). Eval: the same formula with the running stats, which stay.
+// (M = N·H·W, the unbiased variance), except under FreezeRunningStats. Eval: the same formula with the running stats, which stay.
 // Statistics accumulate in double. Threading: over channels, which are independent.
 #pragma once
 #include <cmath>
 #include <vector>
 
 #include "../core/parallel.hpp"
+#include "../core/recompute.hpp"
 #include "../core/tape.hpp"
 
 namespace tsfm {
@@ -27,6 +28,7 @@ void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T
   const Index N = x.n(), C = x.c(), HW = x.h() * x.w(), M = N * HW;
   saved.mean.assign(static_cast<std::size_t>(C), T(0));
   saved.invstd.assign(static_cast<std::size_t>(C), T(0));
+  const bool update = !running_stats_frozen();  // read here: the flag is per thread
   parallel_for(C, [&](Index c) {
     double mu, var;
     if (mode == Mode::Train) {
@@ -42,8 +44,10 @@ void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T
         for (Index i = 0; i < HW; ++i) ss += (p[i] - mu) * (p[i] - mu);
       }
       var = ss / M;
-      running_mean[c] = T((1 - momentum) * running_mean[c] + momentum * mu);
-      running_var[c] = T((1 - momentum) * running_var[c] + momentum * ss / (M - 1));
+      if (update) {
+        running_mean[c] = T((1 - momentum) * running_mean[c] + momentum * mu);
+        running_var[c] = T((1 - momentum) * running_var[c] + momentum * ss / (M - 1));
+      }
     } else {
       mu = running_mean[c];
       var = running_var[c];

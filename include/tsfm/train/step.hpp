@@ -3,11 +3,15 @@
 // prefixes "disp." and "pose." (for checkpoints; each network alone saves with PyTorch's names).
 // Predictions follow the reference: the disparity net runs once per view (its batch-norm
 // statistics are per view, as there), the pose net twice per reference, t → r and r → t.
+// With recomputation on, a network's activations are not kept through the loss: each call runs
+// again during backward (core/recompute.hpp), trading a second forward for peak memory. The
+// numbers are the same either way.
 #pragma once
 #include <cmath>
 #include <string>
 #include <vector>
 
+#include "../core/recompute.hpp"
 #include "../data/dataset.hpp"
 #include "../loss/multispectral.hpp"
 #include "../nn/disp_resnet.hpp"
@@ -16,9 +20,26 @@
 
 namespace tsfm::train {
 
+// Which network calls of a step recompute their activations during backward.
+enum class Recompute { None, Pose, All };
+
+inline Recompute parse_recompute(const std::string& s) {
+  if (s == "none") return Recompute::None;
+  if (s == "pose") return Recompute::Pose;
+  if (s == "all") return Recompute::All;
+  throw Error("--recompute: expected none, pose or all, got '" + s + "'");
+}
+
+inline const char* recompute_name(Recompute r) {
+  return r == Recompute::None ? "none" : r == Recompute::Pose ? "pose" : "all";
+}
+
 struct TrainModel {
   nn::DispResNet<float> disp;
   nn::PoseResNet<float> pose;
+  // The pose net's activations are recomputed by default: at 256 × 320, B = 4, mode MS, that
+  // takes the step's peak from 1.5 GB of tensors to 0.95 GB for four more pose forwards.
+  Recompute recompute = Recompute::Pose;
 
   TrainModel() = default;
   TrainModel(Index image_channels, std::uint64_t seed)
@@ -45,16 +66,27 @@ inline loss::Predictions<float> predict(TrainModel& m, const data::Batch& b, los
                                         int num_scales) {
   const std::vector<Tensor<float>>& x = network_input(b, mode);
   loss::Predictions<float> p;
-  for (const Tensor<float>& v : x) {
-    std::vector<Var<float>> d = m.disp(Var<float>(v));
-    d.resize(std::size_t(std::max(1, std::min<int>(num_scales, int(d.size())))));
-    p.disp.push_back(std::move(d));
-  }
+  const std::size_t scales = std::size_t(std::max(1, std::min(num_scales, 4)));
+  // Run again during backward, after predict has returned: capture nothing local by reference.
+  const auto disp = [&m, scales](const std::vector<Var<float>>& in) {
+    std::vector<Var<float>> d = m.disp(in[0]);
+    d.resize(std::min(scales, d.size()));
+    return d;
+  };
+  const auto pose = [&m](const std::vector<Var<float>>& in) {
+    return std::vector<Var<float>>{m.pose(in[0], in[1])};
+  };
+  for (const Tensor<float>& v : x)
+    p.disp.push_back(m.recompute == Recompute::All ? recompute<float>("disp_net", {Var<float>(v)}, disp)
+                                                   : disp({Var<float>(v)}));
+  const auto pose_of = [&](const Var<float>& a, const Var<float>& b) {
+    return (m.recompute == Recompute::None ? pose({a, b}) : recompute<float>("pose_net", {a, b}, pose))[0];
+  };
   const Var<float> tgt(x[0]);
   for (std::size_t r = 1; r < x.size(); ++r) {
     const Var<float> ref(x[r]);
-    p.pose.push_back(m.pose(tgt, ref));
-    p.pose_inv.push_back(m.pose(ref, tgt));
+    p.pose.push_back(pose_of(tgt, ref));
+    p.pose_inv.push_back(pose_of(ref, tgt));
   }
   return p;
 }

@@ -64,6 +64,7 @@ struct TrainConfig {
   Index visible_warmup = 0;         // MS: steps with λV = 0 first
   Index visible_ramp = 0;           // MS: then λV rises linearly over this many steps
   int max_bad_steps = 5;            // the NaN guard stops the run after this many in a row
+  Recompute recompute = Recompute::Pose;  // activations recomputed in backward: less memory
 
   std::string split(const char* kind) const {
     return std::string(kind) + (outdoor ? "_outdoor.txt" : "_indoor.txt");
@@ -156,6 +157,7 @@ class Trainer {
           cfg_.adam.lr);
     const Index ch = cfg_.loss.mode == loss::LossMode::RGB ? 3 : 1;
     model_ = TrainModel(ch, cfg_.seed);
+    model_.recompute = cfg_.recompute;
     if (!cfg_.pretrained_encoder.empty()) {
       io::init_encoder_from_imagenet(model_.disp.encoder, cfg_.pretrained_encoder, ch);
       io::init_encoder_from_imagenet(model_.pose.encoder, cfg_.pretrained_encoder, ch);
