@@ -2,7 +2,6 @@
 // augmentation (flip and zoom-crop) with consistent intrinsics, extrinsic and poses, the
 // deterministic background loader, and an error naming the file for every kind of bad input.
 #include <doctest/doctest.h>
-#include <unistd.h>
 
 #include <filesystem>
 #include <fstream>
@@ -22,21 +21,7 @@ namespace fs = std::filesystem;
 namespace {
 constexpr int kW = 16, kH = 12, kFrames = 6;
 
-const fs::path& scratch_dir() {
-  static const fs::path dir =
-      fs::temp_directory_path() / ("tsfm_test_dataset_" + std::to_string(::getpid()));
-  static const struct Cleanup {
-    ~Cleanup() { fs::remove_all(dir); }
-  } cleanup;
-  return dir;
-}
-
-std::string fresh_root(const std::string& tag) {
-  const fs::path p = scratch_dir() / tag;
-  fs::remove_all(p);
-  fs::create_directories(p);
-  return p.string();
-}
+using test::fresh_dir;
 void text(const std::string& path, const std::string& s) { std::ofstream(path) << s; }
 
 // Thermal raw counts, RGB and depth with known content; pose i translates by 0.1·i along z and
@@ -88,7 +73,7 @@ void write_sequence(const std::string& root, const std::string& name, int frames
 }
 
 std::string make_root(const std::string& tag, int frames = kFrames) {
-  const std::string root = fresh_root(tag);
+  const std::string root = fresh_dir(tag);
   write_sequence(root, "seq_a", frames);
   text(root + "/train_indoor.txt", "seq_a\n\n");
   return root;
@@ -331,7 +316,7 @@ TEST_CASE("loader: batches depend only on seed and index, prepared in the backgr
 
 TEST_CASE("dataset: missing folders and files are named") {
   {
-    const std::string root = fresh_root("nosplit");
+    const std::string root = fresh_dir("nosplit");
     CHECK_ERROR(Dataset::open(root, small_options()), "nosplit/train_indoor.txt",
                 "missing split file");
     text(root + "/train_indoor.txt", "\n  \n");

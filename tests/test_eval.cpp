@@ -2,7 +2,6 @@
 // GT range), the constant-depth floor, the snippet pose errors and the Umeyama alignment against
 // known transforms, and evaluate() end to end on data/sample with freshly initialised nets.
 #include <doctest/doctest.h>
-#include <unistd.h>
 
 #include <cmath>
 #include <filesystem>
@@ -89,14 +88,7 @@ EvalOptions sample_options() {
   return o;
 }
 
-const fs::path& scratch_dir() {
-  static const fs::path dir =
-      fs::temp_directory_path() / ("tsfm_test_eval_" + std::to_string(::getpid()));
-  static const struct Cleanup {
-    ~Cleanup() { fs::remove_all(dir); }
-  } cleanup;
-  return dir;
-}
+using test::scratch_dir;
 
 // A root with the sample's indoor test sequence twice: "gt" as it is and "nogt" without Depth_T;
 // split.txt lists the given names.

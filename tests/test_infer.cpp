@@ -2,7 +2,6 @@
 // top-down plot, train/infer preprocessing parity on data/sample, the full run with fresh networks
 // (the files it writes and their values), and an error naming the file or flag for bad input.
 #include <doctest/doctest.h>
-#include <unistd.h>
 
 #include <cmath>
 #include <filesystem>
@@ -23,20 +22,8 @@ using namespace tsfm;
 namespace fs = std::filesystem;
 
 namespace {
-const fs::path& scratch_dir() {
-  static const fs::path dir =
-      fs::temp_directory_path() / ("tsfm_test_infer_" + std::to_string(::getpid()));
-  static const struct Cleanup {
-    ~Cleanup() { fs::remove_all(dir); }
-  } cleanup;
-  return dir;
-}
-std::string fresh_dir(const std::string& tag) {
-  const fs::path p = scratch_dir() / tag;
-  fs::remove_all(p);
-  fs::create_directories(p);
-  return p.string();
-}
+using test::scratch_dir;
+using test::fresh_dir;
 
 const char* kSeq = "indoor_dark_slow_00";
 std::string sample_thermal() { return test::data_path(std::string("sample/") + kSeq + "/Thermal"); }
@@ -76,7 +63,6 @@ Eigen::Matrix3d axis_angle(double angle, const Eigen::Vector3d& axis) {
 // and reading 14 M parameters is most of this file's run time).
 nn::DispResNet<float>& fresh_disp_net() {
   static nn::DispResNet<float> net = [] {
-    fs::create_directories(scratch_dir());  // each test case may run in a process of its own
     const std::string file = scratch_dir().string() + "/disp.safetensors";
     nn::DispResNet<float> d(1, 7);
     io::save_state<float>(d, file);

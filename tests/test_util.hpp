@@ -1,8 +1,11 @@
-// Shared test helpers: fixture loading and closeness checks with a message naming the worst element.
+// Shared test helpers: fixture loading, closeness checks with a message naming the worst element,
+// and scratch folders.
 #pragma once
 #include <doctest/doctest.h>
+#include <unistd.h>
 
 #include <cmath>
+#include <filesystem>
 #include <string>
 #include <tsfm/io/safetensors.hpp>
 #include <tsfm/tsfm.hpp>
@@ -76,6 +79,29 @@ void check_fixture(const std::string& name, const std::vector<std::string>& inpu
 template <class T>
 std::vector<Tensor<double>> as_inputs(std::initializer_list<Tensor<T>> ts) {
   return std::vector<Tensor<double>>(ts);
+}
+
+// This process's scratch folder, made on first use and removed at exit. ctest runs each test case
+// in a process of its own, so a test case must not count on another one having made it.
+inline const std::filesystem::path& scratch_dir() {
+  static const std::filesystem::path dir = [] {
+    const std::filesystem::path d =
+        std::filesystem::temp_directory_path() / ("tsfm_test_" + std::to_string(::getpid()));
+    std::filesystem::create_directories(d);
+    return d;
+  }();
+  static const struct Cleanup {
+    ~Cleanup() { std::filesystem::remove_all(dir); }
+  } cleanup;
+  return dir;
+}
+
+// An empty folder `tag` in the scratch folder (emptied if it was there).
+inline std::string fresh_dir(const std::string& tag) {
+  const std::filesystem::path p = scratch_dir() / tag;
+  std::filesystem::remove_all(p);
+  std::filesystem::create_directories(p);
+  return p.string();
 }
 
 }  // namespace tsfm::test

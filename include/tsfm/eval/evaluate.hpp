@@ -40,6 +40,7 @@
 #include "../nn/pose_resnet.hpp"
 #include "../thermal/representation.hpp"
 #include "depth_metrics.hpp"
+#include "frame.hpp"
 #include "pose_metrics.hpp"
 
 namespace tsfm::eval {
@@ -80,14 +81,13 @@ struct EvalResult {
 inline Tensor<float> frame_input(const data::Sequence& s, Index f, const data::DatasetOptions& opt,
                                  const thermal::ThermalRange& range, bool rgb) {
   const int H = opt.height, W = opt.width;
-  const Index n = static_cast<Index>(H) * W;
   if (rgb) {
     const io::Image8 c = io::read_rgb_png(s.rgb_path(f));
     check(c.width == s.rgb_width && c.height == s.rgb_height, s.rgb_path(f), ": frame is ", c.width,
           " x ", c.height, ", expected ", s.rgb_width, " x ", s.rgb_height);
     Tensor<float> x({1, 3, H, W});
     data::resample(c.data.data(), 3, c.height, c.width, true, x.data(), H, W,
-                   data::axis_map(c.width, W, 0, 0), data::axis_map(c.height, H, 0, 0), false);
+                   resize_map(c.width, W), resize_map(c.height, H), false);
     for (Index i = 0; i < x.numel(); ++i) x[i] /= 255.0f;
     if (opt.normalise_input) thermal::normalise(x.data(), x.numel());
     return x;
@@ -96,15 +96,7 @@ inline Tensor<float> frame_input(const data::Sequence& s, Index f, const data::D
   check(t.width == s.thermal_width && t.height == s.thermal_height, s.thermal_path(f),
         ": frame is ", t.width, " x ", t.height, ", expected ", s.thermal_width, " x ",
         s.thermal_height);
-  std::vector<float> raw(static_cast<std::size_t>(n));
-  data::resample(t.data.data(), 1, t.height, t.width, false, raw.data(), H, W,
-                 data::axis_map(t.width, W, 0, 0), data::axis_map(t.height, H, 0, 0), false);
-  Tensor<float> x({1, 1, H, W});
-  if (t.bit_depth == 16)
-    thermal::thermal_representation(raw.data(), n, opt.input, range, opt.planck, x.data());
-  else
-    for (Index i = 0; i < n; ++i)
-      x[i] = std::clamp(raw[static_cast<std::size_t>(i)] / 255.0f, 0.0f, 1.0f);
+  Tensor<float> x = thermal_frame(t, H, W, opt.input, range, opt.planck);
   if (opt.normalise_input) thermal::normalise(x.data(), x.numel());
   return x;
 }

@@ -48,6 +48,7 @@
 #include "../thermal/colormap.hpp"
 #include "../thermal/radiometry.hpp"
 #include "../thermal/representation.hpp"
+#include "frame.hpp"
 #include "pose_metrics.hpp"
 #include "trajectory.hpp"
 
@@ -118,35 +119,13 @@ inline void check_network_size(int height, int width) {
   one("--width", width);
 }
 
-// The network resolution's transform of one axis: a plain resize, as in training without
-// augmentation.
-inline data::AxisMap resize_map(int stored, int network) {
-  return data::axis_map(stored, network, 0, 0);
-}
-
 // A frame's clipped thermal image (N_NC, before normalisation) at the network resolution,
 // (1, 1, H, W) in [0, 1]. As Dataset computes it: the raw counts resampled, then clipped to τ;
 // 8-bit values / 255 clamped to [0, 1].
 inline Tensor<float> clipped_thermal(const io::ThermalImage& th, int H, int W,
                                      const thermal::ThermalRange& range,
                                      const thermal::Planck& planck = {}) {
-  check(th.width > 0 && th.height > 0 &&
-            th.data.size() == static_cast<std::size_t>(th.width) * th.height,
-        "clipped_thermal: a ", th.width, " x ", th.height, " frame holds ", th.data.size(),
-        " values");
-  const Index n = static_cast<Index>(H) * W;
-  std::vector<float> raw(static_cast<std::size_t>(n));
-  data::resample(th.data.data(), 1, th.height, th.width, false, raw.data(), H, W,
-                 resize_map(th.width, W), resize_map(th.height, H), false);
-  Tensor<float> out({1, 1, H, W});
-  if (th.bit_depth == 16) {
-    thermal::thermal_representation(raw.data(), n, thermal::Representation::NarrowClip, range,
-                                    planck, out.data());
-  } else {
-    for (Index i = 0; i < n; ++i)
-      out[i] = std::clamp(raw[static_cast<std::size_t>(i)] / 255.0f, 0.0f, 1.0f);
-  }
-  return out;
+  return thermal_frame(th, H, W, thermal::Representation::NarrowClip, range, planck);
 }
 
 // The network input of a frame, (1, 1, H, W): the clipped image, then (x - 0.45) / 0.225.
