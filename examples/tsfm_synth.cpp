@@ -42,6 +42,9 @@ int main(int argc, char** argv) {
   app.add_option("--netd", o.sensor.netd, "Thermal noise (NETD), °C")->capture_default_str();
   app.add_option("--blur", o.sensor.blur_sigma, "Thermal optics blur sigma, px")
       ->capture_default_str();
+  app.add_option("--thermal-detail", o.thermal_detail, "Fine thermal surface heterogeneity, °C (0: smooth fields only)")
+      ->check(CLI::Range(0.0, 20.0))
+      ->capture_default_str();
   app.add_option("--threads", threads, "OpenMP threads (0: all)");
   app.add_flag("--compact", o.compact, "Compress the PNGs at full effort (smaller, slower)");
   app.add_flag("--quiet", quiet, "Print nothing but errors");

@@ -445,3 +445,42 @@ TEST_CASE(
     CHECK(fixed.second > 0.9);
   }
 }
+
+TEST_CASE("synth: thermal detail adds fine surface texture and changes nothing else") {
+  const World& w = world();
+  synth::ThermalSensor clean = w.opt.sensor;
+  clean.netd = 0;
+  clean.blur_sigma = 0;
+  const int W = w.opt.width, H = w.opt.height;
+  for (const char* name : {"indoor_welllit_slow_00", "indoor_dark_slow_00"}) {
+    CAPTURE(name);
+    synth::SequenceSpec spec = spec_named(name);
+    const auto poses = synth::make_trajectory(synth::make_scene(spec), spec);
+    // Mean |dx| of the clipped thermal image (N_NC, indoor τ), and the depth, with detail d.
+    const auto render = [&](double d, std::vector<float>& depth) {
+      spec.thermal_detail = d;
+      const synth::Scene sc = synth::make_scene(spec);
+      std::vector<std::uint16_t> raw(std::size_t(W) * H);
+      depth.assign(raw.size(), 0);
+      synth::render_thermal(sc, poses[3], w.rig.thermal, clean, 0, raw.data(), depth.data());
+      const double lo = clean.planck.raw(10), hi = clean.planck.raw(40);
+      const auto nc = [&](int y, int x) {
+        return (std::clamp<double>(raw[std::size_t(y) * W + x], lo, hi) - lo) / (hi - lo);
+      };
+      double g = 0;
+      for (int y = 0; y < H; ++y)
+        for (int x = 0; x + 1 < W; ++x) g += std::abs(nc(y, x + 1) - nc(y, x));
+      return g / (double(W - 1) * H);
+    };
+    std::vector<float> d0, d3;
+    const double g0 = render(0, d0), g3 = render(3, d3);
+    MESSAGE(std::string(name) << ": mean |dx| N_NC " << g0 << " without detail, " << g3
+                              << " with 3 °C");
+    CHECK(g3 > 1.3 * g0);
+    CHECK(d0 == d3);  // geometry untouched
+  }
+  // The option reaches every sequence and synth.json.
+  synth::SynthOptions o = w.opt;
+  o.thermal_detail = 2.5;
+  for (const auto& s : synth::demo_sequences(o)) CHECK(s.thermal_detail == 2.5);
+}

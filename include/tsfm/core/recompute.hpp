@@ -39,7 +39,9 @@ inline bool running_stats_frozen() { return detail::running_stats_frozen(); }
 
 class FreezeRunningStats {
  public:
-  FreezeRunningStats() : prev_(detail::running_stats_frozen()) { detail::running_stats_frozen() = true; }
+  FreezeRunningStats() : prev_(detail::running_stats_frozen()) {
+    detail::running_stats_frozen() = true;
+  }
   ~FreezeRunningStats() { detail::running_stats_frozen() = prev_; }
   FreezeRunningStats(const FreezeRunningStats&) = delete;
   FreezeRunningStats& operator=(const FreezeRunningStats&) = delete;
@@ -96,7 +98,8 @@ std::vector<Var<T>> recompute(const char* op, const std::vector<Var<T>>& inputs,
   };
   std::vector<Var<T>> out{Var<T>(main)};
   for (std::size_t k = 1; k < n; ++k)
-    out.push_back(detail::side_output<T>(op, std::move(first[k].node()->value), out[0], slots[k - 1]));
+    out.push_back(
+        detail::side_output<T>(op, std::move(first[k].node()->value), out[0], slots[k - 1]));
   return out;
 }
 

@@ -49,6 +49,7 @@ struct SequenceSpec {
   int frames = 200;
   std::uint64_t seed = 1;
   bool train = true;  // in the train split, or in val/test
+  double thermal_detail = 0;  // °C of fine surface heterogeneity (Scene::thermal_detail)
 
   bool outdoor() const { return scene == SceneKind::Street; }
 };
@@ -83,12 +84,12 @@ inline double speed(const SequenceSpec& s) {
 
 inline Scene make_scene(const SequenceSpec& s) {
   const double len = speed(s) * s.frames + 2;
-  switch (s.scene) {
-    case SceneKind::Room: return make_room(s.seed, s.lighting != Lighting::Dark);
-    case SceneKind::Corridor: return make_corridor(s.seed, len, s.lighting != Lighting::Dark);
-    case SceneKind::Street: return make_street(s.seed, len, s.lighting == Lighting::Night);
-  }
-  return make_room(s.seed, s.lighting != Lighting::Dark);
+  const bool lit = s.lighting != Lighting::Dark;
+  Scene sc = s.scene == SceneKind::Corridor ? make_corridor(s.seed, len, lit)
+             : s.scene == SceneKind::Street ? make_street(s.seed, len, s.lighting == Lighting::Night)
+                                            : make_room(s.seed, lit);
+  sc.thermal_detail = s.thermal_detail;
+  return sc;
 }
 
 // Camera-to-world thermal poses: along the scene's path at the sequence's speed, looking ahead,
@@ -145,6 +146,8 @@ struct SynthOptions {
   std::uint64_t seed = 1;
   int indoor_train = 2, indoor_test = 1, outdoor_train = 2, outdoor_test = 1;
   ThermalSensor sensor;
+  // °C of fine thermal surface heterogeneity (0: the smooth fields only); see Scene.
+  double thermal_detail = 0;
   // PNG compression. By default the PNGs are stored uncompressed: with sensor noise and rich
   // texture zlib saves ~12 % on RGB and ~45 % on thermal, and costs more than the rendering of a
   // frame's thermal image. compact compresses both at full effort (smaller, slower).
@@ -188,6 +191,7 @@ inline std::vector<SequenceSpec> demo_sequences(const SynthOptions& o) {
       s.frames = o.frames;
       s.seed = spec_seed(o.seed, g, i);
       s.train = g == 0 || g == 2;
+      s.thermal_detail = o.thermal_detail;
       char idx[16];
       std::snprintf(idx, sizeof idx, "%02d", i);
       s.name = std::string(g < 2 ? "indoor_" : "outdoor_") + lighting_name(k.light) + "_" +
@@ -260,6 +264,7 @@ inline nlohmann::json describe(const SynthOptions& o, const std::vector<Sequence
   j["frames"] = o.frames;
   j["netd_c"] = o.sensor.netd;
   j["blur_sigma_px"] = o.sensor.blur_sigma;
+  j["thermal_detail_c"] = o.thermal_detail;
   j["compact"] = o.compact;
   j["planck"] = {{"R", o.sensor.planck.R},
                  {"B", o.sensor.planck.B},

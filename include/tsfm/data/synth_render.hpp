@@ -291,6 +291,9 @@ inline double temperature(const Scene& sc, const Material& m, const Hit& h) {
   double t = sc.ambient_c + m.temp_offset +
              m.temp_amp * (vnoise(h.u * f, h.v * f, m.seed + 101) +
                            0.4 * vnoise(h.u * 2.3 * f, h.v * 2.3 * f, m.seed + 102));
+  if (sc.thermal_detail > 0)
+    t += sc.thermal_detail * (0.7 * vnoise(h.u / 0.5, h.v / 0.5, m.seed + 104) +
+                              0.3 * vnoise(h.u / 0.2, h.v / 0.2, m.seed + 105));
   if (!sc.outdoor)
     t += 0.35 * (-h.p.y() - 1.5);  // warm air rises
   else

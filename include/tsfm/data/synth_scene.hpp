@@ -95,6 +95,10 @@ struct Scene {
   double ambient_c = 22;          // air temperature, °C
   double sky_c = -25;             // apparent sky temperature, °C
   double sun_heating = 0;         // °C added to faces turned to the sun (outdoors by day)
+  // Amplitude (°C) of fine surface heterogeneity on every material: two octaves of value noise of
+  // 0.5 m and 0.2 m wavelength (moisture, studs, wear, uneven heating). 0: only the smooth
+  // metre-scale fields, which leave large surfaces nearly uniform to the camera.
+  double thermal_detail = 0;
   Vec3 sun_dir{0.4, -0.8, 0.45};  // towards the sun (y down: up is -y), unit
   std::vector<Material> materials;
   std::vector<Box> boxes;

@@ -27,7 +27,8 @@ inline Tensor<float> thermal_frame(const io::ThermalImage& th, int H, int W,
                                    const thermal::Planck& planck = {}) {
   check(th.width > 0 && th.height > 0 &&
             th.data.size() == static_cast<std::size_t>(th.width) * th.height,
-        "thermal_frame: a ", th.width, " x ", th.height, " frame holds ", th.data.size(), " values");
+        "thermal_frame: a ", th.width, " x ", th.height, " frame holds ", th.data.size(),
+        " values");
   check(thermal::representation_channels(rep) == 1, "thermal_frame: the network input must be a ",
         "one-channel representation, got ", thermal::representation_name(rep));
   const Index n = static_cast<Index>(H) * W;

@@ -76,11 +76,14 @@ inline loss::Predictions<float> predict(TrainModel& m, const data::Batch& b, los
   const auto pose = [&m](const std::vector<Var<float>>& in) {
     return std::vector<Var<float>>{m.pose(in[0], in[1])};
   };
-  for (const Tensor<float>& v : x)
-    p.disp.push_back(m.recompute == Recompute::All ? recompute<float>("disp_net", {Var<float>(v)}, disp)
-                                                   : disp({Var<float>(v)}));
+  for (const Tensor<float>& v : x) {
+    const Var<float> in(v);
+    p.disp.push_back(m.recompute == Recompute::All ? recompute<float>("disp_net", {in}, disp)
+                                                   : disp({in}));
+  }
   const auto pose_of = [&](const Var<float>& a, const Var<float>& b) {
-    return (m.recompute == Recompute::None ? pose({a, b}) : recompute<float>("pose_net", {a, b}, pose))[0];
+    return (m.recompute == Recompute::None ? pose({a, b})
+                                           : recompute<float>("pose_net", {a, b}, pose))[0];
   };
   const Var<float> tgt(x[0]);
   for (std::size_t r = 1; r < x.size(); ++r) {
