@@ -1,9 +1,10 @@
 // One training step as tsfm-train takes it: B = 4, 256×320, 3 views, mode MS (both networks on
 // every view, the full multi-spectral loss with forward depth warping, backward, Adam), and mode
 // T for comparison. The default recomputes the pose net's activations during backward; MS is
-// also run with no recomputation and with both nets' (the same numbers, other memory and time). The batch comes from a small synthetic dataset
-// rendered into a temporary folder first. Counters: peak tensor memory of a step (MB, the engine's allocator) and the
-// process's peak RSS (MB); for one benchmark's process figure run it alone under
+// also run with no recomputation and with both nets' (the same numbers, other memory and time).
+// The batch comes from a small synthetic dataset rendered into a temporary folder first.
+// Counters: peak tensor memory of a step (MB, the engine's allocator) and the process's peak RSS
+// (MB); for one benchmark's process figure run it alone under
 // /usr/bin/time -v with --benchmark_filter.
 #include <benchmark/benchmark.h>
 #include <sys/resource.h>
@@ -65,14 +66,14 @@ void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc) {
   state.counters["peak_rss_MB"] = rss_mb();
 }
 
-void BM_StepMS(benchmark::State& s) { step(s, loss::LossMode::MS, train::Recompute::Pose); }
+void BM_StepMS(benchmark::State& s) { step(s, loss::LossMode::MS, train::kDefaultRecompute); }
 void BM_StepMS_NoRecompute(benchmark::State& s) {
   step(s, loss::LossMode::MS, train::Recompute::None);
 }
 void BM_StepMS_RecomputeAll(benchmark::State& s) {
   step(s, loss::LossMode::MS, train::Recompute::All);
 }
-void BM_StepT(benchmark::State& s) { step(s, loss::LossMode::T, train::Recompute::Pose); }
+void BM_StepT(benchmark::State& s) { step(s, loss::LossMode::T, train::kDefaultRecompute); }
 }  // namespace
 
 BENCHMARK(BM_StepMS)->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime();

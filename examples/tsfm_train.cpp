@@ -31,7 +31,7 @@ int main(int argc, char** argv) {
   train::TrainConfig cfg;
   std::string scene = "indoor", mode = "MS";
   int threads = 0;
-  std::string recompute = "pose";
+  std::string recompute = train::recompute_name(cfg.recompute);
   double alpha = 1, beta_w = 0.5, smooth = 0, lambda_T = -1, lambda_V = -1, gamma_T = -1,
          gamma_V = -1, sigma = 0.02, min_frac = 0.01;
   int with_ssim = 1, thr_mask = 1, rgb_mask = 1, auto_mask = 1, num_scales = 1;

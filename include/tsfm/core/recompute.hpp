@@ -20,18 +20,6 @@ inline bool& running_stats_frozen() {
   thread_local bool frozen = false;
   return frozen;
 }
-
-// Turns grad mode on while alive (a recomputation inside a backward pass must record).
-class GradModeGuard {
- public:
-  GradModeGuard() : prev_(grad_mode()) { grad_mode() = true; }
-  ~GradModeGuard() { grad_mode() = prev_; }
-  GradModeGuard(const GradModeGuard&) = delete;
-  GradModeGuard& operator=(const GradModeGuard&) = delete;
-
- private:
-  bool prev_;
-};
 }  // namespace detail
 
 // True while training-mode batch norm must leave its running statistics as they are.
@@ -76,7 +64,7 @@ std::vector<Var<T>> recompute(const char* op, const std::vector<Var<T>>& inputs,
     for (const auto& in : self.inputs) leaves.emplace_back(in->value, in->requires_grad);
     std::vector<Var<T>> again;
     {
-      detail::GradModeGuard on;
+      GradModeGuard on;
       FreezeRunningStats frozen;
       again = f(leaves);
     }

@@ -44,17 +44,21 @@ inline bool& grad_mode() {
 
 inline bool grad_enabled() { return detail::grad_mode(); }
 
-// While alive, ops record nothing (inference mode).
-class NoGradGuard {
+// While alive, grad mode is `On`: NoGradGuard records nothing (inference mode); GradModeGuard
+// records even inside a no-grad scope (a recomputation during backward).
+template <bool On>
+class GradModeScope {
  public:
-  NoGradGuard() : prev_(detail::grad_mode()) { detail::grad_mode() = false; }
-  ~NoGradGuard() { detail::grad_mode() = prev_; }
-  NoGradGuard(const NoGradGuard&) = delete;
-  NoGradGuard& operator=(const NoGradGuard&) = delete;
+  GradModeScope() : prev_(detail::grad_mode()) { detail::grad_mode() = On; }
+  ~GradModeScope() { detail::grad_mode() = prev_; }
+  GradModeScope(const GradModeScope&) = delete;
+  GradModeScope& operator=(const GradModeScope&) = delete;
 
  private:
   bool prev_;
 };
+using NoGradGuard = GradModeScope<false>;
+using GradModeGuard = GradModeScope<true>;
 
 template <class T>
 class Var {

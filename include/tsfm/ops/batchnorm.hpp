@@ -1,7 +1,8 @@
 // Batch norm over (N, H, W) per channel (PyTorch BatchNorm2d).
 // Training: y = (x - μ) / sqrt(σ² + eps) · γ + β with the batch mean μ and biased variance σ²;
 // the running stats move by momentum m: r_μ ← (1 - m) r_μ + m μ, r_σ² ← (1 - m) r_σ² + m σ² M/(M-1)
-// (M = N·H·W, the unbiased variance), except under FreezeRunningStats. Eval: the same formula with the running stats, which stay.
+// (M = N·H·W, the unbiased variance), except under FreezeRunningStats. Eval: the same formula
+// with the running stats, which stay.
 // Statistics accumulate in double. Threading: over channels, which are independent.
 #pragma once
 #include <cmath>

@@ -23,6 +23,10 @@ namespace tsfm::train {
 // Which network calls of a step recompute their activations during backward.
 enum class Recompute { None, Pose, All };
 
+// The pose net's activations are recomputed by default: at 256 × 320, B = 4, mode MS, that takes
+// the step's peak from 1.5 GB of tensors to 0.95 GB for four more pose forwards.
+inline constexpr Recompute kDefaultRecompute = Recompute::Pose;
+
 inline Recompute parse_recompute(const std::string& s) {
   if (s == "none") return Recompute::None;
   if (s == "pose") return Recompute::Pose;
@@ -37,9 +41,7 @@ inline const char* recompute_name(Recompute r) {
 struct TrainModel {
   nn::DispResNet<float> disp;
   nn::PoseResNet<float> pose;
-  // The pose net's activations are recomputed by default: at 256 × 320, B = 4, mode MS, that
-  // takes the step's peak from 1.5 GB of tensors to 0.95 GB for four more pose forwards.
-  Recompute recompute = Recompute::Pose;
+  Recompute recompute = kDefaultRecompute;
 
   TrainModel() = default;
   TrainModel(Index image_channels, std::uint64_t seed)

@@ -64,7 +64,7 @@ struct TrainConfig {
   Index visible_warmup = 0;         // MS: steps with λV = 0 first
   Index visible_ramp = 0;           // MS: then λV rises linearly over this many steps
   int max_bad_steps = 5;            // the NaN guard stops the run after this many in a row
-  Recompute recompute = Recompute::Pose;  // activations recomputed in backward: less memory
+  Recompute recompute = kDefaultRecompute;  // activations recomputed in backward: less memory
 
   std::string split(const char* kind) const {
     return std::string(kind) + (outdoor ? "_outdoor.txt" : "_indoor.txt");
