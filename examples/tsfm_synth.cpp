@@ -45,6 +45,10 @@ int main(int argc, char** argv) {
   app.add_option("--thermal-detail", o.thermal_detail, "Fine thermal surface heterogeneity, °C (0: smooth fields only)")
       ->check(CLI::Range(0.0, 20.0))
       ->capture_default_str();
+  app.add_option("--speed-scale", o.speed_scale,
+                 "Multiply the camera's speed along its path (more parallax per frame)")
+      ->check(CLI::Range(0.1, 10.0))
+      ->capture_default_str();
   app.add_option("--threads", threads, "OpenMP threads (0: all)");
   app.add_flag("--compact", o.compact, "Compress the PNGs at full effort (smaller, slower)");
   app.add_flag("--quiet", quiet, "Print nothing but errors");

@@ -484,3 +484,32 @@ TEST_CASE("synth: thermal detail adds fine surface texture and changes nothing e
   o.thermal_detail = 2.5;
   for (const auto& s : synth::demo_sequences(o)) CHECK(s.thermal_detail == 2.5);
 }
+
+TEST_CASE("synth: the speed scale multiplies the travel per frame and nothing else") {
+  for (const char* name : {"indoor_welllit_slow_00", "outdoor_day_slow_00"}) {
+    CAPTURE(name);
+    synth::SequenceSpec spec = spec_named(name);
+    spec.frames = 40;
+    const auto poses_at = [&](double scale) {
+      spec.speed_scale = scale;
+      return synth::make_trajectory(synth::make_scene(spec), spec);
+    };
+    const auto a = poses_at(1), b = poses_at(3);
+    const double v1 = synth::speed(spec) / 3;
+    for (const auto* p : {&a, &b}) {
+      const double v = p == &a ? v1 : 3 * v1;
+      double path = 0;
+      for (std::size_t i = 1; i < p->size(); ++i)
+        path += ((*p)[i].topRightCorner<3, 1>() - (*p)[i - 1].topRightCorner<3, 1>()).norm();
+      CHECK(path / double(p->size() - 1) == doctest::Approx(v).epsilon(0.25));
+      if (spec.outdoor())  // a straight path: z advances by exactly the speed
+        CHECK((*p)[30](2, 3) - (*p)[10](2, 3) == doctest::Approx(20 * v).epsilon(1e-9));
+    }
+    // The camera's own oscillations are per frame, not per metre: pitch and roll, which do not
+    // follow the path, are the same frame by frame (R(1, 2) = -sin(pitch)).
+    for (int f : {0, 17, 39}) CHECK(std::abs(a[f](1, 2) - b[f](1, 2)) < 1e-12);
+  }
+  synth::SynthOptions o = world().opt;
+  o.speed_scale = 2;
+  for (const auto& s : synth::demo_sequences(o)) CHECK(s.speed_scale == 2);
+}

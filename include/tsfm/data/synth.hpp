@@ -50,6 +50,7 @@ struct SequenceSpec {
   std::uint64_t seed = 1;
   bool train = true;  // in the train split, or in val/test
   double thermal_detail = 0;  // °C of fine surface heterogeneity (Scene::thermal_detail)
+  double speed_scale = 1;     // multiplies the camera's speed along its path (speed())
 
   bool outdoor() const { return scene == SceneKind::Street; }
 };
@@ -76,10 +77,10 @@ inline Rig make_rig(int width, int height, std::uint64_t seed) {
   return r;
 }
 
-// Metres per frame.
+// Metres per frame along the path (the rotations' own oscillations do not scale with it).
 inline double speed(const SequenceSpec& s) {
-  if (s.outdoor()) return s.motion == Motion::Slow ? 0.25 : 0.5;
-  return s.motion == Motion::Slow ? 0.025 : 0.06;
+  if (s.outdoor()) return s.speed_scale * (s.motion == Motion::Slow ? 0.25 : 0.5);
+  return s.speed_scale * (s.motion == Motion::Slow ? 0.025 : 0.06);
 }
 
 inline Scene make_scene(const SequenceSpec& s) {
@@ -148,6 +149,8 @@ struct SynthOptions {
   ThermalSensor sensor;
   // °C of fine thermal surface heterogeneity (0: the smooth fields only); see Scene.
   double thermal_detail = 0;
+  // Multiplies every sequence's speed along its path: more parallax per frame, same rotations.
+  double speed_scale = 1;
   // PNG compression. By default the PNGs are stored uncompressed: with sensor noise and rich
   // texture zlib saves ~12 % on RGB and ~45 % on thermal, and costs more than the rendering of a
   // frame's thermal image. compact compresses both at full effort (smaller, slower).
@@ -192,6 +195,7 @@ inline std::vector<SequenceSpec> demo_sequences(const SynthOptions& o) {
       s.seed = spec_seed(o.seed, g, i);
       s.train = g == 0 || g == 2;
       s.thermal_detail = o.thermal_detail;
+      s.speed_scale = o.speed_scale;
       char idx[16];
       std::snprintf(idx, sizeof idx, "%02d", i);
       s.name = std::string(g < 2 ? "indoor_" : "outdoor_") + lighting_name(k.light) + "_" +
@@ -265,6 +269,7 @@ inline nlohmann::json describe(const SynthOptions& o, const std::vector<Sequence
   j["netd_c"] = o.sensor.netd;
   j["blur_sigma_px"] = o.sensor.blur_sigma;
   j["thermal_detail_c"] = o.thermal_detail;
+  j["speed_scale"] = o.speed_scale;
   j["compact"] = o.compact;
   j["planck"] = {{"R", o.sensor.planck.R},
                  {"B", o.sensor.planck.B},
