@@ -50,6 +50,10 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(Index(0), Index(1) << 40))->capture_default_str();
   app.add_option("-b,--batch-size", cfg.batch, "Batch size")->check(CLI::Range(1, 1024))->capture_default_str();
   app.add_option("--lr", cfg.adam.lr, "Adam learning rate")->capture_default_str();
+  app.add_option("--pose-lr-scale", cfg.pose_lr_scale,
+                 "The pose network learns at this times --lr (the paper: 1)")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
   app.add_option("--momentum", cfg.adam.beta1, "Adam beta1")->check(CLI::Range(0.0, 0.999999))->capture_default_str();
   app.add_option("--beta", cfg.adam.beta2, "Adam beta2")->check(CLI::Range(0.0, 0.999999999))->capture_default_str();
   app.add_option("--weight-decay", cfg.adam.weight_decay, "Weight decay")->check(CLI::NonNegativeNumber)->capture_default_str();

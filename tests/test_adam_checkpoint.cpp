@@ -28,6 +28,30 @@ TEST_CASE("Adam makes torch.optim.Adam's update") {
   CHECK(opt.steps() == 4);
 }
 
+TEST_CASE("Adam: a parameter group's lr scale is an lr of its own") {
+  // Two parameters under one Adam, one at 3·lr, step like two Adams with lr and 3·lr: the update
+  // of PyTorch's param_groups with lrs 0.1 and 0.3.
+  const Tensor<double> a({3}, std::vector<double>{1, 2, 3});
+  const auto start = [] { return parameter(Tensor<double>({3}, std::vector<double>{1.0, -2.0, 0.5})); };
+  auto d = start(), q = start(), d1 = start(), q1 = start();
+  Adam<double> both({{"disp.w", &d}, {"pose.w", &q}}, {0.1, 0.9, 0.999, 1e-8, 0.01});
+  CHECK(both.scale_lr("pose.", 3) == 1);
+  Adam<double> slow({{"w", &d1}}, {0.1, 0.9, 0.999, 1e-8, 0.01});
+  Adam<double> fast({{"w", &q1}}, {0.3, 0.9, 0.999, 1e-8, 0.01});
+  for (int step = 0; step < 4; ++step) {
+    for (Adam<double>* o : {&both, &slow, &fast}) o->zero_grad();
+    sum(Var<double>(a) * (square(d) + square(q) + square(d1) + square(q1)) * 0.5).backward();
+    for (Adam<double>* o : {&both, &slow, &fast}) o->step();
+    for (int i = 0; i < 3; ++i) {
+      CHECK(d.value()[i] == doctest::Approx(d1.value()[i]).epsilon(1e-14));
+      CHECK(q.value()[i] == doctest::Approx(q1.value()[i]).epsilon(1e-14));
+    }
+  }
+  CHECK(std::abs(q.value()[0] - d.value()[0]) > 0.1);  // the scale did act
+  CHECK_THROWS_WITH_AS(both.scale_lr("pose.", 0), doctest::Contains("lr scale must be positive"),
+                       Error);
+}
+
 namespace {
 struct Model {
   nn::BasicBlock<float> block;

@@ -2,6 +2,8 @@
 //   g ← grad + wd·p;  m ← β1·m + (1-β1)·g;  v ← β2·v + (1-β2)·g²;
 //   p ← p - (lr / (1 - β1^t)) · m / (sqrt(v) / sqrt(1 - β2^t) + eps)
 // Parameters without a gradient this step are left alone (their moments too), as PyTorch does.
+// scale_lr(prefix, s) gives the parameters whose names start with prefix a learning rate of s·lr,
+// as a PyTorch parameter group with its own lr would.
 #pragma once
 #include <cmath>
 #include <string>
@@ -28,6 +30,7 @@ class Adam {
     std::string name;
     Var<T>* param;
     Tensor<T> exp_avg, exp_avg_sq;  // shape of the parameter
+    double lr_scale = 1;            // this parameter's lr is lr_scale · lr
   };
 
   Adam(std::vector<std::pair<std::string, Var<T>*>> params, AdamOptions opt) : opt_(opt) {
@@ -44,6 +47,7 @@ class Adam {
     parallel_for(Index(slots_.size()), [&](Index k) {
       Slot& s = slots_[static_cast<std::size_t>(k)];
       if (!s.param->has_grad()) return;
+      const T step_k = s.lr_scale == 1 ? step_size : T(opt_.lr * s.lr_scale / bc1);
       T* p = s.param->mutable_value().data();
       const T* g0 = s.param->grad().data();
       T* m = s.exp_avg.data();
@@ -52,7 +56,7 @@ class Adam {
         const T g = g0[i] + wd * p[i];
         m[i] = m[i] * b1 + (T(1) - b1) * g;
         v[i] = v[i] * b2 + (T(1) - b2) * g * g;
-        p[i] -= step_size * m[i] / (std::sqrt(v[i]) * inv_bc2 + eps);
+        p[i] -= step_k * m[i] / (std::sqrt(v[i]) * inv_bc2 + eps);
       }
     }, Index(1) << 20);
   }
@@ -67,6 +71,14 @@ class Adam {
   const std::vector<Slot>& slots() const { return slots_; }
   const AdamOptions& options() const { return opt_; }
   void set_lr(double lr) { opt_.lr = lr; }
+  // Returns how many parameters matched.
+  int scale_lr(const std::string& prefix, double scale) {
+    check(std::isfinite(scale) && scale > 0, "Adam: an lr scale must be positive, got ", scale);
+    int n = 0;
+    for (Slot& s : slots_)
+      if (s.name.compare(0, prefix.size(), prefix) == 0) s.lr_scale = scale, ++n;
+    return n;
+  }
 
  private:
   AdamOptions opt_;

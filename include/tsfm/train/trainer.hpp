@@ -50,6 +50,7 @@ struct TrainConfig {
   Index epoch_size = 400;           // steps an epoch; 0: one pass over the training split
   Index batch = 4;
   AdamOptions adam;
+  double pose_lr_scale = 1;         // the pose network's lr is this times adam.lr (paper: 1)
   std::uint64_t seed = 0;
   int sequence_length = 3, interval = 1;
   int height = 256, width = 320;
@@ -155,6 +156,8 @@ class Trainer {
           " x ", cfg_.width);
     check(std::isfinite(cfg_.adam.lr) && cfg_.adam.lr > 0, "tsfm-train: --lr must be positive, got ",
           cfg_.adam.lr);
+    check(std::isfinite(cfg_.pose_lr_scale) && cfg_.pose_lr_scale > 0,
+          "tsfm-train: --pose-lr-scale must be positive, got ", cfg_.pose_lr_scale);
     const Index ch = cfg_.loss.mode == loss::LossMode::RGB ? 3 : 1;
     model_ = TrainModel(ch, cfg_.seed);
     model_.recompute = cfg_.recompute;
@@ -165,6 +168,7 @@ class Trainer {
     if (!cfg_.pretrained_disp.empty()) io::load_state<float>(model_.disp, cfg_.pretrained_disp);
     if (!cfg_.pretrained_pose.empty()) io::load_state<float>(model_.pose, cfg_.pretrained_pose);
     opt_ = std::make_unique<Adam<float>>(named_parameters<float>(model_), cfg_.adam);
+    if (cfg_.pose_lr_scale != 1) opt_->scale_lr("pose.", cfg_.pose_lr_scale);
 
     data::DatasetOptions d;
     d.split = cfg_.split("train");
