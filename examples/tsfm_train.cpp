@@ -50,6 +50,11 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(Index(0), Index(1) << 40))->capture_default_str();
   app.add_option("-b,--batch-size", cfg.batch, "Batch size")->check(CLI::Range(1, 1024))->capture_default_str();
   app.add_option("--lr", cfg.adam.lr, "Adam learning rate")->capture_default_str();
+  app.add_option("--pose-scale", cfg.pose_scale,
+                 "Output scale of the pose network while training (the paper: 0.01); saved "
+                 "weights are always at 0.01")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
   app.add_option("--pose-lr-scale", cfg.pose_lr_scale,
                  "The pose network learns at this times --lr (the paper: 1)")
       ->check(CLI::PositiveNumber)

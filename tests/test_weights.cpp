@@ -119,3 +119,32 @@ TEST_CASE("ImageNet initialisation: conv1 is the RGB mean, repeated per image, o
                        Error);
   fs::remove(path);
 }
+
+TEST_CASE("a pose net trained at another output scale computes the same and saves as at 0.01") {
+  nn::PoseResNet<float> ref(1, 5), scaled(1, 5);
+  ref.mode = scaled.mode = Mode::Eval;
+  scaled.set_output_scale(0.1);  // the last conv's weights divided by 10
+  CHECK(scaled.output_scale == 0.1);
+  CHECK(scaled.net[3].weight.value()[7] == doctest::Approx(ref.net[3].weight.value()[7] / 10).epsilon(1e-6));
+  Rng rng(3);
+  const Var<float> a(Tensor<float>::normal({2, 1, 64, 64}, rng)),
+      b(Tensor<float>::normal({2, 1, 64, 64}, rng));
+  const Tensor<float> want = ref(a, b).value(), got = scaled(a, b).value();
+  for (Index i = 0; i < want.numel(); ++i) CHECK(got[i] == doctest::Approx(want[i]).epsilon(1e-5));
+  // Written at the reference's scale: a plain PoseResNet loads it and gives the same outputs.
+  scaled.net[3].bias.mutable_value()[2] += 0.5f;  // as if trained: tz moves by 0.1 · 0.5
+  const Tensor<float> trained = scaled(a, b).value();
+  const std::string path = tmp_path("pose_scaled.safetensors");
+  io::save_state<float>(scaled, path);
+  nn::PoseResNet<float> back(1, 9);
+  back.mode = Mode::Eval;
+  io::load_state<float>(back, path);
+  fs::remove(path);
+  CHECK(back.output_scale == nn::PoseResNet<float>::kReferenceScale);
+  const Tensor<float> again = back(a, b).value();
+  for (Index i = 0; i < trained.numel(); ++i)
+    CHECK(again[i] == doctest::Approx(trained[i]).epsilon(1e-5));
+  CHECK(trained[2] - want[2] == doctest::Approx(0.05).epsilon(1e-3));
+  CHECK_THROWS_WITH_AS(scaled.set_output_scale(0), doctest::Contains("output scale must be positive"),
+                       Error);
+}

@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "../nn/module.hpp"
+#include "../nn/pose_resnet.hpp"
 #include "../nn/resnet.hpp"
 #include "safetensors.hpp"
 
@@ -104,6 +105,18 @@ std::vector<WriteEntry> state_entries(Net& net, const std::string& prefix = "") 
   std::vector<WriteEntry> es;
   net.visit(prefix, [&](const std::string& name, nn::StateRef<T> r) {
     es.push_back(WriteEntry::of(name, *r.tensor));
+  });
+  return es;
+}
+
+// A PoseResNet trained at another output scale is written as at the reference's.
+template <class T>
+std::vector<WriteEntry> state_entries(nn::PoseResNet<T>& net, const std::string& prefix = "") {
+  std::vector<WriteEntry> es;
+  net.visit(prefix, [&](const std::string& name, nn::StateRef<T> r) {
+    if (r.param == &net.net[3].weight) es.push_back(WriteEntry::of(name, net.reference_last_conv(0)));
+    else if (r.param == &net.net[3].bias) es.push_back(WriteEntry::of(name, net.reference_last_conv(1)));
+    else es.push_back(WriteEntry::of(name, *r.tensor));
   });
   return es;
 }

@@ -2,7 +2,14 @@
 // relu(conv1×1 512→256) → relu(conv3×3 256→256) → relu(conv3×3) → conv1×1 256→6 → mean over H
 // and W → × 0.01. Output (N, 6) = [tx, ty, tz, rx, ry, rz], the motion from the target camera to
 // the reference camera. Parameter names: encoder.encoder.*, decoder.net.{0..3}.*
+//
+// The output scale (the reference's 0.01) can be raised for training, as a reparametrisation of
+// the last conv: set_output_scale(s) divides its weight and bias by s / 0.01, so the network
+// computes the same function, but Adam's steps, bounded by lr in weight space, then move the pose
+// s / 0.01 times as fast. Weights files always hold the reference's parametrisation
+// (reference_last_conv gives it).
 #pragma once
+#include <cmath>
 #include <vector>
 
 #include "../ops/activation.hpp"
@@ -18,6 +25,8 @@ struct PoseResNet {
   Index image_channels = 1;
   ResNet18Encoder<T> encoder;
   std::vector<Conv2d<T>> net;
+  static constexpr double kReferenceScale = 0.01;
+  double output_scale = kReferenceScale;
 
   PoseResNet() = default;
   // image_channels: of one image (1 thermal, 3 RGB); the encoder takes two.
@@ -38,8 +47,23 @@ struct PoseResNet {
     Var<T> o = relu(net[0](f));
     o = relu(net[1](o));
     o = relu(net[2](o));
-    o = mean_hw(net[3](o)) * T(0.01);
+    o = mean_hw(net[3](o)) * T(output_scale);
     return reshape(o, {tgt.value().n(), 6});
+  }
+
+  // Rescales the last conv so that the output is unchanged, and uses scale s from now on.
+  void set_output_scale(double s) {
+    check(std::isfinite(s) && s > 0, "PoseResNet: the output scale must be positive, got ", s);
+    const T f = T(output_scale / s);
+    net[3].weight.mutable_value().vec() *= f;
+    if (net[3].bias.defined()) net[3].bias.mutable_value().vec() *= f;
+    output_scale = s;
+  }
+  // The last conv's weight (which = 0) or bias (1) as at the reference's scale of 0.01.
+  Tensor<T> reference_last_conv(int which) const {
+    Tensor<T> t = which == 0 ? net[3].weight.value() : net[3].bias.value();
+    if (output_scale != kReferenceScale) t.vec() *= T(output_scale / kReferenceScale);
+    return t;
   }
 
   template <class F>

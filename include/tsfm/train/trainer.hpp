@@ -51,6 +51,7 @@ struct TrainConfig {
   Index batch = 4;
   AdamOptions adam;
   double pose_lr_scale = 1;         // the pose network's lr is this times adam.lr (paper: 1)
+  double pose_scale = nn::PoseResNet<float>::kReferenceScale;  // its output scale (paper: 0.01)
   std::uint64_t seed = 0;
   int sequence_length = 3, interval = 1;
   int height = 256, width = 320;
@@ -158,6 +159,8 @@ class Trainer {
           cfg_.adam.lr);
     check(std::isfinite(cfg_.pose_lr_scale) && cfg_.pose_lr_scale > 0,
           "tsfm-train: --pose-lr-scale must be positive, got ", cfg_.pose_lr_scale);
+    check(std::isfinite(cfg_.pose_scale) && cfg_.pose_scale > 0,
+          "tsfm-train: --pose-scale must be positive, got ", cfg_.pose_scale);
     const Index ch = cfg_.loss.mode == loss::LossMode::RGB ? 3 : 1;
     model_ = TrainModel(ch, cfg_.seed);
     model_.recompute = cfg_.recompute;
@@ -167,6 +170,7 @@ class Trainer {
     }
     if (!cfg_.pretrained_disp.empty()) io::load_state<float>(model_.disp, cfg_.pretrained_disp);
     if (!cfg_.pretrained_pose.empty()) io::load_state<float>(model_.pose, cfg_.pretrained_pose);
+    model_.pose.set_output_scale(cfg_.pose_scale);  // the same function, reparametrised
     opt_ = std::make_unique<Adam<float>>(named_parameters<float>(model_), cfg_.adam);
     if (cfg_.pose_lr_scale != 1) opt_->scale_lr("pose.", cfg_.pose_lr_scale);
 
