@@ -162,6 +162,10 @@ int main(int argc, char** argv) {
                   cfg.data.c_str(), mode.c_str(), scene.c_str(), c.loss.gamma_T, c.loss.gamma_V,
                   c.loss.lambda_T, c.loss.lambda_V, c.height, c.width, (long long)c.batch,
                   c.epochs, (long long)c.epoch_size, max_threads(), c.run_dir().c_str());
+    if (!quiet && (c.pose_scale != nn::PoseResNet<float>::kReferenceScale || c.pose_lr_scale != 1))
+      std::printf("tsfm-train: beyond the paper: pose output scale %g (paper 0.01), pose lr %g x "
+                  "--lr (paper 1)\n",
+                  c.pose_scale, c.pose_lr_scale);
     t.run();
     std::printf("%sdone: %s\n", tty ? "\r\033[K" : "", c.run_dir().c_str());
     return 0;
