@@ -495,7 +495,8 @@ TEST_CASE("synth: the speed scale multiplies the travel per frame and nothing el
       return synth::make_trajectory(synth::make_scene(spec), spec);
     };
     const auto a = poses_at(1), b = poses_at(3);
-    const double v1 = synth::speed(spec) / 3;
+    spec.speed_scale = 1;
+    const double v1 = synth::speed(spec);
     for (const auto* p : {&a, &b}) {
       const double v = p == &a ? v1 : 3 * v1;
       double path = 0;

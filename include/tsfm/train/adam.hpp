@@ -43,11 +43,11 @@ class Adam {
     const double bc1 = 1 - std::pow(opt_.beta1, double(step_));
     const double bc2_sqrt = std::sqrt(1 - std::pow(opt_.beta2, double(step_)));
     const T b1 = T(opt_.beta1), b2 = T(opt_.beta2), wd = T(opt_.weight_decay), eps = T(opt_.eps);
-    const T step_size = T(opt_.lr / bc1), inv_bc2 = T(1 / bc2_sqrt);
+    const T inv_bc2 = T(1 / bc2_sqrt);
     parallel_for(Index(slots_.size()), [&](Index k) {
       Slot& s = slots_[static_cast<std::size_t>(k)];
       if (!s.param->has_grad()) return;
-      const T step_k = s.lr_scale == 1 ? step_size : T(opt_.lr * s.lr_scale / bc1);
+      const T step_size = T(opt_.lr * s.lr_scale / bc1);  // lr · 1 is exact: unscaled steps as before
       T* p = s.param->mutable_value().data();
       const T* g0 = s.param->grad().data();
       T* m = s.exp_avg.data();
@@ -56,7 +56,7 @@ class Adam {
         const T g = g0[i] + wd * p[i];
         m[i] = m[i] * b1 + (T(1) - b1) * g;
         v[i] = v[i] * b2 + (T(1) - b2) * g * g;
-        p[i] -= step_k * m[i] / (std::sqrt(v[i]) * inv_bc2 + eps);
+        p[i] -= step_size * m[i] / (std::sqrt(v[i]) * inv_bc2 + eps);
       }
     }, Index(1) << 20);
   }
