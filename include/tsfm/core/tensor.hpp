@@ -13,6 +13,8 @@
 #include <mutex>
 #include <new>
 #include <string>
+#include <type_traits>
+#include <utility>
 #include <unordered_map>
 #include <vector>
 
@@ -172,6 +174,17 @@ struct TrackedAllocator {
     if (bytes >= BlockCache::kMinBlock && BlockCache::instance().give(p, bytes)) return;
     ::operator delete(p, std::align_val_t{64});
   }
+  // Elements made without a value (vector(n), resize(n)) are left uninitialised: every such
+  // buffer here (im2col columns, GEMM results, Tensor::uninitialized) is written in full before
+  // it is read, and zero-filling it first cost a pass over memory for nothing.
+  template <class U>
+  void construct(U* p) noexcept(std::is_nothrow_default_constructible_v<U>) {
+    ::new (static_cast<void*>(p)) U;
+  }
+  template <class U, class... Args>
+  void construct(U* p, Args&&... args) {
+    ::new (static_cast<void*>(p)) U(std::forward<Args>(args)...);
+  }
   template <class U>
   bool operator==(const TrackedAllocator<U>&) const { return true; }
   template <class U>
@@ -206,6 +219,13 @@ class Tensor {
   }
 
   static Tensor zeros(const Shape& s) { return Tensor(s); }
+  // Storage with unspecified contents, for outputs that are written in full before being read.
+  static Tensor uninitialized(const Shape& s) {
+    Tensor t;
+    t.shape_ = s;
+    t.data_ = std::vector<T, detail::TrackedAllocator<T>>(static_cast<std::size_t>(s.numel()));
+    return t;
+  }
   static Tensor full(const Shape& s, T v) { return Tensor(s, v); }
   static Tensor uniform(const Shape& s, Rng& rng, double lo = 0, double hi = 1) {
     Tensor t(s);

@@ -120,7 +120,7 @@ Var<T> batch_norm2d(const Var<T>& x, const Var<T>& gamma, const Var<T>& beta,
   check(mode == Mode::Eval || x.value().n() * x.value().h() * x.value().w() > 1,
         "batch_norm2d: training needs more than one value per channel, got input ",
         x.shape().str());
-  Tensor<T> out(x.shape());
+  Tensor<T> out = Tensor<T>::uninitialized(x.shape());  // written in full
   BatchNormSaved<T> saved;
   batch_norm_forward(out, saved, x.value(), gamma.value(), beta.value(), running_mean, running_var,
                      mode, momentum, eps);

@@ -306,7 +306,7 @@ Var<T> conv2d(const Var<T>& x, const Var<T>& w, const Var<T>& b, Conv2dArgs a,
   const Tensor<T>* bias = b.defined() ? &b.value() : nullptr;
   detail::check_conv(x.value(), w.value(), bias, a.stride, a.pad);
   const detail::ConvGeom g = detail::conv_geom(x.shape(), w.shape(), a.stride, a.pad);
-  Tensor<T> out(Shape{x.value().n(), g.Cout, g.Ho, g.Wo});
+  Tensor<T> out = Tensor<T>::uninitialized(Shape{x.value().n(), g.Cout, g.Ho, g.Wo});  // written in full
   if (impl == ConvImpl::Fast)
     conv2d_forward_fast(out, x.value(), w.value(), bias, a.stride, a.pad);
   else

@@ -45,7 +45,7 @@ inline Broadcast broadcast(const char* op, const Shape& a, const Shape& b) {
 template <class T, class F, class DX, class DY>
 Var<T> binary(const char* op, const Var<T>& a, const Var<T>& b, F f, DX dfdx, DY dfdy) {
   const Broadcast bc = broadcast(op, a.shape(), b.shape());
-  Tensor<T> out(bc.out);
+  Tensor<T> out = Tensor<T>::uninitialized(bc.out);  // written in full
   const T* pa = a.value().data();
   const T* pb = b.value().data();
   T* po = out.data();
@@ -84,7 +84,7 @@ Var<T> binary(const char* op, const Var<T>& a, const Var<T>& b, F f, DX dfdx, DY
 // f(x) -> y; df(x, y, g) -> dL/dx for upstream g.
 template <class T, class F, class DF>
 Var<T> unary(const char* op, const Var<T>& x, F f, DF df) {
-  Tensor<T> out(x.shape());
+  Tensor<T> out = Tensor<T>::uninitialized(x.shape());  // written in full
   const T* px = x.value().data();
   T* py = out.data();
   const Index n = out.numel();

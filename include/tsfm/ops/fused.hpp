@@ -91,7 +91,7 @@ template <class T>
 Var<T> batch_norm_relu_op(const char* op, const Var<T>& x, const Var<T>& gamma, const Var<T>& beta,
                           const Var<T>* identity, Tensor<T>& running_mean, Tensor<T>& running_var,
                           Mode mode, double momentum, double eps) {
-  Tensor<T> out(x.shape());  // (N, C, H, W)
+  Tensor<T> out = Tensor<T>::uninitialized(x.shape());  // (N, C, H, W), written in full
   BatchNormSaved<T> saved;
   batch_norm_forward(out, saved, x.value(), gamma.value(), beta.value(), running_mean, running_var,
                      mode, momentum, eps);
@@ -166,7 +166,7 @@ FusedInput check_fused_conv(const Tensor<T>& x, const Tensor<T>* skip, const Ten
 template <class T>
 Tensor<T> build_input(const FusedInput& in, const Tensor<T>& x, const Tensor<T>* skip) {
   const Index C = in.C(), Hp = in.H + 2 * in.p, Wp = in.W + 2 * in.p;
-  Tensor<T> out(Shape{in.N, C, Hp, Wp});
+  Tensor<T> out = Tensor<T>::uninitialized(Shape{in.N, C, Hp, Wp});  // written in full
   parallel_for(in.N * C, [&](Index nc) {
     const Index n = nc / C, c = nc % C;
     const bool from_x = c < in.Cx, up = from_x && in.up;
@@ -239,7 +239,7 @@ Var<T> conv2d_act_op(const Var<T>& x, const Var<T>* skip, const Var<T>& w, const
   const Index conv_pad = in.p > 0 ? 0 : a.pad;  // reflection is built into x', zeros are the conv's
   const ConvGeom g = conv_geom(Shape{in.N, in.C(), in.H + 2 * in.p, in.W + 2 * in.p}, w.shape(),
                                a.stride, conv_pad);
-  Tensor<T> out(Shape{in.N, g.Cout, g.Ho, g.Wo});
+  Tensor<T> out = Tensor<T>::uninitialized(Shape{in.N, g.Cout, g.Ho, g.Wo});  // written in full
   if (in.built())
     conv2d_forward_fast(out, build_input(in, x.value(), skip ? &skip->value() : nullptr),
                         w.value(), bias, a.stride, conv_pad);
