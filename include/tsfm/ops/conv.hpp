@@ -231,8 +231,15 @@ void conv2d_backward_fast(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Ten
   const int threads = max_threads();
   const bool outer = N >= threads;
   const int slots = outer ? threads : 1;
-  // Per-thread dWᵀ (K, Cout), col and dcol buffers.
-  std::vector<MatC<T>> dWt(static_cast<std::size_t>(dW ? slots : 0), MatC<T>::Zero(K, g.Cout));
+  // Per-thread dWᵀ (K, Cout), col and dcol buffers. The dWᵀ parts come from the tensor
+  // allocator's cache too: fresh pages for several MB a layer cost more than zeroing reused ones.
+  std::vector<std::vector<T, detail::TrackedAllocator<T>>> parts(
+      static_cast<std::size_t>(dW ? slots : 0));
+  std::vector<Eigen::Map<MatC<T>>> dWt;
+  for (auto& part : parts) {
+    part.assign(static_cast<std::size_t>(K * g.Cout), T(0));
+    dWt.emplace_back(part.data(), K, g.Cout);
+  }
   std::vector<std::vector<T, detail::TrackedAllocator<T>>> cols(static_cast<std::size_t>(slots)),
       dcols(static_cast<std::size_t>(slots));
   auto image = [&](Index n, int tid) {

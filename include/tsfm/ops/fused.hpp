@@ -174,10 +174,20 @@ Tensor<T> build_input(const FusedInput& in, const Tensor<T>& x, const Tensor<T>*
     const T* src = from_x ? x.data() + (n * in.Cx + c) * HWs
                           : skip->data() + (n * in.Cs + c - in.Cx) * HWs;
     T* dst = out.data() + nc * Hp * Wp;
+    const Index p = in.p, W = in.W;
     for (Index i = 0; i < Hp; ++i) {
-      const Index si = reflect(i - in.p, in.H) / (up ? 2 : 1);
-      for (Index j = 0; j < Wp; ++j)
-        dst[i * Wp + j] = src[si * Ws + reflect(j - in.p, in.W) / (up ? 2 : 1)];
+      const T* row = src + (reflect(i - p, in.H) / (up ? 2 : 1)) * Ws;
+      T* d = dst + i * Wp;
+      // The reflected borders, then the interior as a plain (or, upsampling, doubling) copy.
+      for (Index j = 0; j < p; ++j) {
+        d[j] = row[reflect(j - p, W) / (up ? 2 : 1)];
+        d[p + W + j] = row[reflect(W + j, W) / (up ? 2 : 1)];
+      }
+      T* mid = d + p;
+      if (up)
+        for (Index j = 0; j < W / 2; ++j) mid[2 * j] = mid[2 * j + 1] = row[j];
+      else
+        std::copy(row, row + W, mid);
     }
   }, out.numel());
   return out;
@@ -205,9 +215,14 @@ void fold_input_grad(Tensor<T>* dX, Tensor<T>* dSkip, const Tensor<T>& dXp, cons
     if (padded) {
       auto& plane = planes[static_cast<std::size_t>(thread_id())];
       plane.assign(static_cast<std::size_t>(HW), T(0));
+      const Index p = in.p, W = in.W;
       for (Index i = 0; i < Hp; ++i) {
-        const Index si = reflect(i - in.p, in.H);
-        for (Index j = 0; j < Wp; ++j) plane[si * in.W + reflect(j - in.p, in.W)] += g[i * Wp + j];
+        T* row = plane.data() + reflect(i - p, in.H) * W;
+        const T* gi = g + i * Wp;
+        // In the order of j, as a loop over the whole padded row would add.
+        for (Index j = 0; j < p; ++j) row[reflect(j - p, W)] += gi[j];
+        for (Index j = 0; j < W; ++j) row[j] += gi[p + j];
+        for (Index j = p + W; j < Wp; ++j) row[reflect(j - p, W)] += gi[j];
       }
       g = plane.data();
     }
