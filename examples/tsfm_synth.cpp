@@ -6,6 +6,8 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <map>
+#include <string>
 #include <tsfm/core/parallel.hpp>
 #include <tsfm/data/synth.hpp>
 
@@ -49,6 +51,20 @@ int main(int argc, char** argv) {
                  "Multiply the camera's speed along its path (more parallax per frame)")
       ->check(CLI::Range(0.1, 10.0))
       ->capture_default_str();
+  using SM = tsfm::synth::SynthOptions::SceneMix;
+  using MM = tsfm::synth::SynthOptions::MotionMix;
+  const std::map<std::string, SM> scenes{
+      {"mixed", SM::Mixed}, {"rooms", SM::Rooms}, {"corridors", SM::Corridors}};
+  const std::map<std::string, MM> motions{
+      {"mixed", MM::Mixed}, {"slow", MM::Slow}, {"aggressive", MM::Aggressive}};
+  app.add_option("--indoor-scenes", o.indoor_scenes,
+                 "Indoor scenes: mixed (rooms and corridors in turn), rooms or corridors")
+      ->transform(CLI::CheckedTransformer(scenes, CLI::ignore_case))
+      ->default_str("mixed");
+  app.add_option("--motion", o.motion,
+                 "Camera motion: mixed (slow and aggressive in turn), slow or aggressive")
+      ->transform(CLI::CheckedTransformer(motions, CLI::ignore_case))
+      ->default_str("mixed");
   app.add_option("--threads", threads, "OpenMP threads (0: all)");
   app.add_flag("--compact", o.compact, "Compress the PNGs at full effort (smaller, slower)");
   app.add_flag("--quiet", quiet, "Print nothing but errors");

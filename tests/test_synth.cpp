@@ -514,3 +514,46 @@ TEST_CASE("synth: the speed scale multiplies the travel per frame and nothing el
   o.speed_scale = 2;
   for (const auto& s : synth::demo_sequences(o)) CHECK(s.speed_scale == 2);
 }
+
+TEST_CASE("synth: the scene and motion mix choose what the sequences cycle through") {
+  using SM = synth::SynthOptions::SceneMix;
+  using MM = synth::SynthOptions::MotionMix;
+  synth::SynthOptions o;
+  o.indoor_train = 4, o.indoor_test = 2, o.outdoor_train = 2, o.outdoor_test = 2;
+  // Mixed (the default): rooms and corridors, slow and aggressive, in turn.
+  const auto mixed = synth::demo_sequences(o);
+  int rooms = 0, corridors = 0, slow = 0, aggressive = 0;
+  for (const auto& s : mixed) {
+    if (!s.outdoor()) (s.scene == synth::SceneKind::Room ? rooms : corridors) += 1;
+    (s.motion == synth::Motion::Slow ? slow : aggressive) += 1;
+  }
+  CHECK(rooms == 3);
+  CHECK(corridors == 3);
+  CHECK(slow == 5);
+  CHECK(aggressive == 5);
+  o.indoor_scenes = SM::Corridors;
+  o.motion = MM::Slow;
+  const auto chosen = synth::demo_sequences(o);
+  REQUIRE(chosen.size() == mixed.size());
+  for (std::size_t i = 0; i < chosen.size(); ++i) {
+    CAPTURE(chosen[i].name);
+    // Outdoors stays a street; motion applies everywhere; lighting, split and seed are unchanged.
+    CHECK(chosen[i].scene == (chosen[i].outdoor() ? synth::SceneKind::Street
+                                                  : synth::SceneKind::Corridor));
+    CHECK(chosen[i].motion == synth::Motion::Slow);
+    CHECK(chosen[i].lighting == mixed[i].lighting);
+    CHECK(chosen[i].train == mixed[i].train);
+    CHECK(chosen[i].seed == mixed[i].seed);
+  }
+  o.indoor_scenes = SM::Rooms;
+  o.motion = MM::Aggressive;
+  for (const auto& s : synth::demo_sequences(o)) {
+    CAPTURE(s.name);
+    if (!s.outdoor()) CHECK(s.scene == synth::SceneKind::Room);
+    CHECK(s.motion == synth::Motion::Aggressive);
+    CHECK(s.name.find("aggressive") != std::string::npos);
+  }
+  const auto j = synth::describe(o, synth::demo_sequences(o), synth::make_rig(64, 48, o.seed));
+  CHECK(j["indoor_scenes"] == "rooms");
+  CHECK(j["motion"] == "aggressive");
+}

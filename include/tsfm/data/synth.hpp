@@ -151,6 +151,13 @@ struct SynthOptions {
   double thermal_detail = 0;
   // Multiplies every sequence's speed along its path: more parallax per frame, same rotations.
   double speed_scale = 1;
+  // Which indoor scenes and which motions the sequences cycle through (Mixed: all of them, as
+  // below). Corridors with slow motion travel straight ahead, so the motion between frames is
+  // mostly forward translation; rooms turn as they go, and aggressive motion adds fast shaking.
+  enum class SceneMix { Mixed, Rooms, Corridors };
+  enum class MotionMix { Mixed, Slow, Aggressive };
+  SceneMix indoor_scenes = SceneMix::Mixed;
+  MotionMix motion = MotionMix::Mixed;
   // PNG compression. By default the PNGs are stored uncompressed: with sensor noise and rich
   // texture zlib saves ~12 % on RGB and ~45 % on thermal, and costs more than the rendering of a
   // frame's thermal image. compact compresses both at full effort (smaller, slower).
@@ -186,7 +193,12 @@ inline std::vector<SequenceSpec> demo_sequences(const SynthOptions& o) {
   std::vector<SequenceSpec> out;
   for (int g = 0; g < 4; ++g)
     for (int i = 0; i < counts[g]; ++i) {
-      const Kind& k = kinds[g][static_cast<std::size_t>(i) % kinds[g].size()];
+      Kind k = kinds[g][static_cast<std::size_t>(i) % kinds[g].size()];
+      using SM = SynthOptions::SceneMix;
+      using MM = SynthOptions::MotionMix;
+      if (g < 2 && o.indoor_scenes != SM::Mixed)
+        k.scene = o.indoor_scenes == SM::Rooms ? SceneKind::Room : SceneKind::Corridor;
+      if (o.motion != MM::Mixed) k.motion = o.motion == MM::Slow ? Motion::Slow : Motion::Aggressive;
       SequenceSpec s;
       s.scene = k.scene;
       s.lighting = k.light;
@@ -270,6 +282,12 @@ inline nlohmann::json describe(const SynthOptions& o, const std::vector<Sequence
   j["blur_sigma_px"] = o.sensor.blur_sigma;
   j["thermal_detail_c"] = o.thermal_detail;
   j["speed_scale"] = o.speed_scale;
+  using SM = SynthOptions::SceneMix;
+  using MM = SynthOptions::MotionMix;
+  j["indoor_scenes"] = o.indoor_scenes == SM::Mixed  ? "mixed"
+                       : o.indoor_scenes == SM::Rooms ? "rooms"
+                                                      : "corridors";
+  j["motion"] = o.motion == MM::Mixed ? "mixed" : o.motion == MM::Slow ? "slow" : "aggressive";
   j["compact"] = o.compact;
   j["planck"] = {{"R", o.sensor.planck.R},
                  {"B", o.sensor.planck.B},
