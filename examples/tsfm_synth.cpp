@@ -53,10 +53,10 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   using SM = tsfm::synth::SynthOptions::SceneMix;
   using MM = tsfm::synth::SynthOptions::MotionMix;
-  const std::map<std::string, SM> scenes{
-      {"mixed", SM::Mixed}, {"rooms", SM::Rooms}, {"corridors", SM::Corridors}};
-  const std::map<std::string, MM> motions{
-      {"mixed", MM::Mixed}, {"slow", MM::Slow}, {"aggressive", MM::Aggressive}};
+  std::map<std::string, SM> scenes;
+  for (SM m : {SM::Mixed, SM::Rooms, SM::Corridors}) scenes[tsfm::synth::scene_mix_name(m)] = m;
+  std::map<std::string, MM> motions;
+  for (MM m : {MM::Mixed, MM::Slow, MM::Aggressive}) motions[tsfm::synth::motion_mix_name(m)] = m;
   app.add_option("--indoor-scenes", o.indoor_scenes,
                  "Indoor scenes: mixed (rooms and corridors in turn), rooms or corridors")
       ->transform(CLI::CheckedTransformer(scenes, CLI::ignore_case))

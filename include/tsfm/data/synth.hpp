@@ -165,6 +165,15 @@ struct SynthOptions {
   io::PngOptions png() const { return compact ? io::PngOptions{8, -1} : io::PngOptions{0, 0}; }
 };
 
+inline const char* scene_mix_name(SynthOptions::SceneMix m) {
+  using SM = SynthOptions::SceneMix;
+  return m == SM::Mixed ? "mixed" : m == SM::Rooms ? "rooms" : "corridors";
+}
+inline const char* motion_mix_name(SynthOptions::MotionMix m) {
+  using MM = SynthOptions::MotionMix;
+  return m == MM::Mixed ? "mixed" : m == MM::Slow ? "slow" : "aggressive";
+}
+
 inline std::uint64_t spec_seed(std::uint64_t seed, int group, int index) {
   Rng r(seed * 0x100000001B3ull + static_cast<std::uint64_t>(group * 1000 + index));
   return r.next_u64();
@@ -282,12 +291,8 @@ inline nlohmann::json describe(const SynthOptions& o, const std::vector<Sequence
   j["blur_sigma_px"] = o.sensor.blur_sigma;
   j["thermal_detail_c"] = o.thermal_detail;
   j["speed_scale"] = o.speed_scale;
-  using SM = SynthOptions::SceneMix;
-  using MM = SynthOptions::MotionMix;
-  j["indoor_scenes"] = o.indoor_scenes == SM::Mixed  ? "mixed"
-                       : o.indoor_scenes == SM::Rooms ? "rooms"
-                                                      : "corridors";
-  j["motion"] = o.motion == MM::Mixed ? "mixed" : o.motion == MM::Slow ? "slow" : "aggressive";
+  j["indoor_scenes"] = scene_mix_name(o.indoor_scenes);
+  j["motion"] = motion_mix_name(o.motion);
   j["compact"] = o.compact;
   j["planck"] = {{"R", o.sensor.planck.R},
                  {"B", o.sensor.planck.B},
