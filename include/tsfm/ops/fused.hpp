@@ -178,16 +178,13 @@ Tensor<T> build_input(const FusedInput& in, const Tensor<T>& x, const Tensor<T>*
     for (Index i = 0; i < Hp; ++i) {
       const T* row = src + (reflect(i - p, in.H) / (up ? 2 : 1)) * Ws;
       T* d = dst + i * Wp;
-      // The reflected borders, then the interior as a plain (or, upsampling, doubling) copy.
-      for (Index j = 0; j < p; ++j) {
-        d[j] = row[reflect(j - p, W) / (up ? 2 : 1)];
-        d[p + W + j] = row[reflect(W + j, W) / (up ? 2 : 1)];
-      }
+      // The interior as a plain (or, upsampling, doubling) copy, then its reflected borders.
       T* mid = d + p;
       if (up)
         for (Index j = 0; j < W / 2; ++j) mid[2 * j] = mid[2 * j + 1] = row[j];
       else
         std::copy(row, row + W, mid);
+      reflect_row_borders(d, W, p);
     }
   }, out.numel());
   return out;
@@ -216,14 +213,8 @@ void fold_input_grad(Tensor<T>* dX, Tensor<T>* dSkip, const Tensor<T>& dXp, cons
       auto& plane = planes[static_cast<std::size_t>(thread_id())];
       plane.assign(static_cast<std::size_t>(HW), T(0));
       const Index p = in.p, W = in.W;
-      for (Index i = 0; i < Hp; ++i) {
-        T* row = plane.data() + reflect(i - p, in.H) * W;
-        const T* gi = g + i * Wp;
-        // In the order of j, as a loop over the whole padded row would add.
-        for (Index j = 0; j < p; ++j) row[reflect(j - p, W)] += gi[j];
-        for (Index j = 0; j < W; ++j) row[j] += gi[p + j];
-        for (Index j = p + W; j < Wp; ++j) row[reflect(j - p, W)] += gi[j];
-      }
+      for (Index i = 0; i < Hp; ++i)
+        reflect_add_row(plane.data() + reflect(i - p, in.H) * W, g + i * Wp, W, p);
       g = plane.data();
     }
     if (!from_x) {

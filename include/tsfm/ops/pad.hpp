@@ -3,6 +3,8 @@
 // Backward adds each output gradient into the input pixel it was copied from.
 // Threading: over N·C planes.
 #pragma once
+#include <algorithm>
+
 #include "../core/parallel.hpp"
 #include "../core/tape.hpp"
 
@@ -12,6 +14,25 @@ inline Index reflect(Index i, Index n) {
   if (i < 0) return -i;
   if (i >= n) return 2 * (n - 1) - i;
   return i;
+}
+
+// d holds a row of W values at d + p; its p-wide borders get their reflections:
+// d[j] = d[p + reflect(j - p, W)] for j < p and for j >= p + W.
+template <class T>
+void reflect_row_borders(T* d, Index W, Index p) {
+  const T* mid = d + p;
+  for (Index j = 0; j < p; ++j) {
+    d[j] = mid[p - j];
+    d[p + W + j] = mid[W - 2 - j];
+  }
+}
+
+// The adjoint for one row: row[reflect(j - p, W)] += g[j] for j in [0, W + 2p), in the order of j.
+template <class T>
+void reflect_add_row(T* row, const T* g, Index W, Index p) {
+  for (Index j = 0; j < p; ++j) row[p - j] += g[j];
+  for (Index j = 0; j < W; ++j) row[j] += g[p + j];
+  for (Index j = 0; j < p; ++j) row[W - 2 - j] += g[p + W + j];
 }
 }  // namespace detail
 
@@ -23,8 +44,10 @@ void reflection_pad_forward(Tensor<T>& out, const Tensor<T>& x, Index p) {
     const T* src = x.data() + nc * H * W;
     T* dst = out.data() + nc * Ho * Wo;
     for (Index i = 0; i < Ho; ++i) {
-      const Index si = detail::reflect(i - p, H);
-      for (Index j = 0; j < Wo; ++j) dst[i * Wo + j] = src[si * W + detail::reflect(j - p, W)];
+      const T* row = src + detail::reflect(i - p, H) * W;
+      T* d = dst + i * Wo;
+      std::copy(row, row + W, d + p);
+      detail::reflect_row_borders(d, W, p);
     }
   }, out.numel());
 }
@@ -36,10 +59,8 @@ void reflection_pad_backward(Tensor<T>& dX, const Tensor<T>& dOut, Index p) {
   parallel_for(dX.n() * dX.c(), [&](Index nc) {
     T* dst = dX.data() + nc * H * W;
     const T* g = dOut.data() + nc * Ho * Wo;
-    for (Index i = 0; i < Ho; ++i) {
-      const Index si = detail::reflect(i - p, H);
-      for (Index j = 0; j < Wo; ++j) dst[si * W + detail::reflect(j - p, W)] += g[i * Wo + j];
-    }
+    for (Index i = 0; i < Ho; ++i)
+      detail::reflect_add_row(dst + detail::reflect(i - p, H) * W, g + i * Wo, W, p);
   }, dOut.numel());
 }
 
