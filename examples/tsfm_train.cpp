@@ -37,6 +37,7 @@ int main(int argc, char** argv) {
   int with_ssim = 1, thr_mask = 1, rgb_mask = 1, auto_mask = 1, num_scales = 1;
   bool mask_holes = false, visible_depth = false, depth_order = false, detach_flow = false;
   bool no_augment = false, quiet = false;
+  std::string visible_grad = loss::visible_grad_name(cfg.loss.visible_grad);
 
   app.add_option("data", cfg.data, "Dataset root (prepared ViViD layout)")->required();
   app.add_option("--name", cfg.name, "Run name: checkpoints go to SAVE_DIR/NAME")->capture_default_str();
@@ -92,6 +93,12 @@ int main(int argc, char** argv) {
   app.add_flag("--depth-order", depth_order, "Forward warp: the nearest surface wins in the splat");
   app.add_option("--depth-order-sigma", sigma, "σ of the log-depth ordering")->check(CLI::PositiveNumber)->capture_default_str();
   app.add_flag("--detach-flow", detach_flow, "Forward warp: no gradient through the reversed flow");
+  app.add_option("--visible-grad", visible_grad,
+                 "MS: what the visible terms teach: both (depth and poses; the paper), depth or pose")
+      ->check(CLI::IsMember({"both", "depth", "pose"}))->capture_default_str();
+  app.add_option("--depth-warmup", cfg.depth_warmup,
+                 "Steps in which the depth network is frozen at its start, so that the pose learns first")
+      ->check(CLI::NonNegativeNumber);
   app.add_option("--visible-warmup", cfg.visible_warmup, "MS: steps trained as T before the visible terms")->check(CLI::NonNegativeNumber);
   app.add_option("--visible-ramp", cfg.visible_ramp, "MS: steps over which λV then rises to its value")->check(CLI::NonNegativeNumber);
   app.add_option("--min-valid-fraction", min_frac, "A masked mean is 0 below this fraction of valid elements")->check(CLI::Range(0.0, 0.999))->capture_default_str();
@@ -124,6 +131,7 @@ int main(int argc, char** argv) {
     L.forward_warp.depth_order = depth_order;
     L.forward_warp.depth_order_sigma = sigma;
     L.forward_warp.detach_flow = detach_flow;
+    L.visible_grad = loss::parse_visible_grad(visible_grad);
 
     const bool tty = isatty(fileno(stdout));
     Index first_step = -1;

@@ -52,6 +52,43 @@ TEST_CASE("Adam: a parameter group's lr scale is an lr of its own") {
                        Error);
 }
 
+TEST_CASE("Adam: a frozen parameter and its moments stay as they are, and thaw where they were") {
+  // Frozen for steps 1-2, then thawed: d steps like a fresh Adam started at step 3 would, except
+  // that the bias corrections count all steps (as PyTorch's would with requires_grad off).
+  const Tensor<double> a({3}, std::vector<double>{1, 2, 3});
+  const auto start = [] { return parameter(Tensor<double>({3}, std::vector<double>{1.0, -2.0, 0.5})); };
+  auto d = start(), q = start(), q1 = start();
+  Adam<double> both({{"disp.w", &d}, {"pose.w", &q}}, {0.1, 0.9, 0.999, 1e-8, 0.01});
+  Adam<double> alone({{"w", &q1}}, {0.1, 0.9, 0.999, 1e-8, 0.01});
+  for (int step = 0; step < 4; ++step) {
+    CAPTURE(step);
+    CHECK(both.freeze("disp.", step < 2) == 1);
+    for (Adam<double>* o : {&both, &alone}) o->zero_grad();
+    sum(Var<double>(a) * (square(d) + square(q) + square(q1)) * 0.5).backward();
+    for (Adam<double>* o : {&both, &alone}) o->step();
+    for (int i = 0; i < 3; ++i) CHECK(q.value()[i] == q1.value()[i]);  // the other one: unchanged
+    if (step < 2) {
+      CHECK(d.value()[0] == 1.0);
+      CHECK(d.value()[1] == -2.0);
+      CHECK(both.slots()[0].exp_avg.vec().isZero(0));
+      CHECK(both.slots()[0].exp_avg_sq.vec().isZero(0));
+    }
+  }
+  // After steps 3 and 4 (thawed): by hand, m and v start from 0 at step 3.
+  for (int i = 0; i < 3; ++i) {
+    const double p0 = std::vector<double>{1.0, -2.0, 0.5}[std::size_t(i)];
+    double p = p0, m = 0, v = 0;
+    for (int t = 3; t <= 4; ++t) {
+      const double g = a[i] * p + 0.01 * p;
+      m = 0.9 * m + 0.1 * g, v = 0.999 * v + 0.001 * g * g;
+      p -= 0.1 / (1 - std::pow(0.9, t)) * m / (std::sqrt(v) / std::sqrt(1 - std::pow(0.999, t)) + 1e-8);
+    }
+    CHECK(d.value()[i] == doctest::Approx(p).epsilon(1e-12));
+    CHECK(std::abs(d.value()[i] - p0) > 0.05);
+  }
+  CHECK(both.freeze("nothing.", true) == 0);
+}
+
 namespace {
 struct Model {
   nn::BasicBlock<float> block;

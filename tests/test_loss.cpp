@@ -221,6 +221,62 @@ TEST_CASE("multispectral_loss: gradient check through both networks (MS, T, RGB)
   }
 }
 
+TEST_CASE("multispectral_loss: visible_grad keeps the visible terms' gradient from the depths or poses") {
+  // Visible terms only (λT = 0): with visible_grad Depth the poses get no gradient and the depths
+  // the same as with Both; with Pose the other way round. The loss value is the same in all three.
+  LossRig rig(1);
+  Predictions<double> p0;
+  {
+    NoGradGuard ng;
+    p0 = rig.predict(1);
+  }
+  LossConfig cfg = LossConfig::preset(false, LossMode::MS);
+  cfg.lambda_T = 0;
+  cfg.forward_warp.mask_holes = true;
+  struct Grads {
+    double loss;
+    std::vector<Tensor<double>> disp, pose;
+  };
+  const auto run = [&](VisibleGrad g) {
+    Predictions<double> p;
+    for (const auto& d : p0.disp) p.disp.push_back({Var<double>(d[0].value(), true)});
+    for (std::size_t r = 0; r < p0.pose.size(); ++r) {
+      p.pose.emplace_back(p0.pose[r].value(), true);
+      p.pose_inv.emplace_back(p0.pose_inv[r].value(), true);
+    }
+    cfg.visible_grad = g;
+    const LossTerms<double> t = multispectral_loss(p, rig.in, cfg);
+    t.total.backward();
+    Grads out{t.total.value()[0], {}, {}};
+    const auto grad = [](const Var<double>& v) {
+      return v.has_grad() ? v.grad() : Tensor<double>(v.shape());
+    };
+    for (const auto& d : p.disp) out.disp.push_back(grad(d[0]));
+    for (std::size_t r = 0; r < p.pose.size(); ++r) {
+      out.pose.push_back(grad(p.pose[r]));
+      out.pose.push_back(grad(p.pose_inv[r]));
+    }
+    return out;
+  };
+  const Grads both = run(VisibleGrad::Both), depth = run(VisibleGrad::Depth),
+              pose = run(VisibleGrad::Pose);
+  CHECK(depth.loss == both.loss);
+  CHECK(pose.loss == both.loss);
+  for (std::size_t v = 0; v < both.disp.size(); ++v) {
+    CHECK(both.disp[v].vec().cwiseAbs().maxCoeff() > 0);
+    CHECK((depth.disp[v].vec() == both.disp[v].vec()).all());
+    CHECK(pose.disp[v].vec().isZero(0));
+  }
+  for (std::size_t k = 0; k < both.pose.size(); ++k) {
+    CHECK(both.pose[k].vec().cwiseAbs().maxCoeff() > 0);
+    CHECK((pose.pose[k].vec() == both.pose[k].vec()).all());
+    CHECK(depth.pose[k].vec().isZero(0));
+  }
+  CHECK(parse_visible_grad("depth") == VisibleGrad::Depth);
+  CHECK(std::string(visible_grad_name(VisibleGrad::Pose)) == "pose");
+  CHECK_THROWS_WITH(parse_visible_grad("x"), "visible gradient must be both, depth or pose, got 'x'");
+}
+
 TEST_CASE("multispectral_loss: the terms, weights and modes") {
   LossRig rig(1);
   NoGradGuard ng;

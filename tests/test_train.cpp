@@ -224,6 +224,29 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
     CAPTURE(f);
     CHECK(slurp(dir + "/whole/" + f) == slurp(dir + "/resumed/" + f));
   }
+  // A depth warm-up: in its steps the depth net's parameters stay at their start; the pose learns.
+  {
+    train::TrainConfig w = c;
+    w.name = "warmup", w.resume = false, w.max_steps = 1, w.depth_warmup = 1;
+    train::Trainer t(w);
+    std::vector<std::pair<std::string, Tensor<float>>> before;
+    for (auto& [name, p] : named_parameters<float>(t.model())) before.emplace_back(name, p->value());
+    CHECK(t.run() == 1);
+    int disp = 0, pose_moved = 0;
+    const auto after = named_parameters<float>(t.model());
+    REQUIRE(after.size() == before.size());
+    for (std::size_t k = 0; k < after.size(); ++k) {
+      const bool same = (after[k].second->value().vec() == before[k].second.vec()).all();
+      if (before[k].first.rfind("disp.", 0) == 0) {
+        CHECK_MESSAGE(same, before[k].first);
+        ++disp;
+      } else if (!same) {
+        ++pose_moved;
+      }
+    }
+    CHECK(disp > 80);
+    CHECK(pose_moved > 50);
+  }
   // Bad configuration is named.
   train::TrainConfig bad = c;
   bad.height = 100;

@@ -7,7 +7,8 @@
 // The thermal terms warp the thermal loss images (N_CC) with the thermal depths and poses. The
 // visible terms warp the RGB images with the thermal depths carried into the visible camera
 // (forward_depth_warp: D̃_V) and the conjugated poses P_V = T_{T→V}·P_T·T_{V→T}; where the
-// forward warp's valid mask is on (mask_holes), it joins the target's loss mask.
+// forward warp's valid mask is on (mask_holes), it joins the target's loss mask. Beyond the
+// paper, visible_grad keeps the visible terms' gradient from the depths or from the poses.
 // Modes: T (thermal terms only; λV ignored), MS (both), RGB (the baseline of Bian et al.: RGB
 // input, the RGB images warped with their own depths and poses, λV = 1, K = K_RGB).
 // Presets [γT, γV, λT, λV]: indoor [0.15, 0.85, 0.25, 1.0], outdoor [0.85, 0.30, 1.0, 0.1].
@@ -36,6 +37,21 @@ inline LossMode parse_mode(const std::string& s) {
   throw Error("loss mode must be T, MS or RGB, got '" + s + "'");
 }
 
+// Which predictions the visible terms' gradient reaches: depth and poses (the paper's), or one of
+// them, the other entering the visible terms as a constant.
+enum class VisibleGrad { Both, Depth, Pose };
+
+inline const char* visible_grad_name(VisibleGrad g) {
+  return g == VisibleGrad::Both ? "both" : g == VisibleGrad::Depth ? "depth" : "pose";
+}
+
+inline VisibleGrad parse_visible_grad(const std::string& s) {
+  if (s == "both") return VisibleGrad::Both;
+  if (s == "depth") return VisibleGrad::Depth;
+  if (s == "pose") return VisibleGrad::Pose;
+  throw Error("visible gradient must be both, depth or pose, got '" + s + "'");
+}
+
 struct LossConfig {
   LossMode mode = LossMode::MS;
   double alpha = 1, beta = 0.5, smooth = 0;  // L_rec, L_gc and smoothness weights
@@ -47,6 +63,7 @@ struct LossConfig {
   int num_scales = 1;                     // 1-4
   double min_valid_fraction = 0.01;
   ForwardWarpOptions forward_warp;  // the paper's: all off
+  VisibleGrad visible_grad = VisibleGrad::Both;  // what the visible terms teach (the paper: both)
 
   static LossConfig preset(bool outdoor, LossMode mode) {
     LossConfig c;
@@ -163,15 +180,22 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
     else if (visible) {
       std::vector<Var<T>> depth_v, pose_v, pose_vi;
       std::vector<Tensor<T>> masks;
+      // With visible_grad Pose (Depth) the depths (poses) enter as constants: the visible terms
+      // then teach only the poses (depths), the other learning from the thermal terms alone.
+      const auto taught = [](const Var<T>& x, bool grad) { return grad ? x : Var<T>(x.value()); };
+      const bool depth_grad = cfg.visible_grad != VisibleGrad::Pose;
+      const bool pose_grad = cfg.visible_grad != VisibleGrad::Depth;
       for (std::size_t v = 0; v < views; ++v) {
-        ForwardWarpResult<T> f = forward_depth_warp(depth[v], in.T_T2RGB, in.K_RGB, in.K_T,
-                                                    cfg.forward_warp);
+        ForwardWarpResult<T> f = forward_depth_warp(taught(depth[v], depth_grad), in.T_T2RGB,
+                                                    in.K_RGB, in.K_T, cfg.forward_warp);
         depth_v.push_back(f.depth_v);
         masks.push_back(std::move(f.valid));
       }
       for (std::size_t r = 0; r + 1 < views; ++r) {
-        pose_v.push_back(conjugate_pose(pose_vec2mat(pred.pose[r]), in.T_T2RGB));
-        pose_vi.push_back(conjugate_pose(pose_vec2mat(pred.pose_inv[r]), in.T_T2RGB));
+        pose_v.push_back(
+            conjugate_pose(pose_vec2mat(taught(pred.pose[r], pose_grad)), in.T_T2RGB));
+        pose_vi.push_back(
+            conjugate_pose(pose_vec2mat(taught(pred.pose_inv[r], pose_grad)), in.T_T2RGB));
       }
       std::vector<const Tensor<T>*> extra(views, nullptr);
       if (cfg.forward_warp.mask_holes)

@@ -31,6 +31,7 @@ class Adam {
     Var<T>* param;
     Tensor<T> exp_avg, exp_avg_sq;  // shape of the parameter
     double lr_scale = 1;            // this parameter's lr is lr_scale · lr
+    bool frozen = false;            // neither it nor its moments change (requires_grad = False)
   };
 
   Adam(std::vector<std::pair<std::string, Var<T>*>> params, AdamOptions opt) : opt_(opt) {
@@ -46,7 +47,7 @@ class Adam {
     const T inv_bc2 = T(1 / bc2_sqrt);
     parallel_for(Index(slots_.size()), [&](Index k) {
       Slot& s = slots_[static_cast<std::size_t>(k)];
-      if (!s.param->has_grad()) return;
+      if (s.frozen || !s.param->has_grad()) return;
       const T step_size = T(opt_.lr * s.lr_scale / bc1);  // lr · 1 is exact: unscaled steps as before
       T* p = s.param->mutable_value().data();
       const T* g0 = s.param->grad().data();
@@ -71,6 +72,13 @@ class Adam {
   const std::vector<Slot>& slots() const { return slots_; }
   const AdamOptions& options() const { return opt_; }
   void set_lr(double lr) { opt_.lr = lr; }
+  // Freezes (or thaws) the parameters whose names start with prefix; returns how many matched.
+  int freeze(const std::string& prefix, bool frozen) {
+    int n = 0;
+    for (Slot& s : slots_)
+      if (s.name.compare(0, prefix.size(), prefix) == 0) s.frozen = frozen, ++n;
+    return n;
+  }
   // Returns how many parameters matched.
   int scale_lr(const std::string& prefix, double scale) {
     check(std::isfinite(scale) && scale > 0, "Adam: an lr scale must be positive, got ", scale);

@@ -65,6 +65,7 @@ struct TrainConfig {
   Index max_steps = 0;              // stop after this many steps in all (0: epochs × epoch_size)
   Index visible_warmup = 0;         // MS: steps with λV = 0 first
   Index visible_ramp = 0;           // MS: then λV rises linearly over this many steps
+  Index depth_warmup = 0;           // steps in which the depth net is frozen (the pose learns first)
   int max_bad_steps = 5;            // the NaN guard stops the run after this many in a row
   Recompute recompute = kDefaultRecompute;  // activations recomputed in backward: less memory
 
@@ -238,6 +239,7 @@ class Trainer {
       loss::LossConfig lc = cfg_.loss;
       lc.lambda_V = lambda_V(st.step);
       if (lc.mode == loss::LossMode::MS && lc.lambda_V == 0) lc.mode = loss::LossMode::T;
+      opt_->freeze("disp.", st.step < cfg_.depth_warmup);
       const StepResult r = train_step(model_, *opt_, b, lc);
       const Index iter = st.step % cfg_.epoch_size;
       ++st.step, ++taken;
