@@ -74,21 +74,23 @@ class Adam {
   void set_lr(double lr) { opt_.lr = lr; }
   // Freezes (or thaws) the parameters whose names start with prefix; returns how many matched.
   int freeze(const std::string& prefix, bool frozen) {
-    int n = 0;
-    for (Slot& s : slots_)
-      if (s.name.compare(0, prefix.size(), prefix) == 0) s.frozen = frozen, ++n;
-    return n;
+    return for_prefix(prefix, [&](Slot& s) { s.frozen = frozen; });
   }
-  // Returns how many parameters matched.
+  // Scales the lr of the parameters whose names start with prefix; returns how many matched.
   int scale_lr(const std::string& prefix, double scale) {
     check(std::isfinite(scale) && scale > 0, "Adam: an lr scale must be positive, got ", scale);
-    int n = 0;
-    for (Slot& s : slots_)
-      if (s.name.compare(0, prefix.size(), prefix) == 0) s.lr_scale = scale, ++n;
-    return n;
+    return for_prefix(prefix, [&](Slot& s) { s.lr_scale = scale; });
   }
 
  private:
+  template <class F>
+  int for_prefix(const std::string& prefix, F&& f) {
+    int n = 0;
+    for (Slot& s : slots_)
+      if (s.name.compare(0, prefix.size(), prefix) == 0) f(s), ++n;
+    return n;
+  }
+
   AdamOptions opt_;
   std::vector<Slot> slots_;
   std::int64_t step_ = 0;
