@@ -96,6 +96,9 @@ int main(int argc, char** argv) {
   app.add_option("--visible-grad", visible_grad,
                  "MS: what the visible terms teach: both (depth and poses; the paper), depth or pose")
       ->check(CLI::IsMember({"both", "depth", "pose"}))->capture_default_str();
+  app.add_option("--init-depth", cfg.init_depth,
+                 "Start the depth network at this depth in m (disparity bias; 0: the paper's init, about 0.2 m)")
+      ->check(CLI::NonNegativeNumber);
   app.add_option("--depth-warmup", cfg.depth_warmup,
                  "Steps in which the depth network is frozen at its start, so that the pose learns first")
       ->check(CLI::NonNegativeNumber);

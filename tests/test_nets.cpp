@@ -77,6 +77,26 @@ TEST_CASE("networks: initialisation follows the reference and the seed") {
   CHECK(d.vec().abs().maxCoeff() > 0.98 * bound);
 }
 
+TEST_CASE("networks: set_initial_depth starts every disparity scale at 1 / d") {
+  DispResNet<double> net(1, 3);
+  net.set_initial_depth(4.0);
+  for (int k = 10; k < 14; ++k) {
+    const double b = net.decoder[k].conv.bias.value()[0];
+    CHECK(10 / (1 + std::exp(-b)) + 0.01 == doctest::Approx(0.25).epsilon(1e-12));
+    net.decoder[k].conv.weight.mutable_value().vec().setZero();  // the bias alone remains
+  }
+  Rng rng(8);
+  NoGradGuard ng;
+  const std::vector<Var<double>> ds = net(Var<double>(Tensor<double>::normal({1, 1, 64, 64}, rng)));
+  for (const auto& d : ds) {
+    CHECK(d.value().vec().minCoeff() == doctest::Approx(0.25).epsilon(1e-12));
+    CHECK(d.value().vec().maxCoeff() == doctest::Approx(0.25).epsilon(1e-12));
+  }
+  CHECK_THROWS_WITH_AS(net.set_initial_depth(0.05),
+                       "DispResNet: initial depth must be in (0.0999001, 100) m, got 0.05", Error);
+  CHECK_THROWS_AS(net.set_initial_depth(std::nan("")), Error);
+}
+
 TEST_CASE("networks: forward shapes at 64x96 and 256x320, and a clear error off the 32 grid") {
   Rng rng(3);
   DispResNet<float> disp(1, 1);

@@ -69,6 +69,17 @@ struct DispResNet {
     return disp;
   }
 
+  // Sets the four disparity convs' biases so that a zero pre-activation gives the depth d (m):
+  // 10·sigmoid(b) + 0.01 = 1 / d. The paper's init gives about 0.2 m; the multi-spectral terms are
+  // metric (the extrinsic's baseline fixes the scale), so a start near the scene's depth helps.
+  void set_initial_depth(double d) {
+    check(std::isfinite(d) && d > 1 / 10.01 && d < 100, "DispResNet: initial depth must be in (",
+          1 / 10.01, ", 100) m, got ", d);
+    const double s = (1 / d - 0.01) / 10;
+    const T b = T(std::log(s / (1 - s)));
+    for (int k = 10; k < 14; ++k) decoder[k].conv.bias.mutable_value().vec().setConstant(b);
+  }
+
   template <class F>
   void visit(const std::string& p, F&& f) {
     encoder.visit(p + "encoder.encoder.", f);

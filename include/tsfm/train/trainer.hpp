@@ -65,6 +65,7 @@ struct TrainConfig {
   Index max_steps = 0;              // stop after this many steps in all (0: epochs × epoch_size)
   Index visible_warmup = 0;         // MS: steps with λV = 0 first
   Index visible_ramp = 0;           // MS: then λV rises linearly over this many steps
+  double init_depth = 0;            // > 0: the depth net starts at this depth in m (disp bias)
   Index depth_warmup = 0;           // steps in which the depth net is frozen (the pose learns first)
   int max_bad_steps = 5;            // the NaN guard stops the run after this many in a row
   Recompute recompute = kDefaultRecompute;  // activations recomputed in backward: less memory
@@ -170,6 +171,11 @@ class Trainer {
       io::init_encoder_from_imagenet(model_.pose.encoder, cfg_.pretrained_encoder, ch);
     }
     if (!cfg_.pretrained_disp.empty()) io::load_state<float>(model_.disp, cfg_.pretrained_disp);
+    if (cfg_.init_depth > 0) {
+      check(cfg_.pretrained_disp.empty(),
+            "tsfm-train: --init-depth and --pretrained-disp both set the depth net; give one");
+      model_.disp.set_initial_depth(cfg_.init_depth);
+    }
     if (!cfg_.pretrained_pose.empty()) io::load_state<float>(model_.pose, cfg_.pretrained_pose);
     model_.pose.set_output_scale(cfg_.pose_scale);  // the same function, reparametrised
     opt_ = std::make_unique<Adam<float>>(named_parameters<float>(model_), cfg_.adam);
