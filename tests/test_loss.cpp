@@ -106,6 +106,46 @@ TEST_CASE("pairwise_loss: identity motion with equal images and depths costs not
   CHECK(m.photo.value()[0] == 0.0);
 }
 
+TEST_CASE("pairwise_loss: detach_weight_mask keeps M_gc's value and drops its gradient") {
+  // With no motion the warp samples the reference where the target pixel is, whatever the depth,
+  // so L_rec reaches the depths only through M_gc = 1 - D_diff:
+  //   ∂L_rec/∂d_t(p) = -(Σ_c e_c(p)) / (C · count) · ∂D_diff/∂d_t,  ∂D_diff/∂d_t = 2·d_r / (d_t + d_r)²
+  // for d_t > d_r. Detached, that gradient is 0, and the values are unchanged.
+  const Index N = 1, C = 3, H = 8, W = 9;
+  Rng rng(12);
+  const Var<double> tgt(smooth_image(N, C, H, W, 0)), ref(smooth_image(N, C, H, W, 0.6));
+  const Tensor<double> dt = Tensor<double>::uniform({N, 1, H, W}, rng, 3, 4),
+                       dr = Tensor<double>::uniform({N, 1, H, W}, rng, 1, 2);
+  PairwiseOptions o;
+  o.auto_mask = false;
+  o.ssim_weight = 0;
+  o.min_valid_fraction = 0;
+  const auto run = [&](bool detach) {
+    o.detach_weight_mask = detach;
+    Var<double> a(dt, true), b(dr, true);
+    const auto r = pairwise_loss(tgt, ref, a, b, Var<double>(Tensor<double>({N, 6})),
+                                 intrinsics(N, H, W, 0.9, 0), o);
+    r.photo.backward();
+    return std::make_tuple(r.photo.value()[0], r.geometry.value()[0], a.grad(), r.valid_fraction);
+  };
+  const auto [photo, geo, grad, valid] = run(false);
+  const auto [photo_d, geo_d, grad_d, valid_d] = run(true);
+  CHECK(photo_d == photo);
+  CHECK(geo_d == geo);
+  CHECK(valid_d == valid);
+  CHECK(grad_d.vec().cwiseAbs().maxCoeff() < 1e-12);
+  const double count = valid * N * H * W;
+  for (Index i = 1; i + 1 < H; ++i)
+    for (Index j = 1; j + 1 < W; ++j) {
+      double e = 0;
+      for (Index c = 0; c < C; ++c)
+        e += std::min(std::abs(tgt.value().at(0, c, i, j) - ref.value().at(0, c, i, j)), 1.0);
+      const double a = dt.at(0, 0, i, j), b = dr.at(0, 0, i, j);
+      CHECK(grad.at(0, 0, i, j) ==
+            doctest::Approx(-e / (C * count) * 2 * b / ((a + b) * (a + b))).epsilon(1e-9));
+    }
+}
+
 TEST_CASE("pairwise_loss: the minimum valid fraction switches a nearly empty mask off") {
   const Index N = 1, H = 10, W = 10;
   const Var<double> tgt(smooth_image(N, 3, H, W, 0)), ref(smooth_image(N, 3, H, W, 0.5));

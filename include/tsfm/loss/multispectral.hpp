@@ -60,6 +60,7 @@ struct LossConfig {
   bool with_ssim = true;
   bool thr_mask = true, rgb_mask = true;  // M_gc in the thermal and the visible terms
   bool auto_mask = true;                  // M_ns
+  bool detach_weight_mask = false;        // M_gc passes no gradient (the paper: it does)
   int num_scales = 1;                     // 1-4
   double min_valid_fraction = 0.01;
   ForwardWarpOptions forward_warp;  // the paper's: all off
@@ -161,9 +162,9 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
   for (const auto& t : in.rgb) rgb.emplace_back(t);
   const std::vector<const Tensor<T>*> no_extra(views, nullptr);
   PairwiseOptions pt{cfg.with_ssim ? cfg.gamma_T : 0, cfg.thr_mask, cfg.auto_mask,
-                     cfg.min_valid_fraction};
+                     cfg.min_valid_fraction, cfg.detach_weight_mask};
   PairwiseOptions pv{cfg.with_ssim ? cfg.gamma_V : 0, cfg.rgb_mask, cfg.auto_mask,
-                     cfg.min_valid_fraction};
+                     cfg.min_valid_fraction, cfg.detach_weight_mask};
 
   Var<T> rec_T, gc_T, rec_V, gc_V;
   double valid_T = 0, valid_V = 0;

@@ -5,6 +5,9 @@
 //   D_diff = clamp(|comp_d - proj_d| / (comp_d + proj_d), 0, 1)   (N, 1, H, W)
 //   M      = valid · [mean_c diff < mean_c |tgt - ref|] · extra   (auto-mask M_ns; no gradient)
 //   diff   = (1 - γ)·diff + γ·SSIM(tgt, warped);  diff = diff·(1 - D_diff)  (M_gc, with gradient)
+// Through M_gc a pixel's loss α·e·(1 - D_diff) + β·D_diff falls as D_diff rises wherever its
+// photometric error e exceeds β/α: the depths are paid to disagree there. detach_weight_mask
+// (beyond the paper) keeps M_gc as a weight only, so that D_diff learns from L_gc alone.
 //   L_rec  = masked mean of diff (M over the channels),  L_gc = masked mean of D_diff.
 // Each masked mean is 0 with no gradient when M holds at most min_valid_fraction of its
 // elements (the reference's "> 10,000 pixels", as a fraction; 10,000 is about 1 % at 256 × 320,
@@ -22,6 +25,7 @@ struct PairwiseOptions {
   bool weight_mask = true;           // M_gc: diff · (1 - D_diff)
   bool auto_mask = true;             // M_ns
   double min_valid_fraction = 0.01;  // of the masked elements
+  bool detach_weight_mask = false;   // M_gc passes no gradient (beyond the paper)
 };
 
 template <class T>
@@ -78,7 +82,8 @@ PairwiseLoss<T> pairwise_loss(const Var<T>& tgt, const Var<T>& ref, const Var<T>
                                         extra, opt.auto_mask);
   if (opt.ssim_weight > 0)
     diff = diff * T(1 - opt.ssim_weight) + ssim_loss(tgt, w.warped) * T(opt.ssim_weight);
-  if (opt.weight_mask) diff = diff * (T(1) - ddiff);
+  if (opt.weight_mask)
+    diff = diff * (T(1) - (opt.detach_weight_mask ? Var<T>(ddiff.value()) : ddiff));
   const double count = m.vec().template cast<double>().sum();
   const double px = double(m.numel());
   return {masked_mean(diff, m, opt.min_valid_fraction * px * double(tgt.shape()[1])),
