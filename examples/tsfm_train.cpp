@@ -37,6 +37,7 @@ int main(int argc, char** argv) {
   int with_ssim = 1, thr_mask = 1, rgb_mask = 1, auto_mask = 1, num_scales = 1;
   bool mask_holes = false, visible_depth = false, depth_order = false, detach_flow = false;
   bool no_augment = false, quiet = false, detach_weight_mask = false;
+  double depth_unit = 1;
   std::string visible_grad = loss::visible_grad_name(cfg.loss.visible_grad);
 
   app.add_option("data", cfg.data, "Dataset root (prepared ViViD layout)")->required();
@@ -98,6 +99,9 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"both", "depth", "pose"}))->capture_default_str();
   app.add_flag("--detach-weight-mask", detach_weight_mask,
                "The weight mask M_gc = 1 - D_diff passes no gradient (the paper's does)");
+  app.add_option("--depth-unit", depth_unit,
+                 "MS: metres a unit of predicted depth stands for (the paper: 1); the extrinsic's baseline is divided by it")
+      ->check(CLI::PositiveNumber)->capture_default_str();
   app.add_option("--init-depth", cfg.init_depth,
                  "Start the depth network at this depth in m (disparity bias; 0: the paper's init, about 0.2 m)")
       ->check(CLI::NonNegativeNumber);
@@ -131,6 +135,7 @@ int main(int argc, char** argv) {
     L.with_ssim = with_ssim, L.thr_mask = thr_mask, L.rgb_mask = rgb_mask, L.auto_mask = auto_mask;
     L.num_scales = num_scales;
     L.detach_weight_mask = detach_weight_mask;
+    L.depth_unit = depth_unit;
     L.min_valid_fraction = min_frac;
     L.forward_warp.mask_holes = mask_holes;
     L.forward_warp.carried = visible_depth ? CarriedDepth::Visible : CarriedDepth::Thermal;

@@ -317,6 +317,53 @@ TEST_CASE("multispectral_loss: visible_grad keeps the visible terms' gradient fr
   CHECK_THROWS_WITH(parse_visible_grad("x"), "visible gradient must be both, depth or pose, got 'x'");
 }
 
+TEST_CASE("multispectral_loss: depth_unit k is the same loss as depths and translations times k") {
+  // Every term is blind to a common scale of depths, translations and baseline, so predictions
+  // read in units of k metres (depth_unit k) cost what the predictions times k cost in metres.
+  LossRig rig(1);
+  Predictions<double> p;
+  {
+    NoGradGuard ng;
+    p = rig.predict(1);
+  }
+  const double k = 7.5;
+  Predictions<double> q;
+  for (const auto& d : p.disp) {
+    Tensor<double> t = d[0].value();
+    t.vec() /= k;  // depth × k
+    q.disp.push_back({Var<double>(t)});
+  }
+  const auto metres = [&](const Var<double>& v) {
+    Tensor<double> t = v.value();
+    for (Index n = 0; n < t.dim(0); ++n)
+      for (int i = 0; i < 3; ++i) t[n * 6 + i] *= k;
+    return Var<double>(t);
+  };
+  for (std::size_t r = 0; r < p.pose.size(); ++r) {
+    q.pose.push_back(metres(p.pose[r]));
+    q.pose_inv.push_back(metres(p.pose_inv[r]));
+  }
+  for (const bool options : {false, true}) {
+    CAPTURE(options);
+    LossConfig cfg = LossConfig::preset(false, LossMode::MS);
+    cfg.forward_warp.mask_holes = cfg.forward_warp.depth_order = options;
+    if (options) cfg.forward_warp.carried = CarriedDepth::Visible;
+    const LossTerms<double> metres = multispectral_loss(q, rig.in, cfg);
+    const LossTerms<double> plain = multispectral_loss(p, rig.in, cfg);
+    cfg.depth_unit = k;
+    const LossTerms<double> units = multispectral_loss(p, rig.in, cfg);  // p in units of k m
+    CHECK(metres.rec_V > 0);
+    CHECK(units.rec_V == doctest::Approx(metres.rec_V).epsilon(1e-9));
+    CHECK(units.gc_V == doctest::Approx(metres.gc_V).epsilon(1e-9));
+    CHECK(units.rec_T == doctest::Approx(metres.rec_T).epsilon(1e-9));
+    CHECK(std::abs(units.rec_V - plain.rec_V) > 1e-6);  // the unit matters to the visible terms
+    CHECK(units.rec_T == plain.rec_T);                  // and not to the thermal ones
+  }
+  LossConfig bad;
+  bad.depth_unit = 0;
+  CHECK_THROWS_WITH(bad.validate(), "loss: depth_unit must be positive, got 0");
+}
+
 TEST_CASE("multispectral_loss: the terms, weights and modes") {
   LossRig rig(1);
   NoGradGuard ng;

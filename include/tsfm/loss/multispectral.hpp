@@ -65,6 +65,10 @@ struct LossConfig {
   double min_valid_fraction = 0.01;
   ForwardWarpOptions forward_warp;  // the paper's: all off
   VisibleGrad visible_grad = VisibleGrad::Both;  // what the visible terms teach (the paper: both)
+  // Metres a unit of predicted depth and translation stands for (the paper: 1). The thermal terms
+  // are blind to scale, the visible ones are not: the extrinsic's baseline is metric. A unit near
+  // (scene depth) / (the depth net's initial 0.2) spares the networks a scale they must first reach.
+  double depth_unit = 1;
 
   static LossConfig preset(bool outdoor, LossMode mode) {
     LossConfig c;
@@ -84,6 +88,8 @@ struct LossConfig {
           "loss: SSIM weights must be in [0, 1], got ", gamma_T, " and ", gamma_V);
     check(min_valid_fraction >= 0 && min_valid_fraction < 1,
           "loss: min_valid_fraction must be in [0, 1), got ", min_valid_fraction);
+    check(std::isfinite(depth_unit) && depth_unit > 0, "loss: depth_unit must be positive, got ",
+          depth_unit);
   }
 };
 
@@ -181,22 +187,28 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
     else if (visible) {
       std::vector<Var<T>> depth_v, pose_v, pose_vi;
       std::vector<Tensor<T>> masks;
+      // Depth and translation d units are d·depth_unit metres: the same warp as the baseline in
+      // units, b / depth_unit (every projection and D_diff is blind to a common scale).
+      Tensor<T> E = in.T_T2RGB;
+      if (cfg.depth_unit != 1)
+        for (Index n = 0; n < E.numel() / 16; ++n)
+          for (int i = 0; i < 3; ++i) E[n * 16 + i * 4 + 3] /= T(cfg.depth_unit);
       // With visible_grad Pose (Depth) the depths (poses) enter as constants: the visible terms
       // then teach only the poses (depths), the other learning from the thermal terms alone.
       const auto taught = [](const Var<T>& x, bool grad) { return grad ? x : Var<T>(x.value()); };
       const bool depth_grad = cfg.visible_grad != VisibleGrad::Pose;
       const bool pose_grad = cfg.visible_grad != VisibleGrad::Depth;
       for (std::size_t v = 0; v < views; ++v) {
-        ForwardWarpResult<T> f = forward_depth_warp(taught(depth[v], depth_grad), in.T_T2RGB,
+        ForwardWarpResult<T> f = forward_depth_warp(taught(depth[v], depth_grad), E,
                                                     in.K_RGB, in.K_T, cfg.forward_warp);
         depth_v.push_back(f.depth_v);
         masks.push_back(std::move(f.valid));
       }
       for (std::size_t r = 0; r + 1 < views; ++r) {
         pose_v.push_back(
-            conjugate_pose(pose_vec2mat(taught(pred.pose[r], pose_grad)), in.T_T2RGB));
+            conjugate_pose(pose_vec2mat(taught(pred.pose[r], pose_grad)), E));
         pose_vi.push_back(
-            conjugate_pose(pose_vec2mat(taught(pred.pose_inv[r], pose_grad)), in.T_T2RGB));
+            conjugate_pose(pose_vec2mat(taught(pred.pose_inv[r], pose_grad)), E));
       }
       std::vector<const Tensor<T>*> extra(views, nullptr);
       if (cfg.forward_warp.mask_holes)
