@@ -5,13 +5,13 @@
 //   D_diff = clamp(|comp_d - proj_d| / (comp_d + proj_d), 0, 1)   (N, 1, H, W)
 //   M      = valid · [mean_c diff < mean_c |tgt - ref|] · extra   (auto-mask M_ns; no gradient)
 //   diff   = (1 - γ)·diff + γ·SSIM(tgt, warped);  diff = diff·(1 - D_diff)  (M_gc, with gradient)
-// Through M_gc a pixel's loss α·e·(1 - D_diff) + β·D_diff falls as D_diff rises wherever its
-// photometric error e exceeds β/α: the depths are paid to disagree there. detach_weight_mask
-// (beyond the paper) keeps M_gc as a weight only, so that D_diff learns from L_gc alone.
 //   L_rec  = masked mean of diff (M over the channels),  L_gc = masked mean of D_diff.
 // Each masked mean is 0 with no gradient when M holds at most min_valid_fraction of its
 // elements (the reference's "> 10,000 pixels", as a fraction; 10,000 is about 1 % at 256 × 320,
 // B = 4, 3 channels). `extra` is an optional further mask, e.g. forward warping's hole mask.
+// Through M_gc a pixel's loss α·e·(1 - D_diff) + β·D_diff falls as D_diff rises wherever its
+// photometric error e exceeds β/α: the depths are paid to disagree there. detach_weight_mask
+// (beyond the paper) keeps M_gc as a weight only, so that D_diff learns from L_gc alone.
 #pragma once
 #include "../geometry/inverse_warp.hpp"
 #include "../ops/elementwise.hpp"
