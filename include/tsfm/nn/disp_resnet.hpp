@@ -41,6 +41,7 @@ struct Conv3x3Reflect {
 template <class T>
 struct DispResNet {
   static constexpr Index kDec[5] = {16, 32, 64, 128, 256};
+  static constexpr double kDispScale = 10, kDispMin = 0.01;  // disp = 10·sigmoid(·) + 0.01
   Mode mode = Mode::Train;
   ResNet18Encoder<T> encoder;
   std::vector<Conv3x3Reflect<T>> decoder;  // 10 conv blocks (ELU after each), then 4 disp convs
@@ -64,18 +65,18 @@ struct DispResNet {
     Var<T> y = f[4];
     for (int k = 0, i = 4; i >= 0; ++k, --i) {
       y = decoder[2 * k + 1].up_elu(decoder[2 * k].elu(y), i > 0 ? f[i - 1] : Var<T>());
-      if (i < 4) disp[i] = sigmoid(decoder[10 + i](y)) * T(10) + T(0.01);
+      if (i < 4) disp[i] = sigmoid(decoder[10 + i](y)) * T(kDispScale) + T(kDispMin);
     }
     return disp;
   }
 
   // Sets the four disparity convs' biases so that a zero pre-activation gives the depth d (m):
-  // 10·sigmoid(b) + 0.01 = 1 / d. The paper's init gives about 0.2 m; the multi-spectral terms are
-  // metric (the extrinsic's baseline fixes the scale), so a start near the scene's depth helps.
+  // 10·sigmoid(b) + 0.01 = 1 / d. The paper's init gives about 0.2 m.
   void set_initial_depth(double d) {
-    check(std::isfinite(d) && d > 1 / 10.01 && d < 100, "DispResNet: initial depth must be in (",
-          1 / 10.01, ", 100) m, got ", d);
-    const double s = (1 / d - 0.01) / 10;
+    const double lo = 1 / (kDispScale + kDispMin), hi = 1 / kDispMin;
+    check(std::isfinite(d) && d > lo && d < hi, "DispResNet: initial depth must be in (", lo, ", ",
+          hi, ") m, got ", d);
+    const double s = (1 / d - kDispMin) / kDispScale;
     const T b = T(std::log(s / (1 - s)));
     for (int k = 10; k < 14; ++k) decoder[k].conv.bias.mutable_value().vec().setConstant(b);
   }

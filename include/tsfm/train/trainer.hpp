@@ -163,6 +163,8 @@ class Trainer {
           "tsfm-train: --pose-lr-scale must be positive, got ", cfg_.pose_lr_scale);
     check(std::isfinite(cfg_.pose_scale) && cfg_.pose_scale > 0,
           "tsfm-train: --pose-scale must be positive, got ", cfg_.pose_scale);
+    check(cfg_.init_depth <= 0 || cfg_.pretrained_disp.empty(),
+          "tsfm-train: --init-depth and --pretrained-disp both set the depth net; give one");
     const Index ch = cfg_.loss.mode == loss::LossMode::RGB ? 3 : 1;
     model_ = TrainModel(ch, cfg_.seed);
     model_.recompute = cfg_.recompute;
@@ -171,11 +173,7 @@ class Trainer {
       io::init_encoder_from_imagenet(model_.pose.encoder, cfg_.pretrained_encoder, ch);
     }
     if (!cfg_.pretrained_disp.empty()) io::load_state<float>(model_.disp, cfg_.pretrained_disp);
-    if (cfg_.init_depth > 0) {
-      check(cfg_.pretrained_disp.empty(),
-            "tsfm-train: --init-depth and --pretrained-disp both set the depth net; give one");
-      model_.disp.set_initial_depth(cfg_.init_depth);
-    }
+    if (cfg_.init_depth > 0) model_.disp.set_initial_depth(cfg_.init_depth);
     if (!cfg_.pretrained_pose.empty()) io::load_state<float>(model_.pose, cfg_.pretrained_pose);
     model_.pose.set_output_scale(cfg_.pose_scale);  // the same function, reparametrised
     opt_ = std::make_unique<Adam<float>>(named_parameters<float>(model_), cfg_.adam);
