@@ -1,6 +1,6 @@
 // Convolution speed at the ResNet-18 / DispResNet shapes of a 256×320 input, batch 4: forward,
-// backward (dX and dW) and both, for the fast (im2col + GEMM) kernel, and the naive reference at
-// the headline shape. Counter GFLOP/s counts 2·N·Cout·Cin·kh·kw·Ho·Wo per pass (3 passes for
+// backward (dX and dW) and both, for the fast kernel (Winograd for 3×3 stride 1, else im2col +
+// GEMM), the GEMM kernel where Winograd applies, and the naive reference at the headline shape. Counter GFLOP/s counts 2·N·Cout·Cin·kh·kw·Ho·Wo per pass (3 passes for
 // forward+backward). Before timing, each shape checks fast against naive on one image.
 #include <benchmark/benchmark.h>
 
@@ -75,12 +75,16 @@ void bench(benchmark::State& state, ConvShape s, Pass pass, ConvImpl impl) {
     if (pass != Pass::Backward) {
       if (impl == ConvImpl::Fast)
         conv2d_forward_fast<float>(out, x.value(), w.value(), nullptr, a.stride, a.pad);
+      else if (impl == ConvImpl::Gemm)
+        conv2d_forward_gemm<float>(out, x.value(), w.value(), nullptr, a.stride, a.pad);
       else
         conv2d_forward_naive<float>(out, x.value(), w.value(), nullptr, a.stride, a.pad);
     }
     if (pass != Pass::Forward) {
       if (impl == ConvImpl::Fast)
         conv2d_backward_fast<float>(&dx, &dw, nullptr, gout, x.value(), w.value(), a.stride, a.pad);
+      else if (impl == ConvImpl::Gemm)
+        conv2d_backward_gemm<float>(&dx, &dw, nullptr, gout, x.value(), w.value(), a.stride, a.pad);
       else
         conv2d_backward_naive<float>(&dx, &dw, nullptr, gout, x.value(), w.value(), a.stride, a.pad);
     }
@@ -101,6 +105,15 @@ int register_all() {
     benchmark::RegisterBenchmark(("conv_bwd/" + n).c_str(), bench, s, Pass::Backward, ConvImpl::Fast)
         ->Unit(benchmark::kMillisecond)->UseRealTime();
     benchmark::RegisterBenchmark(("conv_fwd_bwd/" + n).c_str(), bench, s, Pass::Both, ConvImpl::Fast)
+        ->Unit(benchmark::kMillisecond)->UseRealTime();
+    const detail::ConvGeom g = detail::conv_geom({kBatch, s.cin, s.h, s.w}, {s.cout, s.cin, s.k, s.k},
+                                                 s.stride, s.k / 2);
+    if (!detail::winograd_applies(g)) continue;  // Fast is Gemm there
+    benchmark::RegisterBenchmark(("conv_fwd_gemm/" + n).c_str(), bench, s, Pass::Forward, ConvImpl::Gemm)
+        ->Unit(benchmark::kMillisecond)->UseRealTime();
+    benchmark::RegisterBenchmark(("conv_bwd_gemm/" + n).c_str(), bench, s, Pass::Backward, ConvImpl::Gemm)
+        ->Unit(benchmark::kMillisecond)->UseRealTime();
+    benchmark::RegisterBenchmark(("conv_fwd_bwd_gemm/" + n).c_str(), bench, s, Pass::Both, ConvImpl::Gemm)
         ->Unit(benchmark::kMillisecond)->UseRealTime();
   }
   const ConvShape& head = kShapes[1];

@@ -15,9 +15,9 @@ TEST_CASE("conv2d matches the PyTorch fixtures, fast and naive, double and float
                          {"conv_k3s2p1", 2, 1, false}, {"conv_k1s2p0", 2, 0, false},
                          {"conv_k1s1p0", 1, 0, true}};
   for (const Fx& fx : fixtures)
-    for (ConvImpl impl : {ConvImpl::Fast, ConvImpl::Naive}) {
+    for (ConvImpl impl : {ConvImpl::Fast, ConvImpl::Gemm, ConvImpl::Naive}) {
       CAPTURE(fx.name);
-      CAPTURE(impl == ConvImpl::Fast);
+      CAPTURE(static_cast<int>(impl));
       std::vector<std::string> in{"x", "weight"};
       if (fx.bias) in.push_back("bias");
       auto f = [&](const auto& v) {
@@ -64,6 +64,46 @@ TEST_CASE("conv2d: fast equals naive over a table of shapes") {
   }
 }
 
+// Winograd's shapes: 3×3, stride 1, padding 0–2, at least 8 channels; odd sizes leave partial
+// tiles, one image or many, and tile rows that span images.
+TEST_CASE("conv2d: Winograd equals naive and GEMM, double and float") {
+  struct Case {
+    Index N, Cin, H, W, Cout, pad;
+  };
+  const Case cases[] = {{1, 8, 6, 6, 8, 1},    {2, 8, 7, 9, 12, 1},  {3, 16, 5, 11, 8, 0},
+                        {2, 9, 8, 7, 10, 2},   {5, 32, 4, 5, 24, 1}, {1, 8, 3, 3, 8, 0},
+                        {4, 12, 33, 41, 16, 1}, {1, 64, 20, 24, 8, 1}, {7, 8, 2, 2, 8, 2}};
+  Rng rng(34);
+  for (const Case& c : cases) {
+    CAPTURE(c.N); CAPTURE(c.Cin); CAPTURE(c.H); CAPTURE(c.W); CAPTURE(c.Cout); CAPTURE(c.pad);
+    const detail::ConvGeom g = detail::conv_geom({c.N, c.Cin, c.H, c.W}, {c.Cout, c.Cin, 3, 3}, 1, c.pad);
+    REQUIRE(detail::winograd_applies(g));
+    auto run = [&](auto zero, ConvImpl impl, const auto& x, const auto& w, const auto& b,
+                   const auto& seed) {
+      using T = decltype(zero);
+      auto xv = parameter(x.template cast<T>()), wv = parameter(w.template cast<T>()),
+           bv = parameter(b.template cast<T>());
+      Var<T> y = conv2d(xv, wv, bv, {1, c.pad}, impl);
+      backward<T>({y}, {seed.template cast<T>()});
+      return std::vector<Tensor<T>>{y.value(), xv.grad(), wv.grad(), bv.grad()};
+    };
+    const Tensor<double> x = Tensor<double>::normal({c.N, c.Cin, c.H, c.W}, rng);
+    const Tensor<double> w = Tensor<double>::normal({c.Cout, c.Cin, 3, 3}, rng);
+    const Tensor<double> b = Tensor<double>::normal({c.Cout}, rng);
+    const Tensor<double> seed = Tensor<double>::normal({c.N, c.Cout, g.Ho, g.Wo}, rng);
+    const auto naive = run(0.0, ConvImpl::Naive, x, w, b, seed);
+    const auto wino = run(0.0, ConvImpl::Fast, x, w, b, seed);
+    const auto gemm = run(0.0, ConvImpl::Gemm, x, w, b, seed);
+    const auto winof = run(0.0f, ConvImpl::Fast, x, w, b, seed);
+    for (int k = 0; k < 4; ++k) {
+      CAPTURE(k);  // output, dX, dW, dB
+      TSFM_CHECK_CLOSE(wino[k], naive[k], 1e-12);
+      TSFM_CHECK_CLOSE(gemm[k], naive[k], 1e-12);
+      TSFM_CHECK_CLOSE(winof[k].template cast<double>(), naive[k], 1e-5);
+    }
+  }
+}
+
 TEST_CASE("conv2d: gradient checks") {
   struct Case {
     Index kh, kw, stride, pad;
@@ -73,7 +113,7 @@ TEST_CASE("conv2d: gradient checks") {
                         {1, 1, 1, 0, true}, {1, 1, 2, 0, false}, {2, 3, 2, 2, true}};
   Rng rng(32);
   for (const Case& c : cases)
-    for (ConvImpl impl : {ConvImpl::Fast, ConvImpl::Naive}) {
+    for (ConvImpl impl : {ConvImpl::Fast, ConvImpl::Gemm, ConvImpl::Naive}) {
       CAPTURE(c.kh); CAPTURE(c.kw); CAPTURE(c.stride); CAPTURE(c.pad);
       const Tensor<double> x = Tensor<double>::normal({2, 3, 9, 8}, rng);
       const Tensor<double> w = Tensor<double>::normal({4, 3, c.kh, c.kw}, rng);

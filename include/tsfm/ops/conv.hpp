@@ -19,10 +19,13 @@
 #include "../core/parallel.hpp"
 #include "../core/tape.hpp"
 #include "detail/im2col.hpp"
+#include "detail/winograd.hpp"
 
 namespace tsfm {
 
-enum class ConvImpl { Fast, Naive };
+// Fast: Winograd where it applies (3×3, stride 1, padding ≤ 2, ≥ 8 channels in and out), else
+// Gemm; Gemm: banded im2col + GEMM for every shape; Naive: the plain loops.
+enum class ConvImpl { Fast, Gemm, Naive };
 
 struct Conv2dArgs {
   Index stride = 1;
@@ -176,7 +179,7 @@ void conv2d_backward_stacked(Tensor<T>* dX, Tensor<T>* dW, const Tensor<T>& dOut
 }  // namespace detail
 
 template <class T>
-void conv2d_forward_fast(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w,
+void conv2d_forward_gemm(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w,
                          const Tensor<T>* b, Index stride, Index pad) {
   using namespace detail;
   const ConvGeom g = conv_geom(x.shape(), w.shape(), stride, pad);
@@ -216,7 +219,7 @@ void conv2d_forward_fast(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w,
 }
 
 template <class T>
-void conv2d_backward_fast(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Tensor<T>& dOut,
+void conv2d_backward_gemm(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Tensor<T>& dOut,
                           const Tensor<T>& x, const Tensor<T>& w, Index stride, Index pad) {
   using namespace detail;
   const ConvGeom g = conv_geom(x.shape(), w.shape(), stride, pad);
@@ -286,6 +289,26 @@ void conv2d_backward_fast(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Ten
   if (dB) conv2d_backward_bias(*dB, dOut, g);
 }
 
+// ---- fast: Winograd where it applies, else GEMM -----------------------------------------------
+
+template <class T>
+void conv2d_forward_fast(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w,
+                         const Tensor<T>* b, Index stride, Index pad) {
+  const detail::ConvGeom g = detail::conv_geom(x.shape(), w.shape(), stride, pad);
+  if (!detail::winograd_applies(g)) return conv2d_forward_gemm(out, x, w, b, stride, pad);
+  detail::winograd_forward(out.data(), x.data(), w.data(), b ? b->data() : nullptr, x.n(), g);
+}
+
+template <class T>
+void conv2d_backward_fast(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Tensor<T>& dOut,
+                          const Tensor<T>& x, const Tensor<T>& w, Index stride, Index pad) {
+  const detail::ConvGeom g = detail::conv_geom(x.shape(), w.shape(), stride, pad);
+  if (!detail::winograd_applies(g)) return conv2d_backward_gemm(dX, dW, dB, dOut, x, w, stride, pad);
+  detail::winograd_backward(dX ? dX->data() : nullptr, dW ? dW->data() : nullptr, dOut.data(),
+                            x.data(), w.data(), x.n(), g);
+  if (dB) detail::conv2d_backward_bias(*dB, dOut, g);
+}
+
 // ---- op --------------------------------------------------------------------------------------
 
 namespace detail {
@@ -316,13 +339,17 @@ Var<T> conv2d(const Var<T>& x, const Var<T>& w, const Var<T>& b, Conv2dArgs a,
   Tensor<T> out = Tensor<T>::uninitialized(Shape{x.value().n(), g.Cout, g.Ho, g.Wo});  // written in full
   if (impl == ConvImpl::Fast)
     conv2d_forward_fast(out, x.value(), w.value(), bias, a.stride, a.pad);
+  else if (impl == ConvImpl::Gemm)
+    conv2d_forward_gemm(out, x.value(), w.value(), bias, a.stride, a.pad);
   else
     conv2d_forward_naive(out, x.value(), w.value(), bias, a.stride, a.pad);
   std::vector<Var<T>> inputs{x, w};
   if (bias) inputs.push_back(b);
   return detail::record<T>("conv2d", std::move(out), std::move(inputs), [a, impl](Node<T>& self) {
     Tensor<T>* dB = self.inputs.size() > 2 ? detail::input_grad(self, 2) : nullptr;
-    const auto run = impl == ConvImpl::Fast ? conv2d_backward_fast<T> : conv2d_backward_naive<T>;
+    const auto run = impl == ConvImpl::Fast   ? conv2d_backward_fast<T>
+                     : impl == ConvImpl::Gemm ? conv2d_backward_gemm<T>
+                                              : conv2d_backward_naive<T>;
     run(detail::input_grad(self, 0), detail::input_grad(self, 1), dB, self.grad,
         detail::input_value(self, 0), detail::input_value(self, 1), a.stride, a.pad);
   });

@@ -1,0 +1,372 @@
+// Winograd F(2×2, 3×3) for 3×3, stride-1 convolutions (Lavin & Gray 2016): each 2×2 output tile
+// comes from the 4×4 input patch d under it as
+//   Y = Aᵀ [ (G g Gᵀ) ⊙ (Bᵀ d B) ] A,
+//   Bᵀ = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 1 0 -1],  G = [1 0 0; ½ ½ ½; ½ -½ ½; 0 0 1],
+//   Aᵀ = [1 1 1 0; 0 1 -1 -1],
+// 16 products where direct correlation needs 36. Over channels, each of the 16 positions ξ of the
+// 4×4 transform is one GEMM: M_ξ (tiles, Cout) = V_ξ (tiles, Cin) · U_ξ (Cin, Cout).
+//
+// Tiles: output tile (n, ti, tj) covers rows 2ti, 2ti+1 and columns 2tj, 2tj+1; its patch starts at
+// input row 2ti - pad and column 2tj - pad, zero outside the image. Outputs past Ho, Wo are dropped.
+// The tile rows of all images form one sequence r = n·th + ti, cut into chunks of whole tile rows,
+// so the deep layers' small images stack into one GEMM.
+//
+// Backward, as the adjoint of the same identity:
+// - dX: a 3×3 stride-1 convolution of dY with the kernel flipped and Cin, Cout swapped, padding
+//   2 - pad, which is the forward kernel again (accumulating into dX);
+// - dW: dg = Gᵀ [ Σ_tiles (A dy Aᵀ) ⊙ (Bᵀ d B) ] G, the sum over tiles being per ξ the GEMM
+//   dU_ξ (Cin, Cout) += V_ξᵀ · Ŷ_ξ with Ŷ = A dy Aᵀ from each 2×2 tile of dY.
+//
+// Threading: chunks are split between threads (static schedule), each thread with its own
+// buffers and, for dW, its own dU summed in thread order afterwards. GEMMs run on one thread.
+#pragma once
+#include <Eigen/Core>
+#include <algorithm>
+#include <vector>
+
+#include "../../core/parallel.hpp"
+#include "im2col.hpp"
+
+namespace tsfm::detail {
+
+template <class T>
+using WinoBuf = std::vector<T, TrackedAllocator<T>>;
+
+inline bool winograd_applies(const ConvGeom& g) {
+  return g.kh == 3 && g.kw == 3 && g.stride == 1 && g.pad <= 2 && g.Cin >= 8 && g.Cout >= 8;
+}
+
+struct WinoTiling {
+  Index th, tw, rows, chunk_rows, chunks;
+};
+
+// Chunks of about kWinoChunk / max(Cin, Cout) tiles (at least 64), their number a multiple of
+// the thread count where the layer has that many tile rows, so that threads get equal shares.
+constexpr Index kWinoChunk = Index(1) << 14;
+
+inline WinoTiling wino_tiling(const ConvGeom& g, Index N, int threads) {
+  WinoTiling t{};
+  t.th = (g.Ho + 1) / 2;
+  t.tw = (g.Wo + 1) / 2;
+  t.rows = N * t.th;
+  const Index tiles = std::max<Index>(64, kWinoChunk / std::max(g.Cin, g.Cout));
+  Index chunks = (t.rows + std::max<Index>(1, tiles / t.tw) - 1) / std::max<Index>(1, tiles / t.tw);
+  chunks = std::min(t.rows, (chunks + threads - 1) / threads * threads);
+  t.chunk_rows = (t.rows + chunks - 1) / chunks;
+  t.chunks = (t.rows + t.chunk_rows - 1) / t.chunk_rows;
+  return t;
+}
+
+// U[(ξ·Cout + co)·Cin + ci] = (G g Gᵀ)_ξ, g = w(co, ci) or, flipped, w(ci, co) rotated by 180°.
+// w (Cout, Cin, 3, 3) as stored; with flip the transform is of the (Cin → Cout) swapped kernel, so
+// Cout, Cin here are the effective ones.
+template <class T>
+void wino_weights(T* U, const T* w, Index Cout, Index Cin, bool flip) {
+  parallel_for(Cout, [&](Index co) {
+    // g(a, b) of input channel ci at w[base + ci·step + off[a][b]]
+    const Index base = flip ? co * 9 : co * Cin * 9, step = flip ? Cout * 9 : 9;
+    Index off[3][3];
+    for (int a = 0; a < 3; ++a)
+      for (int b = 0; b < 3; ++b) off[a][b] = flip ? (2 - a) * 3 + (2 - b) : a * 3 + b;
+    T* u = U + co * Cin;
+    const Index s = Cout * Cin;  // ξ stride
+#pragma omp simd
+    for (Index ci = 0; ci < Cin; ++ci) {
+      const T* src = w + base + ci * step;
+      T e[4][3];  // G g
+      for (int b = 0; b < 3; ++b) {
+        const T g0 = src[off[0][b]], g1 = src[off[1][b]], g2 = src[off[2][b]];
+        e[0][b] = g0;
+        e[1][b] = T(0.5) * (g0 + g1 + g2);
+        e[2][b] = T(0.5) * (g0 - g1 + g2);
+        e[3][b] = g2;
+      }
+      for (int a = 0; a < 4; ++a) {
+        u[(a * 4 + 0) * s + ci] = e[a][0];
+        u[(a * 4 + 1) * s + ci] = T(0.5) * (e[a][0] + e[a][1] + e[a][2]);
+        u[(a * 4 + 2) * s + ci] = T(0.5) * (e[a][0] - e[a][1] + e[a][2]);
+        u[(a * 4 + 3) * s + ci] = e[a][2];
+      }
+    }
+  }, Cout * Cin * 64);
+}
+
+// dW(co, ci) += Gᵀ dU_ξ(ci, co) G, dU[(ξ·Cout + co)·Cin + ci] (Cin × Cout column-major per ξ).
+template <class T>
+void wino_weights_adjoint(T* dW, const T* dU, Index Cout, Index Cin) {
+  parallel_for(Cout, [&](Index co) {
+    const T* u = dU + co * Cin;
+    const Index s = Cout * Cin;  // ξ stride
+    T* dst = dW + co * Cin * 9;
+#pragma omp simd
+    for (Index ci = 0; ci < Cin; ++ci) {
+      T e[3][4];  // Gᵀ u
+      for (int b = 0; b < 4; ++b) {
+        const T u0 = u[(0 + b) * s + ci], u1 = u[(4 + b) * s + ci], u2 = u[(8 + b) * s + ci],
+                u3 = u[(12 + b) * s + ci];
+        e[0][b] = u0 + T(0.5) * (u1 + u2);
+        e[1][b] = T(0.5) * (u1 - u2);
+        e[2][b] = T(0.5) * (u1 + u2) + u3;
+      }
+      for (int a = 0; a < 3; ++a) {
+        dst[ci * 9 + a * 3 + 0] += e[a][0] + T(0.5) * (e[a][1] + e[a][2]);
+        dst[ci * 9 + a * 3 + 1] += T(0.5) * (e[a][1] - e[a][2]);
+        dst[ci * 9 + a * 3 + 2] += T(0.5) * (e[a][1] + e[a][2]) + e[a][3];
+      }
+    }
+  }, Cout * Cin * 64);
+}
+
+// Row k of one image plane, padded by pad zeros and split into its even and odd columns:
+// ev[m] = row(2m - pad), od[m] = row(2m + 1 - pad), m in [0, len), zero outside [0, W).
+template <class T>
+void wino_split_row(T* __restrict ev, T* __restrict od, const T* __restrict row, Index W,
+                    Index pad, Index len) {
+  // Both columns inside [0, W) for m in [lo, hi).
+  const Index lo = std::min(len, (pad + 1) / 2);
+  const Index hi = row ? std::max(lo, std::min(len, (W + pad) / 2)) : lo;
+  auto edge = [&](Index m) {
+    const Index j0 = 2 * m - pad, j1 = j0 + 1;
+    ev[m] = row && j0 >= 0 && j0 < W ? row[j0] : T(0);
+    od[m] = row && j1 >= 0 && j1 < W ? row[j1] : T(0);
+  };
+  for (Index m = 0; m < lo; ++m) edge(m);
+  const T* src = row ? row - pad : nullptr;
+#pragma omp simd
+  for (Index m = lo; m < hi; ++m) {
+    ev[m] = src[2 * m];
+    od[m] = src[2 * m + 1];
+  }
+  for (Index m = hi; m < len; ++m) edge(m);
+}
+
+// V[(ξ·C + c)·Tc + t] = (Bᵀ d B)_ξ for the tiles t of tile rows [r0, r1) of x (N, C, H, W).
+// Bᵀ acts on the patch's rows first, on whole image rows split into even and odd columns, so
+// that the columns' transform reads each operand contiguously along the tile row.
+// rows: scratch of 16·(tw + 1).
+template <class T>
+void wino_input(T* V, const T* x, Index C, Index H, Index W, Index pad, const WinoTiling& tl,
+                Index r0, Index r1, T* rows) {
+  const Index tw = tl.tw, L = tw + 1, Tc = (r1 - r0) * tw, s = C * Tc;
+  T* in = rows;           // 4 rows × (even, odd)
+  T* rc = rows + 8 * L;   // Bᵀ d: 4 rows × (even, odd)
+  for (Index r = r0; r < r1; ++r) {
+    const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
+    for (Index c = 0; c < C; ++c) {
+      const T* plane = x + (n * C + c) * H * W;
+      for (Index a = 0; a < 4; ++a) {
+        const Index i = 2 * ti - pad + a;
+        wino_split_row(in + 2 * a * L, in + (2 * a + 1) * L, i >= 0 && i < H ? plane + i * W : nullptr,
+                       W, pad, L);
+      }
+      for (Index h = 0; h < 2; ++h) {  // even, odd
+        const T *d0 = in + h * L, *d1 = in + (2 + h) * L, *d2 = in + (4 + h) * L,
+                *d3 = in + (6 + h) * L;
+        T *e0 = rc + h * L, *e1 = rc + (2 + h) * L, *e2 = rc + (4 + h) * L, *e3 = rc + (6 + h) * L;
+        #pragma omp simd
+        for (Index m = 0; m < L; ++m) {
+          e0[m] = d0[m] - d2[m];
+          e1[m] = d1[m] + d2[m];
+          e2[m] = d2[m] - d1[m];
+          e3[m] = d1[m] - d3[m];
+        }
+      }
+      for (Index a = 0; a < 4; ++a) {
+        const T* __restrict ev = rc + 2 * a * L;
+        const T* __restrict od = ev + L;
+        T* __restrict v0 = V + ((a * 4 + 0) * C + c) * Tc + t0;
+        T* __restrict v1 = v0 + s;
+        T* __restrict v2 = v1 + s;
+        T* __restrict v3 = v2 + s;
+        #pragma omp simd
+        for (Index tj = 0; tj < tw; ++tj) {
+          v0[tj] = ev[tj] - ev[tj + 1];
+          v1[tj] = od[tj] + ev[tj + 1];
+          v2[tj] = ev[tj + 1] - od[tj];
+          v3[tj] = od[tj] - od[tj + 1];
+        }
+      }
+    }
+  }
+}
+
+// Ŷ[(ξ·C + c)·Tc + t] = (A dy Aᵀ)_ξ for the 2×2 tiles of dy (N, C, Ho, Wo), zero past Ho, Wo.
+// rows: scratch of 16·(tw + 1).
+template <class T>
+void wino_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const WinoTiling& tl,
+                      Index r0, Index r1, T* rows) {
+  const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = C * Tc;
+  T* in = rows;  // 2 rows × (even, odd), each tw long
+  for (Index r = r0; r < r1; ++r) {
+    const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
+    for (Index c = 0; c < C; ++c) {
+      const T* plane = dy + (n * C + c) * Ho * Wo;
+      for (Index a = 0; a < 2; ++a) {
+        const Index i = 2 * ti + a;
+        wino_split_row(in + 2 * a * tw, in + (2 * a + 1) * tw, i < Ho ? plane + i * Wo : nullptr,
+                       Wo, Index(0), tw);
+      }
+      const T *q0e = in, *q0o = in + tw, *q1e = in + 2 * tw, *q1o = in + 3 * tw;
+      for (Index a = 0; a < 4; ++a) {  // row a of A dy: q0, q0 + q1, q0 - q1, -q1
+        const T sa = a == 3 ? T(0) : T(1), sb = a == 0 ? T(0) : a == 1 ? T(1) : T(-1);
+        T* __restrict v0 = Y + ((a * 4 + 0) * C + c) * Tc + t0;
+        T* __restrict v1 = v0 + s;
+        T* __restrict v2 = v1 + s;
+        T* __restrict v3 = v2 + s;
+        #pragma omp simd
+        for (Index tj = 0; tj < tw; ++tj) {
+          const T e = sa * q0e[tj] + sb * q1e[tj], o = sa * q0o[tj] + sb * q1o[tj];
+          v0[tj] = e;
+          v1[tj] = e + o;
+          v2[tj] = e - o;
+          v3[tj] = -o;
+        }
+      }
+    }
+  }
+}
+
+// out(n, co, 2ti + a, 2tj + b) = bias(co) + (Aᵀ m A)(a, b), or += without the bias when
+// accumulating; m from M[(ξ·Cout + co)·Tc + t], out (N, Cout, Ho, Wo). rows: scratch of 4·tw.
+template <class T>
+void wino_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout, Index Ho,
+                 Index Wo, const WinoTiling& tl, Index r0, Index r1, T* rows) {
+  const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = Cout * Tc;
+  for (Index r = r0; r < r1; ++r) {
+    const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
+    const Index nrows = std::min<Index>(2, Ho - 2 * ti);
+    for (Index co = 0; co < Cout; ++co) {
+      const T* m = M + co * Tc + t0;
+      T* __restrict o = rows;  // (a, b) at o[(2a + b)·tw + tj]
+      #pragma omp simd
+      for (Index tj = 0; tj < tw; ++tj) {
+        T e[2][4];  // Aᵀ m
+        for (int b = 0; b < 4; ++b) {
+          const T m0 = m[(0 + b) * s + tj], m1 = m[(4 + b) * s + tj], m2 = m[(8 + b) * s + tj],
+                  m3 = m[(12 + b) * s + tj];
+          e[0][b] = m0 + m1 + m2;
+          e[1][b] = m1 - m2 - m3;
+        }
+        for (int a = 0; a < 2; ++a) {
+          o[(2 * a) * tw + tj] = e[a][0] + e[a][1] + e[a][2];
+          o[(2 * a + 1) * tw + tj] = e[a][1] - e[a][2] - e[a][3];
+        }
+      }
+      const T b0 = bias ? bias[co] : T(0);
+      for (Index a = 0; a < nrows; ++a) {
+        T* __restrict y = out + ((n * Cout + co) * Ho + 2 * ti + a) * Wo;
+        const T *oe = o + 2 * a * tw, *oo = oe + tw;
+        const Index full = Wo / 2;
+        if (accumulate) {
+          #pragma omp simd
+          for (Index tj = 0; tj < full; ++tj) {
+            y[2 * tj] += oe[tj];
+            y[2 * tj + 1] += oo[tj];
+          }
+          if (Wo % 2) y[Wo - 1] += oe[full];
+        } else {
+          #pragma omp simd
+          for (Index tj = 0; tj < full; ++tj) {
+            y[2 * tj] = oe[tj] + b0;
+            y[2 * tj + 1] = oo[tj] + b0;
+          }
+          if (Wo % 2) y[Wo - 1] = oe[full] + b0;
+        }
+      }
+    }
+  }
+}
+
+// out (N, Cout, Ho, Wo) (+)= conv of x (N, Cin, H, W) with the transformed weights
+// U (16, Cout, Cin) of wino_weights, geometry g (3×3, stride 1).
+template <class T>
+void winograd_conv(T* out, const T* x, const T* U, const T* bias, bool accumulate, Index N,
+                   const ConvGeom& g) {
+  using Mat = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic>;
+  const int threads = max_threads();
+  const WinoTiling tl = wino_tiling(g, N, threads);
+  const Index Tmax = tl.chunk_rows * tl.tw;
+  const int slots = std::max(1, std::min<int>(threads, static_cast<int>(tl.chunks)));
+  std::vector<WinoBuf<T>> Vs(slots), Ms(slots), rows(slots);
+  auto chunk = [&](Index c, int tid) {
+    auto &V = Vs[tid], &M = Ms[tid], &R = rows[tid];
+    V.resize(static_cast<std::size_t>(16 * g.Cin * Tmax));
+    M.resize(static_cast<std::size_t>(16 * g.Cout * Tmax));
+    R.resize(static_cast<std::size_t>(16 * (tl.tw + 1)));
+    const Index r0 = c * tl.chunk_rows, r1 = std::min(tl.rows, r0 + tl.chunk_rows);
+    const Index Tc = (r1 - r0) * tl.tw;
+    wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, r0, r1, R.data());
+    for (Index xi = 0; xi < 16; ++xi)
+      Eigen::Map<Mat>(M.data() + xi * g.Cout * Tc, Tc, g.Cout).noalias() =
+          Eigen::Map<const Mat>(V.data() + xi * g.Cin * Tc, Tc, g.Cin) *
+          Eigen::Map<const Mat>(U + xi * g.Cout * g.Cin, g.Cin, g.Cout);
+    wino_output(out, M.data(), bias, accumulate, g.Cout, g.Ho, g.Wo, tl, r0, r1, R.data());
+  };
+  if (slots > 1) {
+#pragma omp parallel for schedule(static) num_threads(slots)
+    for (Index c = 0; c < tl.chunks; ++c) chunk(c, thread_id());
+  } else {
+    for (Index c = 0; c < tl.chunks; ++c) chunk(c, 0);
+  }
+}
+
+// dW (Cout, Cin, 3, 3) += the weight gradient of the conv of x (N, Cin, H, W) given dy
+// (N, Cout, Ho, Wo).
+template <class T>
+void winograd_conv_dw(T* dW, const T* x, const T* dy, Index N, const ConvGeom& g) {
+  using Mat = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic>;
+  const int threads = max_threads();
+  const WinoTiling tl = wino_tiling(g, N, threads);
+  const Index Tmax = tl.chunk_rows * tl.tw, UU = 16 * g.Cout * g.Cin;
+  const int slots = std::max(1, std::min<int>(threads, static_cast<int>(tl.chunks)));
+  std::vector<WinoBuf<T>> Vs(slots), Ys(slots), rows(slots), dUs(slots);
+  auto chunk = [&](Index c, int tid) {
+    auto &V = Vs[tid], &Y = Ys[tid], &R = rows[tid], &dU = dUs[tid];
+    if (dU.empty()) dU.assign(static_cast<std::size_t>(UU), T(0));
+    V.resize(static_cast<std::size_t>(16 * g.Cin * Tmax));
+    Y.resize(static_cast<std::size_t>(16 * g.Cout * Tmax));
+    R.resize(static_cast<std::size_t>(16 * (tl.tw + 1)));
+    const Index r0 = c * tl.chunk_rows, r1 = std::min(tl.rows, r0 + tl.chunk_rows);
+    const Index Tc = (r1 - r0) * tl.tw;
+    wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, r0, r1, R.data());
+    wino_grad_output(Y.data(), dy, g.Cout, g.Ho, g.Wo, tl, r0, r1, R.data());
+    for (Index xi = 0; xi < 16; ++xi)
+      Eigen::Map<Mat>(dU.data() + xi * g.Cout * g.Cin, g.Cin, g.Cout).noalias() +=
+          Eigen::Map<const Mat>(V.data() + xi * g.Cin * Tc, Tc, g.Cin).transpose() *
+          Eigen::Map<const Mat>(Y.data() + xi * g.Cout * Tc, Tc, g.Cout);
+  };
+  if (slots > 1) {
+#pragma omp parallel for schedule(static) num_threads(slots)
+    for (Index c = 0; c < tl.chunks; ++c) chunk(c, thread_id());
+  } else {
+    for (Index c = 0; c < tl.chunks; ++c) chunk(c, 0);
+  }
+  WinoBuf<T>& sum = dUs[0];
+  for (int s = 1; s < slots; ++s)
+    if (!dUs[s].empty())
+      for (Index i = 0; i < UU; ++i) sum[i] += dUs[s][i];
+  if (!sum.empty()) wino_weights_adjoint(dW, sum.data(), g.Cout, g.Cin);
+}
+
+// Forward: out (N, Cout, Ho, Wo) = conv(x, w) + b.
+template <class T>
+void winograd_forward(T* out, const T* x, const T* w, const T* b, Index N, const ConvGeom& g) {
+  WinoBuf<T> U(static_cast<std::size_t>(16 * g.Cout * g.Cin));
+  wino_weights(U.data(), w, g.Cout, g.Cin, false);
+  winograd_conv(out, x, U.data(), b, false, N, g);
+}
+
+// Backward: dX (N, Cin, H, W) += conv(dy, flipped w) with padding 2 - pad; dW += as above.
+template <class T>
+void winograd_backward(T* dX, T* dW, const T* dy, const T* x, const T* w, Index N,
+                       const ConvGeom& g) {
+  if (dX) {
+    ConvGeom gb{g.Cout, g.Ho, g.Wo, g.Cin, 3, 3, 1, 2 - g.pad, g.H, g.W};
+    WinoBuf<T> U(static_cast<std::size_t>(16 * g.Cout * g.Cin));
+    wino_weights(U.data(), w, g.Cin, g.Cout, true);
+    winograd_conv(dX, dy, U.data(), static_cast<const T*>(nullptr), true, N, gb);
+  }
+  if (dW) winograd_conv_dw(dW, x, dy, N, g);
+}
+
+}  // namespace tsfm::detail
