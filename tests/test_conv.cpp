@@ -126,6 +126,19 @@ TEST_CASE("conv2d: gradient checks") {
     }
 }
 
+TEST_CASE("conv2d: gradient checks through Winograd") {
+  Rng rng(35);
+  for (Index pad : {0, 1, 2}) {
+    CAPTURE(pad);
+    const Tensor<double> x = Tensor<double>::normal({2, 8, 5, 6}, rng);
+    const Tensor<double> w = Tensor<double>::normal({8, 8, 3, 3}, rng);
+    const Tensor<double> b = Tensor<double>::normal({8}, rng);
+    REQUIRE(detail::winograd_applies(detail::conv_geom(x.shape(), w.shape(), 1, pad)));
+    auto f = [&](const Vs& v) { return Vs{conv2d(v[0], v[1], v[2], {1, pad}, ConvImpl::Fast)}; };
+    TSFM_CHECK_GRADCHECK(gradcheck(f, {x, w, b}, {true, true, true}));
+  }
+}
+
 TEST_CASE("conv2d: results do not depend on the run") {
   Rng rng(33);
   const Tensor<float> x = Tensor<float>::normal({4, 16, 24, 20}, rng);

@@ -239,9 +239,15 @@ TEST_CASE("whole networks match the PyTorch formula-weight fixtures") {
     // side of those kinks, and through the batch statistics that moves every input gradient by
     // about 2% of its largest value. Its outputs are still held to 1e-4; its gradients to 5e-2.
     const double pose_grad_tol = m == "train" ? 5e-2 : 1e-4;
+    // DispResNet's training-mode fixture has a kink of the same kind: with im2col + GEMM convs,
+    // scaling the float input by 1 ± 3e-7 (about one ulp) moves conv1.weight's gradient from
+    // 188.47 to 193.48 (scale 542), and the Winograd convs' rounding lands on that side
+    // unperturbed, where single input-gradient entries move by up to 3% of their scale. Outputs
+    // stay within 1e-6 either way, and the double run matches to 1e-9.
+    const double disp_grad_tol = m == "train" ? 5e-2 : 1e-4;
     SUBCASE(("DispResNet " + m + " double").c_str()) { check_net_fixture<double>("dispresnet_formula_" + m, false, 1e-9, 1e-9); }
     SUBCASE(("PoseResNet " + m + " double").c_str()) { check_net_fixture<double>("poseresnet_formula_" + m, true, 1e-9, 1e-9); }
-    SUBCASE(("DispResNet " + m + " float").c_str()) { check_net_fixture<float>("dispresnet_formula_" + m, false, 1e-4, 1e-4); }
+    SUBCASE(("DispResNet " + m + " float").c_str()) { check_net_fixture<float>("dispresnet_formula_" + m, false, 1e-4, disp_grad_tol); }
     SUBCASE(("PoseResNet " + m + " float").c_str()) { check_net_fixture<float>("poseresnet_formula_" + m, true, 1e-4, pose_grad_tol); }
   }
 }

@@ -1,17 +1,19 @@
 // 2-D convolution (cross-correlation, PyTorch Conv2d): any kernel size, stride s, zero padding p,
 // optional bias. out(n, co, oi, oj) = b(co) + Σ_{ci,ky,kx} w(co, ci, ky, kx) · x(n, ci, oi·s-p+ky, oj·s-p+kx).
 //
-// Two implementations with one interface:
-// - naive: the loop above, the reference that tests hold the fast one to;
-// - fast: im2col over a band of output rows (sized for L2), then one GEMM per band.
+// Three implementations with one interface (ConvImpl):
+// - naive: the loop above, the reference that tests hold the others to;
+// - gemm: im2col over a band of output rows (sized for L2), then one GEMM per band.
 //   Per image, with col (K, P), w (Cout, K) and out (Cout, P) row-major:
 //     out = w·col,  dcol = wᵀ·dout (then col2im),  dw += dout·colᵀ,  db += Σ_p dout.
 //   Eigen sees the transposes: row-major (Cout, P) is column-major (P, Cout).
 //   Small images (the deep layers) instead stack the whole batch: col (K, N·P), one GEMM each
 //   for out, dcol and dW, so the GEMM's inner dimension is N·P rather than P.
-// Threading: forward splits (image, band) tasks between threads; backward splits images, each
-// thread adding dW into its own buffer, and the buffers are summed in thread order. With fewer
-// images than threads, and on the stacked path, Eigen's GEMM uses the threads instead.
+// - fast: Winograd F(2×2, 3×3) (detail/winograd.hpp) for the 3×3 stride-1 convolutions with at
+//   least 8 channels in and out, which are most of the networks' arithmetic; gemm for the rest.
+// Threading (gemm): forward splits (image, band) tasks between threads; backward splits images,
+// each thread adding dW into its own buffer, and the buffers are summed in thread order. With
+// fewer images than threads, and on the stacked path, Eigen's GEMM uses the threads instead.
 #pragma once
 #include <Eigen/Core>
 #include <vector>
