@@ -38,11 +38,15 @@ inline bool winograd_applies(const ConvGeom& g) {
 
 struct WinoTiling {
   Index th, tw, rows, chunk_rows, chunks;
+  bool wide;  // one chunk, the 16 GEMMs and the transforms' channels split between threads
 };
 
 // Chunks of about kWinoChunk / max(Cin, Cout) tiles (at least 64), their number a multiple of
 // the thread count where the layer has that many tile rows, so that threads get equal shares.
+// Layers of at most kWinoWide tiles in all (the deep ones) are one wide chunk instead: split by
+// tiles, each thread's GEMMs would be short and every thread would pack all of U.
 constexpr Index kWinoChunk = Index(1) << 14;
+constexpr Index kWinoWide = 512;
 
 inline WinoTiling wino_tiling(const ConvGeom& g, Index N, int threads) {
   WinoTiling t{};
@@ -54,6 +58,8 @@ inline WinoTiling wino_tiling(const ConvGeom& g, Index N, int threads) {
   chunks = std::min(t.rows, (chunks + threads - 1) / threads * threads);
   t.chunk_rows = (t.rows + chunks - 1) / chunks;
   t.chunks = (t.rows + t.chunk_rows - 1) / t.chunk_rows;
+  t.wide = threads > 1 && t.rows * t.tw <= kWinoWide;
+  if (t.wide) t.chunk_rows = t.rows, t.chunks = 1;
   return t;
 }
 
@@ -146,13 +152,14 @@ void wino_split_row(T* __restrict ev, T* __restrict od, const T* __restrict row,
 // rows: scratch of 16·(tw + 1).
 template <class T>
 void wino_input(T* V, const T* x, Index C, Index H, Index W, Index pad, const WinoTiling& tl,
-                Index r0, Index r1, T* rows) {
+                Index r0, Index r1, T* rows, Index c0 = 0, Index c1 = -1) {
   const Index tw = tl.tw, L = tw + 1, Tc = (r1 - r0) * tw, s = C * Tc;
   T* in = rows;           // 4 rows × (even, odd)
   T* rc = rows + 8 * L;   // Bᵀ d: 4 rows × (even, odd)
+  if (c1 < 0) c1 = C;
   for (Index r = r0; r < r1; ++r) {
     const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
-    for (Index c = 0; c < C; ++c) {
+    for (Index c = c0; c < c1; ++c) {
       const T* plane = x + (n * C + c) * H * W;
       for (Index a = 0; a < 4; ++a) {
         const Index i = 2 * ti - pad + a;
@@ -194,12 +201,13 @@ void wino_input(T* V, const T* x, Index C, Index H, Index W, Index pad, const Wi
 // rows: scratch of 16·(tw + 1).
 template <class T>
 void wino_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const WinoTiling& tl,
-                      Index r0, Index r1, T* rows) {
+                      Index r0, Index r1, T* rows, Index c0 = 0, Index c1 = -1) {
   const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = C * Tc;
   T* in = rows;  // 2 rows × (even, odd), each tw long
+  if (c1 < 0) c1 = C;
   for (Index r = r0; r < r1; ++r) {
     const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
-    for (Index c = 0; c < C; ++c) {
+    for (Index c = c0; c < c1; ++c) {
       const T* plane = dy + (n * C + c) * Ho * Wo;
       for (Index a = 0; a < 2; ++a) {
         const Index i = 2 * ti + a;
@@ -230,12 +238,14 @@ void wino_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const Wino
 // accumulating; m from M[(ξ·Cout + co)·Tc + t], out (N, Cout, Ho, Wo). rows: scratch of 4·tw.
 template <class T>
 void wino_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout, Index Ho,
-                 Index Wo, const WinoTiling& tl, Index r0, Index r1, T* rows) {
+                 Index Wo, const WinoTiling& tl, Index r0, Index r1, T* rows, Index c0 = 0,
+                 Index c1 = -1) {
   const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = Cout * Tc;
+  if (c1 < 0) c1 = Cout;
   for (Index r = r0; r < r1; ++r) {
     const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
     const Index nrows = std::min<Index>(2, Ho - 2 * ti);
-    for (Index co = 0; co < Cout; ++co) {
+    for (Index co = c0; co < c1; ++co) {
       const T* m = M + co * Tc + t0;
       T* __restrict o = rows;  // (a, b) at o[(2a + b)·tw + tj]
       #pragma omp simd
@@ -277,6 +287,24 @@ void wino_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout,
   }
 }
 
+// Runs chunk(c, tid) for every chunk, the chunks split between `slots` threads.
+template <class F>
+void wino_for_chunks(const WinoTiling& tl, int slots, F&& chunk) {
+  if (slots > 1) {
+#pragma omp parallel for schedule(static) num_threads(slots)
+    for (Index c = 0; c < tl.chunks; ++c) chunk(c, thread_id());
+  } else {
+    for (Index c = 0; c < tl.chunks; ++c) chunk(c, 0);
+  }
+}
+
+// Runs f(lo, hi) on `threads` threads for equal parts [lo, hi) of [0, n).
+template <class F>
+void wino_split(Index n, int threads, F&& f) {
+#pragma omp parallel for schedule(static) num_threads(threads)
+  for (int t = 0; t < threads; ++t) f(n * t / threads, n * (t + 1) / threads);
+}
+
 // out (N, Cout, Ho, Wo) (+)= conv of x (N, Cin, H, W) with the transformed weights
 // U (16, Cout, Cin) of wino_weights, geometry g (3×3, stride 1).
 template <class T>
@@ -286,9 +314,31 @@ void winograd_conv(T* out, const T* x, const T* U, const T* bias, bool accumulat
   const int threads = max_threads();
   const WinoTiling tl = wino_tiling(g, N, threads);
   const Index Tmax = tl.chunk_rows * tl.tw;
+  auto gemm = [&](const T* V, T* M, Index Tc, Index xi) {
+    Eigen::Map<Mat>(M + xi * g.Cout * Tc, Tc, g.Cout).noalias() =
+        Eigen::Map<const Mat>(V + xi * g.Cin * Tc, Tc, g.Cin) *
+        Eigen::Map<const Mat>(U + xi * g.Cout * g.Cin, g.Cin, g.Cout);
+  };
+  if (tl.wide) {
+    WinoBuf<T> V(static_cast<std::size_t>(16 * g.Cin * Tmax)),
+        M(static_cast<std::size_t>(16 * g.Cout * Tmax)),
+        R(static_cast<std::size_t>(16 * (tl.tw + 1) * threads));
+    const std::size_t rs = static_cast<std::size_t>(16 * (tl.tw + 1));
+    wino_split(g.Cin, threads, [&](Index c0, Index c1) {
+      wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, 0, tl.rows, R.data() + rs * thread_id(), c0, c1);
+    });
+    wino_split(16, threads, [&](Index x0, Index x1) {
+      for (Index xi = x0; xi < x1; ++xi) gemm(V.data(), M.data(), Tmax, xi);
+    });
+    wino_split(g.Cout, threads, [&](Index c0, Index c1) {
+      wino_output(out, M.data(), bias, accumulate, g.Cout, g.Ho, g.Wo, tl, 0, tl.rows,
+                  R.data() + rs * thread_id(), c0, c1);
+    });
+    return;
+  }
   const int slots = std::max(1, std::min<int>(threads, static_cast<int>(tl.chunks)));
   std::vector<WinoBuf<T>> Vs(slots), Ms(slots), rows(slots);
-  auto chunk = [&](Index c, int tid) {
+  wino_for_chunks(tl, slots, [&](Index c, int tid) {
     auto &V = Vs[tid], &M = Ms[tid], &R = rows[tid];
     V.resize(static_cast<std::size_t>(16 * g.Cin * Tmax));
     M.resize(static_cast<std::size_t>(16 * g.Cout * Tmax));
@@ -296,18 +346,9 @@ void winograd_conv(T* out, const T* x, const T* U, const T* bias, bool accumulat
     const Index r0 = c * tl.chunk_rows, r1 = std::min(tl.rows, r0 + tl.chunk_rows);
     const Index Tc = (r1 - r0) * tl.tw;
     wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, r0, r1, R.data());
-    for (Index xi = 0; xi < 16; ++xi)
-      Eigen::Map<Mat>(M.data() + xi * g.Cout * Tc, Tc, g.Cout).noalias() =
-          Eigen::Map<const Mat>(V.data() + xi * g.Cin * Tc, Tc, g.Cin) *
-          Eigen::Map<const Mat>(U + xi * g.Cout * g.Cin, g.Cin, g.Cout);
+    for (Index xi = 0; xi < 16; ++xi) gemm(V.data(), M.data(), Tc, xi);
     wino_output(out, M.data(), bias, accumulate, g.Cout, g.Ho, g.Wo, tl, r0, r1, R.data());
-  };
-  if (slots > 1) {
-#pragma omp parallel for schedule(static) num_threads(slots)
-    for (Index c = 0; c < tl.chunks; ++c) chunk(c, thread_id());
-  } else {
-    for (Index c = 0; c < tl.chunks; ++c) chunk(c, 0);
-  }
+  });
 }
 
 // dW (Cout, Cin, 3, 3) += the weight gradient of the conv of x (N, Cin, H, W) given dy
@@ -318,11 +359,38 @@ void winograd_conv_dw(T* dW, const T* x, const T* dy, Index N, const ConvGeom& g
   const int threads = max_threads();
   const WinoTiling tl = wino_tiling(g, N, threads);
   const Index Tmax = tl.chunk_rows * tl.tw, UU = 16 * g.Cout * g.Cin;
+  auto gemm = [&](T* dU, const T* V, const T* Y, Index Tc, Index xi, bool add) {
+    Eigen::Map<Mat> D(dU + xi * g.Cout * g.Cin, g.Cin, g.Cout);
+    const auto P = Eigen::Map<const Mat>(V + xi * g.Cin * Tc, Tc, g.Cin).transpose() *
+                   Eigen::Map<const Mat>(Y + xi * g.Cout * Tc, Tc, g.Cout);
+    if (add)
+      D.noalias() += P;
+    else
+      D.noalias() = P;
+  };
+  if (tl.wide) {
+    WinoBuf<T> V(static_cast<std::size_t>(16 * g.Cin * Tmax)),
+        Y(static_cast<std::size_t>(16 * g.Cout * Tmax)), dU(static_cast<std::size_t>(UU)),
+        R(static_cast<std::size_t>(16 * (tl.tw + 1) * threads));
+    const std::size_t rs = static_cast<std::size_t>(16 * (tl.tw + 1));
+    wino_split(g.Cin, threads, [&](Index c0, Index c1) {
+      wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, 0, tl.rows, R.data() + rs * thread_id(), c0, c1);
+    });
+    wino_split(g.Cout, threads, [&](Index c0, Index c1) {
+      wino_grad_output(Y.data(), dy, g.Cout, g.Ho, g.Wo, tl, 0, tl.rows, R.data() + rs * thread_id(), c0, c1);
+    });
+    wino_split(16, threads, [&](Index x0, Index x1) {
+      for (Index xi = x0; xi < x1; ++xi) gemm(dU.data(), V.data(), Y.data(), Tmax, xi, false);
+    });
+    wino_weights_adjoint(dW, dU.data(), g.Cout, g.Cin);
+    return;
+  }
   const int slots = std::max(1, std::min<int>(threads, static_cast<int>(tl.chunks)));
   std::vector<WinoBuf<T>> Vs(slots), Ys(slots), rows(slots), dUs(slots);
-  auto chunk = [&](Index c, int tid) {
+  wino_for_chunks(tl, slots, [&](Index c, int tid) {
     auto &V = Vs[tid], &Y = Ys[tid], &R = rows[tid], &dU = dUs[tid];
-    if (dU.empty()) dU.assign(static_cast<std::size_t>(UU), T(0));
+    const bool first = dU.empty();
+    if (first) dU.resize(static_cast<std::size_t>(UU));
     V.resize(static_cast<std::size_t>(16 * g.Cin * Tmax));
     Y.resize(static_cast<std::size_t>(16 * g.Cout * Tmax));
     R.resize(static_cast<std::size_t>(16 * (tl.tw + 1)));
@@ -330,17 +398,8 @@ void winograd_conv_dw(T* dW, const T* x, const T* dy, Index N, const ConvGeom& g
     const Index Tc = (r1 - r0) * tl.tw;
     wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, r0, r1, R.data());
     wino_grad_output(Y.data(), dy, g.Cout, g.Ho, g.Wo, tl, r0, r1, R.data());
-    for (Index xi = 0; xi < 16; ++xi)
-      Eigen::Map<Mat>(dU.data() + xi * g.Cout * g.Cin, g.Cin, g.Cout).noalias() +=
-          Eigen::Map<const Mat>(V.data() + xi * g.Cin * Tc, Tc, g.Cin).transpose() *
-          Eigen::Map<const Mat>(Y.data() + xi * g.Cout * Tc, Tc, g.Cout);
-  };
-  if (slots > 1) {
-#pragma omp parallel for schedule(static) num_threads(slots)
-    for (Index c = 0; c < tl.chunks; ++c) chunk(c, thread_id());
-  } else {
-    for (Index c = 0; c < tl.chunks; ++c) chunk(c, 0);
-  }
+    for (Index xi = 0; xi < 16; ++xi) gemm(dU.data(), V.data(), Y.data(), Tc, xi, !first);
+  });
   WinoBuf<T>& sum = dUs[0];
   for (int s = 1; s < slots; ++s)
     if (!dUs[s].empty())
