@@ -1,7 +1,9 @@
 // Convolution speed at the ResNet-18 / DispResNet shapes of a 256×320 input, batch 4: forward,
 // backward (dX and dW) and both, for the fast kernel (Winograd for 3×3 stride 1, else im2col +
-// GEMM), the GEMM kernel where Winograd applies, and the naive reference at the headline shape. Counter GFLOP/s counts 2·N·Cout·Cin·kh·kw·Ho·Wo per pass (3 passes for
-// forward+backward). Before timing, each shape checks fast against naive on one image.
+// GEMM), the GEMM kernel where Winograd applies, and the naive reference at the headline shape.
+// Counter GFLOP/s counts the direct convolution's 2·N·Cout·Cin·kh·kw·Ho·Wo per pass (3 passes
+// for forward+backward), whatever the kernel does. Before timing, each shape checks fast against
+// naive on one image.
 #include <benchmark/benchmark.h>
 
 #include <cstdio>

@@ -19,6 +19,9 @@
 //
 // Threading: chunks are split between threads (static schedule), each thread with its own
 // buffers and, for dW, its own dU summed in thread order afterwards. GEMMs run on one thread.
+// The deep layers (few tiles) are one wide chunk whose 16 GEMMs, and the transforms' channels,
+// are split between threads instead. Either way the split is fixed, so results are the same run
+// to run.
 #pragma once
 #include <Eigen/Core>
 #include <algorithm>
