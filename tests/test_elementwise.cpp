@@ -101,6 +101,26 @@ TEST_CASE("elu matches the PyTorch fixture") {
   check_fixture<float>("elu", {"x"}, {"x"}, {"out"}, f, 1e-6);
 }
 
+TEST_CASE("float elu's expm1 is within 2 ulp of the double one, and keeps -1, 0 and NaN") {
+  // Every 2^-k down to 2^-140 (subnormals included), and a sweep of [-100, 0].
+  auto ulps = [](float v) {
+    const float got = detail::expm1_nonpositive(v);
+    const float ref = static_cast<float>(std::expm1(static_cast<double>(v)));
+    const double ulp = std::max(std::abs(std::nextafter(ref, 0.0f) - ref), 1e-45f);
+    return std::abs(static_cast<double>(got) - std::expm1(static_cast<double>(v))) / ulp;
+  };
+  double worst = 0;
+  for (int k = 0; k <= 140; ++k) worst = std::max(worst, ulps(-std::ldexp(1.0f, -k)));
+  for (int i = 0; i <= 400000; ++i) worst = std::max(worst, ulps(-100.0f * i / 400000));
+  CHECK(worst <= 2.0);
+  CHECK(detail::expm1_nonpositive(-1000.0f) == -1.0f);
+  CHECK(detail::expm1_nonpositive(-std::numeric_limits<float>::infinity()) == -1.0f);
+  CHECK(detail::expm1_nonpositive(0.0f) == 0.0f);
+  CHECK(std::isnan(detail::elu_value(std::numeric_limits<float>::quiet_NaN(), 1.0f)));
+  CHECK(detail::elu_value(2.5f, 1.0f) == 2.5f);
+  CHECK(detail::elu_value(-1.0f, 0.5f) == doctest::Approx(0.5 * std::expm1(-1.0)).epsilon(1e-7));
+}
+
 TEST_CASE("reductions: values and gradient checks") {
   Rng rng(13);
   Tensor<double> x = Tensor<double>::normal({2, 3, 4, 5}, rng);

@@ -3,6 +3,7 @@
 #pragma once
 #include <cmath>
 
+#include "detail/expm1.hpp"
 #include "elementwise.hpp"
 
 namespace tsfm {
@@ -16,7 +17,7 @@ Var<T> relu(const Var<T>& x) {
 template <class T>
 Var<T> elu(const Var<T>& x, T alpha = T(1)) {
   return detail::unary<T>(
-      "elu", x, [alpha](T v) { return v > 0 ? v : alpha * std::expm1(v); },
+      "elu", x, [alpha](T v) { return detail::elu_value(v, alpha); },
       [alpha](T v, T y, T g) { return v > 0 ? g : g * (y + alpha); });
 }
 

@@ -21,6 +21,7 @@
 
 #include "batchnorm.hpp"
 #include "conv.hpp"
+#include "detail/expm1.hpp"
 #include "pad.hpp"
 
 namespace tsfm {
@@ -57,7 +58,7 @@ void activation_forward(Tensor<T>& y, Activation act, T alpha) {
   if (act == Activation::Relu)
     for_chunks(y.numel(), [&](Index i) { p[i] = p[i] > 0 ? p[i] : T(0); });
   else if (act == Activation::Elu)
-    for_chunks(y.numel(), [&](Index i) { p[i] = p[i] > 0 ? p[i] : alpha * std::expm1(p[i]); });
+    for_chunks(y.numel(), [&](Index i) { p[i] = elu_value(p[i], alpha); });
 }
 
 // g ← g · act'(y), from the output z = act(y): relu' = [z > 0]; elu' = 1 for z > 0, else z + α.
