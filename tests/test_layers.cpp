@@ -17,6 +17,37 @@ TEST_CASE("reflection pad, max pool and nearest upsampling match the PyTorch fix
   check_fixture<float>("upsample_nearest2", {"x"}, {"x"}, {"out"}, up, 1e-6);
 }
 
+TEST_CASE("max pool's vectorised 3x3 stride-2 kernel gives the bounds-checked scan's values and indices") {
+  // Small integer values, so that windows hold ties (the first is kept), and a few NaN.
+  Rng rng(5);
+  for (Index H : {1, 2, 3, 5, 8, 11})
+    for (Index W : {1, 2, 3, 4, 7, 10, 13})
+      for (Index p : {0, 1}) {
+        if (H + 2 * p < 3 || W + 2 * p < 3) continue;
+        Tensor<float> x({2, 3, H, W});
+        for (Index i = 0; i < x.numel(); ++i)
+          x[i] = rng.uniform() < 0.03 ? std::numeric_limits<float>::quiet_NaN()
+                                      : static_cast<float>(std::floor(rng.uniform(0, 4)));
+        const Index Ho = pool_out_size(H, 3, 2, p), Wo = pool_out_size(W, 3, 2, p);
+        Tensor<float> out({2, 3, Ho, Wo});
+        std::vector<std::int32_t> arg;
+        max_pool_forward(out, arg, x, 3, 2, p);
+        int mismatches = 0;
+        for (Index nc = 0; nc < 6; ++nc)
+          for (Index oi = 0; oi < Ho; ++oi)
+            for (Index oj = 0; oj < Wo; ++oj) {
+              float best;
+              std::int32_t at;
+              detail::max_pool_window(x.data() + nc * H * W, H, W, 3, 2, p, oi, oj, best, at);
+              const Index o = (nc * Ho + oi) * Wo + oj;
+              const bool same = arg[static_cast<std::size_t>(o)] == at &&
+                                (out[o] == best || (std::isnan(out[o]) && std::isnan(best)));
+              mismatches += !same;
+            }
+        CHECK_MESSAGE(mismatches == 0, "H ", H, " W ", W, " p ", p);
+      }
+}
+
 TEST_CASE("batch norm in training matches the PyTorch fixture, running stats included") {
   for (int precision = 0; precision < 2; ++precision) {
     auto run = [](auto tag) {
