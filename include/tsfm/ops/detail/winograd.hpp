@@ -150,50 +150,60 @@ void wino_split_row(T* __restrict ev, T* __restrict od, const T* __restrict row,
 }
 
 // V[(ξ·C + c)·Tc + t] = (Bᵀ d B)_ξ for the tiles t of tile rows [r0, r1) of x (N, C, H, W).
-// Bᵀ acts on the patch's rows first, on whole image rows split into even and odd columns, so
-// that the columns' transform reads each operand contiguously along the tile row.
+// Bᵀ acts on the patch's rows first, on whole image rows (contiguous), giving 4 rows e_a of
+// the padded width, e_a[j] for input column j - pad; the columns' transform then reads e_a at
+// 2tj .. 2tj + 3, stride-2 loads that vectorise as permutes. Rows outside the image are zero.
 // rows: scratch of 16·(tw + 1).
 template <class T>
 void wino_input(T* V, const T* x, Index C, Index H, Index W, Index pad, const WinoTiling& tl,
                 Index r0, Index r1, T* rows, Index c0 = 0, Index c1 = -1) {
-  const Index tw = tl.tw, L = tw + 1, Tc = (r1 - r0) * tw, s = C * Tc;
-  T* in = rows;           // 4 rows × (even, odd)
-  T* rc = rows + 8 * L;   // Bᵀ d: 4 rows × (even, odd)
+  const Index tw = tl.tw, L = 2 * (tw + 1), Tc = (r1 - r0) * tw, s = C * Tc;
+  // e_a over [0, L): columns j - pad inside [0, W) for j in [pad, hi), zero elsewhere.
+  const Index hi = std::min(L, W + pad);
+  T* e = rows;            // 4 rows of L
+  T* zero = rows + 4 * L;  // a zero image row, W <= L - pad
+  std::fill(zero, zero + W, T(0));
+  for (Index a = 0; a < 4; ++a) {
+    std::fill(e + a * L, e + a * L + std::min(pad, L), T(0));
+    std::fill(e + a * L + hi, e + (a + 1) * L, T(0));
+  }
   if (c1 < 0) c1 = C;
   for (Index r = r0; r < r1; ++r) {
     const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
     for (Index c = c0; c < c1; ++c) {
       const T* plane = x + (n * C + c) * H * W;
+      const T* d[4];
       for (Index a = 0; a < 4; ++a) {
         const Index i = 2 * ti - pad + a;
-        wino_split_row(in + 2 * a * L, in + (2 * a + 1) * L, i >= 0 && i < H ? plane + i * W : nullptr,
-                       W, pad, L);
+        d[a] = i >= 0 && i < H ? plane + i * W : zero;
       }
-      for (Index h = 0; h < 2; ++h) {  // even, odd
-        const T *d0 = in + h * L, *d1 = in + (2 + h) * L, *d2 = in + (4 + h) * L,
-                *d3 = in + (6 + h) * L;
-        T *e0 = rc + h * L, *e1 = rc + (2 + h) * L, *e2 = rc + (4 + h) * L, *e3 = rc + (6 + h) * L;
+      {
+        const T *__restrict d0 = d[0], *__restrict d1 = d[1], *__restrict d2 = d[2],
+                *__restrict d3 = d[3];
+        T *__restrict e0 = e + pad, *__restrict e1 = e0 + L, *__restrict e2 = e1 + L,
+          *__restrict e3 = e2 + L;
+        const Index n_in = hi - pad;
         #pragma omp simd
-        for (Index m = 0; m < L; ++m) {
-          e0[m] = d0[m] - d2[m];
-          e1[m] = d1[m] + d2[m];
-          e2[m] = d2[m] - d1[m];
-          e3[m] = d1[m] - d3[m];
+        for (Index j = 0; j < n_in; ++j) {
+          e0[j] = d0[j] - d2[j];
+          e1[j] = d1[j] + d2[j];
+          e2[j] = d2[j] - d1[j];
+          e3[j] = d1[j] - d3[j];
         }
       }
       for (Index a = 0; a < 4; ++a) {
-        const T* __restrict ev = rc + 2 * a * L;
-        const T* __restrict od = ev + L;
+        const T* __restrict ea = e + a * L;
         T* __restrict v0 = V + ((a * 4 + 0) * C + c) * Tc + t0;
         T* __restrict v1 = v0 + s;
         T* __restrict v2 = v1 + s;
         T* __restrict v3 = v2 + s;
         #pragma omp simd
         for (Index tj = 0; tj < tw; ++tj) {
-          v0[tj] = ev[tj] - ev[tj + 1];
-          v1[tj] = od[tj] + ev[tj + 1];
-          v2[tj] = ev[tj + 1] - od[tj];
-          v3[tj] = od[tj] - od[tj + 1];
+          const T q0 = ea[2 * tj], q1 = ea[2 * tj + 1], q2 = ea[2 * tj + 2], q3 = ea[2 * tj + 3];
+          v0[tj] = q0 - q2;
+          v1[tj] = q1 + q2;
+          v2[tj] = q2 - q1;
+          v3[tj] = q1 - q3;
         }
       }
     }
