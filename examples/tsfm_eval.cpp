@@ -99,9 +99,10 @@ int main(int argc, char** argv) {
       line(name, r.depth, true);
       if (row_constant) line("constant depth (median-scaled)", r.constant, false);
     } else {
-      std::printf("tsfm-eval: %s on %s/%s, %s input at %d x %d, %d threads\n\n", name.c_str(),
+      std::printf("tsfm-eval: %s on %s/%s, %s input at %d x %d, %d thread%s\n\n", name.c_str(),
                   root.c_str(), opt.data.split.c_str(), opt.rgb_input ? "RGB" : "thermal",
-                  opt.data.height, opt.data.width, tsfm::max_threads());
+                  opt.data.height, opt.data.width, tsfm::max_threads(),
+                  tsfm::max_threads() == 1 ? "" : "s");
       std::printf("%s", tsfm::eval::format_table(r, name).c_str());
     }
   } catch (const std::exception& e) {

@@ -88,10 +88,10 @@ int main(int argc, char** argv) {
         if (e.is_regular_file()) bytes += e.file_size();
       if (!quiet)
         std::printf(
-            "tsfm-synth: %zu sequences x %d frames at %d x %d in %.2f s (%d threads), %.1f MB in "
-            "%s\n",
-            specs.size(), o.frames, o.height, o.width, sec, tsfm::max_threads(), bytes / 1e6,
-            out.c_str());
+            "tsfm-synth: %zu sequences x %d frames at %d x %d in %.2f s (%d thread%s), %.1f MB "
+            "in %s\n",
+            specs.size(), o.frames, o.height, o.width, sec, tsfm::max_threads(),
+            tsfm::max_threads() == 1 ? "" : "s", bytes / 1e6, out.c_str());
     }
     if (!preview.empty()) {
       const auto specs = tsfm::synth::demo_sequences(o);

@@ -177,14 +177,16 @@ int main(int argc, char** argv) {
     const auto& c = t.config();
     if (!quiet)
       std::printf("tsfm-train: %s, mode %s, %s preset [γT %.2f, γV %.2f, λT %.2f, λV %.2f], "
-                  "%d x %d, batch %lld, %d epochs x %lld steps, %d threads -> %s\n",
+                  "%d x %d, batch %lld, %d epoch%s x %lld steps, %d thread%s -> %s\n",
                   cfg.data.c_str(), mode.c_str(), scene.c_str(), c.loss.gamma_T, c.loss.gamma_V,
                   c.loss.lambda_T, c.loss.lambda_V, c.height, c.width, (long long)c.batch,
-                  c.epochs, (long long)c.epoch_size, max_threads(), c.run_dir().c_str());
+                  c.epochs, c.epochs == 1 ? "" : "s", (long long)c.epoch_size, max_threads(),
+                  max_threads() == 1 ? "" : "s", c.run_dir().c_str());
     if (!quiet && (c.pose_scale != nn::PoseResNet<float>::kReferenceScale || c.pose_lr_scale != 1))
       std::printf("tsfm-train: beyond the paper: pose output scale %g (paper 0.01), pose lr %g x "
                   "--lr (paper 1)\n",
                   c.pose_scale, c.pose_lr_scale);
+    std::fflush(stdout);  // the header shows in a log before the first step's line
     t.run();
     std::printf("%sdone: %s\n", tty ? "\r\033[K" : "", c.run_dir().c_str());
     return 0;
