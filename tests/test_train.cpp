@@ -256,5 +256,37 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
   bad.name = "nothing_here";
   CHECK_THROWS_WITH(train::Trainer(bad).run(),
                     doctest::Contains("--resume: no checkpoint at"));
+  // A resume with other settings than the run's is refused, each flag named with both values,
+  // before anything is read or written; the run then resumes with its own.
+  {
+    const nlohmann::json saved = nlohmann::json::parse(slurp(dir + "/resumed/run.json"));
+    CHECK(saved["settings"]["--mode"] == "MS");
+    CHECK(saved["settings"]["--epoch-size"] == 2);
+    CHECK(saved["settings"]["-r"] == 1.0);
+    CHECK(saved["threads"] == max_threads());
+    CHECK_FALSE(saved["settings"].contains("--epochs"));  // a run may be extended
+    const std::string ck = slurp(dir + "/resumed/checkpoint.safetensors");
+    train::TrainConfig other = c;
+    other.loss.mode = loss::LossMode::T;
+    other.epoch_size = 3;
+    other.loss.lambda_V = 0.5;
+    other.loss.forward_warp.detach_flow = true;
+    other.epochs = 5;
+    CHECK_THROWS_WITH(train::Trainer(other).run(),
+                      ("tsfm-train: --resume: the run in " + dir +
+                       "/resumed/run.json was started with --mode MS (now T), --epoch-size 2 "
+                       "(now 3), -r 1.0 (now 0.5), --detach-flow false (now true). Resume it with "
+                       "its own settings, or give a new --name to start another run.")
+                          .c_str());
+    CHECK(slurp(dir + "/resumed/checkpoint.safetensors") == ck);
+    {  // a damaged file is named
+      std::ofstream f(dir + "/resumed/run.json");
+      f << "{\"settings\": 3}";
+    }
+    CHECK_THROWS_WITH(train::Trainer(c).run(), doctest::Contains("resumed/run.json: expected"));
+    std::ofstream(dir + "/resumed/run.json") << saved.dump();
+    c.epochs = 3;  // more epochs: allowed
+    CHECK(train::Trainer(c).run() == 2);
+  }
   fs::remove_all(dir);
 }

@@ -13,6 +13,8 @@
 //                                 up to the resumed epoch), best.json: the best and its epoch
 //   progress_log_full.csv         a row per step
 //   progress_log_summary.csv      a row per epoch
+//   run.json                      the settings the run's numbers depend on, by flag, and its
+//                                 thread count; a resume with other settings is refused
 // All but the logs are written atomically. The logs are appended to and flushed; a resume cuts
 // them back to the checkpoint's step, so rows written after it (and a torn last line after a
 // kill) are dropped and written again, identically.
@@ -86,6 +88,75 @@ struct TrainEvents {
 };
 
 namespace detail {
+// The settings a run's numbers depend on, by the tsfm-train flag that sets each (after the scene
+// preset). Left out: what may change between a run's parts without changing its numbers
+// (--epochs, --max-steps, --recompute, --print-freq, --max-bad-steps, the data folder) and what
+// matters only at its start (--pretrained-*, --init-depth).
+inline nlohmann::ordered_json run_settings(const TrainConfig& c) {
+  const loss::LossConfig& l = c.loss;
+  const ForwardWarpOptions& w = l.forward_warp;
+  return {{"--mode", loss::mode_name(l.mode)},
+          {"--scene-type", c.outdoor ? "outdoor" : "indoor"},
+          {"-b", c.batch},
+          {"--height", c.height},
+          {"--width", c.width},
+          {"--epoch-size", c.epoch_size},
+          {"--seed", c.seed},
+          {"--lr", c.adam.lr},
+          {"--momentum", c.adam.beta1},
+          {"--beta", c.adam.beta2},
+          {"--weight-decay", c.adam.weight_decay},
+          {"--pose-lr-scale", c.pose_lr_scale},
+          {"--pose-scale", c.pose_scale},
+          {"--sequence-length", c.sequence_length},
+          {"--interval", c.interval},
+          {"--no-augment", !c.augment},
+          {"--num-scales", l.num_scales},
+          {"-p", l.alpha},
+          {"-c", l.beta},
+          {"-s", l.smooth},
+          {"-t", l.lambda_T},
+          {"-r", l.lambda_V},
+          {"--thr-ssim", l.gamma_T},
+          {"--rgb-ssim", l.gamma_V},
+          {"--with-ssim", l.with_ssim},
+          {"--with-thr-mask", l.thr_mask},
+          {"--with-rgb-mask", l.rgb_mask},
+          {"--with-auto-mask", l.auto_mask},
+          {"--detach-weight-mask", l.detach_weight_mask},
+          {"--min-valid-fraction", l.min_valid_fraction},
+          {"--mask-holes", w.mask_holes},
+          {"--visible-depth", w.carried == CarriedDepth::Visible},
+          {"--depth-order", w.depth_order},
+          {"--depth-order-sigma", w.depth_order_sigma},
+          {"--detach-flow", w.detach_flow},
+          {"--visible-grad", loss::visible_grad_name(l.visible_grad)},
+          {"--depth-unit", l.depth_unit},
+          {"--depth-warmup", c.depth_warmup},
+          {"--visible-warmup", c.visible_warmup},
+          {"--visible-ramp", c.visible_ramp},
+          {"--with-gt", c.with_gt},
+          {"--val-frame-step", c.val_frame_step},
+          {"--val-batches", c.val_batches}};
+}
+
+inline std::string show(const nlohmann::ordered_json& v) {
+  return v.is_string() ? v.get<std::string>() : v.dump();
+}
+
+// Throws, naming each flag whose value differs, when `now` is not the run's `saved` settings.
+// A flag the run's file lacks (written by a version without it) is not checked.
+inline void check_resume_settings(const std::string& path, const nlohmann::ordered_json& saved,
+                                  const nlohmann::ordered_json& now) {
+  std::string diff;
+  for (const auto& [flag, value] : saved.items()) {
+    if (!now.contains(flag) || now[flag] == value) continue;
+    diff += (diff.empty() ? "" : ", ") + flag + " " + show(value) + " (now " + show(now[flag]) + ")";
+  }
+  check(diff.empty(), "tsfm-train: --resume: the run in ", path, " was started with ", diff,
+        ". Resume it with its own settings, or give a new --name to start another run.");
+}
+
 inline std::string fmt(double v) {
   char b[32];
   std::snprintf(b, sizeof b, "%.6g", v);
@@ -218,13 +289,19 @@ class Trainer {
     fs::create_directories(cfg_.run_dir());
     const std::string dir = cfg_.run_dir();
     TrainState st;
+    const std::string settings = dir + "/run.json";
     if (cfg_.resume) {
       const std::string ck = dir + "/checkpoint.safetensors";
       check(fs::exists(ck), "tsfm-train: --resume: no checkpoint at ", ck);
+      check_settings(settings);
       st = load_checkpoint(ck, model_, *opt_);
       read_history(dir + "/validation.json", st.epoch);
       say("resumed from " + ck + " at step " + std::to_string(st.step) + ", epoch " +
           std::to_string(st.epoch));
+    } else {
+      const nlohmann::ordered_json j{{"settings", detail::run_settings(cfg_)},
+                                     {"threads", max_threads()}};
+      io::detail::write_file_atomic(settings, j.dump(1) + "\n");
     }
     detail::CsvLog full(dir + "/progress_log_full.csv", detail::kFullHeader, cfg_.resume, st.step, 0);
     detail::CsvLog summary(dir + "/progress_log_summary.csv", detail::summary_header(cfg_.with_gt),
@@ -311,6 +388,27 @@ class Trainer {
  private:
   void say(const std::string& s) {
     if (ev_.on_message) ev_.on_message(s);
+  }
+
+  // Refuses a resume with settings other than the run's (run.json); says so when the thread count
+  // differs, which is allowed: the numbers then differ from an uninterrupted run's by rounding.
+  void check_settings(const std::string& path) {
+    if (!std::filesystem::exists(path)) {
+      say("no " + path + ": the run's settings cannot be checked against this command's");
+      return;
+    }
+    const auto bytes = io::detail::read_file(path);
+    const auto j = nlohmann::ordered_json::parse(bytes.begin(), bytes.end(), nullptr, false);
+    check(!j.is_discarded() && j.is_object() && j.contains("settings") &&
+              j["settings"].is_object() && j.contains("threads") &&
+              j["threads"].is_number_integer(),
+          path, ": expected {\"settings\": {flag: value, ...}, \"threads\": integer}");
+    detail::check_resume_settings(path, j["settings"], detail::run_settings(cfg_));
+    const int threads = j["threads"].get<int>();
+    if (threads != max_threads())
+      say("the run used " + std::to_string(threads) + " thread" + (threads == 1 ? "" : "s") +
+          ", this part " + std::to_string(max_threads()) +
+          ": its numbers differ from an uninterrupted run's by rounding");
   }
 
   // The validation history up to `epoch` (later entries were written after the checkpoint).
