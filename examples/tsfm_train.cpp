@@ -192,7 +192,9 @@ int main(int argc, char** argv) {
     return 0;
   } catch (const std::exception& e) {
     std::fflush(stdout);
-    std::fprintf(stderr, "\ntsfm-train: %s\n", e.what());
+    const std::string what = e.what();  // the trainer's own errors already name the tool
+    std::fprintf(stderr, "\n%s%s\n", what.rfind("tsfm-train: ", 0) == 0 ? "" : "tsfm-train: ",
+                 what.c_str());
     return 1;
   }
 }
