@@ -557,3 +557,28 @@ TEST_CASE("synth: the scene and motion mix choose what the sequences cycle throu
   CHECK(j["indoor_scenes"] == "rooms");
   CHECK(j["motion"] == "aggressive");
 }
+
+TEST_CASE("synth: a ray grazing a box edge hits in float and misses in double: a finite hit") {
+  // The grid walk tests boxes in float and recomputes the winner's t in double. This ray passes
+  // 1e-9 m above the top face of the unit box, which float rounds onto the face: the float test
+  // hits it at t = 1 and the double one misses. The hit must keep a finite t on the edge (an
+  // infinite one gave a NaN colour and an out-of-range gamma lookup).
+  using synth::Vec3;
+  synth::Scene sc;
+  const int mat = sc.add(synth::Material{});
+  sc.add_box(Vec3(0, 0, 0), Vec3(1, 1, 1), mat);
+  sc.build_grid(1.5);
+  REQUIRE(sc.global_boxes.empty());  // the box is in the grid, tested in float
+  const Vec3 o(-1, 1 + 1e-9, 0.5), d(1, -1e-10, 0);
+  synth::Hit h;
+  REQUIRE(synth::trace(sc, o, d, h));
+  CHECK(h.t == doctest::Approx(1.0).epsilon(1e-6));
+  CHECK(h.p.x() == doctest::Approx(0.0).epsilon(1e-6));
+  CHECK(h.p.y() == doctest::Approx(1.0).epsilon(1e-6));
+  CHECK(h.n.norm() == doctest::Approx(1.0));
+  CHECK(h.mat == mat);
+  // Well inside the face, float and double agree: the double t stands.
+  REQUIRE(synth::trace(sc, Vec3(-1, 0.5, 0.5), Vec3(1, 0.1, 0), h));
+  CHECK(h.t == doctest::Approx(1.0).epsilon(1e-12));
+  CHECK(h.n.x() == -1.0);
+}

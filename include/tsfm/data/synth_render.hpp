@@ -22,6 +22,8 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <stdexcept>
+#include <string>
 #include <vector>
 
 #include "../core/parallel.hpp"
@@ -419,7 +421,12 @@ inline bool trace(const Scene& sc, const Vec3& o, const Vec3& d, Hit& h) {
     }
   }
   if (box < 0 && cyl < 0) return false;
-  if (box >= 0) best = detail::box_t(sc.boxes[static_cast<std::size_t>(box)], o, inv);  // in double
+  if (box >= 0) {  // the winner's t again, in double; a ray grazing an edge can hit in float and
+                   // miss in double (by the rounding, which the instruction set changes): it keeps
+                   // the float t, a point on that edge
+    const double t = detail::box_t(sc.boxes[static_cast<std::size_t>(box)], o, inv);
+    if (t < std::numeric_limits<double>::infinity()) best = t;
+  }
   h.t = best;
   h.p = o + best * d;
   if (cyl >= 0) {
@@ -518,6 +525,17 @@ struct RayGen {
     return t * len * inv_f / std::sqrt(cosi);
   }
 };
+
+// After a render: rows where a pixel's signal was not finite (a defect in the tracer or the
+// shading, written as 0) make it an error, raised outside the parallel loop.
+inline void check_rows(const std::vector<char>& bad_row, const char* what) {
+  const auto first = std::find(bad_row.begin(), bad_row.end(), 1);
+  if (first == bad_row.end()) return;
+  throw std::runtime_error(std::string("synth: ") + what + ": a non-finite signal in " +
+                           std::to_string(std::count(bad_row.begin(), bad_row.end(), 1)) +
+                           " rows, the first row " + std::to_string(first - bad_row.begin()) +
+                           " (expected finite radiance everywhere)");
+}
 }  // namespace detail
 
 // Depth Z (m) seen by a camera; 0 where the ray hits nothing. depth is (H, W).
@@ -585,16 +603,19 @@ inline void render_thermal(const Scene& sc, const Eigen::Matrix4d& c2w, const Ca
   };
   blur(counts.data(), tmp.data(), true);
   blur(tmp.data(), counts.data(), false);
+  std::vector<char> bad_row(static_cast<std::size_t>(H), 0);  // a non-finite signal
   parallel_for(H, [&](Index y) {
     detail::NormalStream noise(detail::row_seed(noise_seed, int(y)));
     for (int x = 0; x < W; ++x) {
       const std::size_t i = static_cast<std::size_t>(y * W + x);
       const double sigma = sensor.netd * sensor.planck.counts_per_kelvin(temp[i]);
-      const double v = counts[i] + sigma * noise.next();
+      double v = counts[i] + sigma * noise.next();
+      if (!std::isfinite(v)) v = 0, bad_row[static_cast<std::size_t>(y)] = 1;
       raw[i] = static_cast<std::uint16_t>(
           std::clamp(std::lround(v), 0L, static_cast<long>(thermal::kRawMax)));
     }
   });
+  detail::check_rows(bad_row, "render_thermal");
 }
 
 // Visible image (H, W, 3) under light L and, if wanted, depth (H, W).
@@ -611,6 +632,7 @@ inline void render_rgb(const Scene& sc, const Eigen::Matrix4d& c2w, const Camera
   }();
   const float full_well = static_cast<float>(L.full_well), inv_full_well = 1 / full_well,
               read_noise = static_cast<float>(L.read_noise);
+  std::vector<char> bad_row(static_cast<std::size_t>(cam.height), 0);  // a non-finite radiance
   parallel_for(cam.height, [&](Index y) {
     Hit h;
     detail::NormalStream noise(detail::row_seed(noise_seed, int(y)));
@@ -641,11 +663,13 @@ inline void render_rgb(const Scene& sc, const Eigen::Matrix4d& c2w, const Camera
       for (int c = 0; c < 3; ++c) {  // electrons, with shot and read noise
         const float e = std::min(static_cast<float>(radiance(c) * L.exposure), 1.5f) * full_well;
         const float n = e + std::sqrt(std::max(e, 0.0f)) * noise.next() + read_noise * noise.next();
-        const float v = std::clamp(n * inv_full_well, 0.0f, 1.0f);
+        float v = std::clamp(n * inv_full_well, 0.0f, 1.0f);
+        if (!(v >= 0.0f && v <= 1.0f)) v = 0, bad_row[static_cast<std::size_t>(y)] = 1;
         rgb[(y * W + x) * 3 + c] = gamma[static_cast<std::size_t>(v * 65535 + 0.5f)];
       }
     }
   });
+  detail::check_rows(bad_row, "render_rgb");
 }
 
 // The light of `mode` at frame `frame` (only Varying changes with time).
