@@ -139,6 +139,57 @@ TEST_CASE("conv2d: gradient checks through Winograd") {
   }
 }
 
+// FixedConvWeights keeps the weights' Winograd transforms: inside it, conv2d gives the numbers it
+// gives outside, on every call; weights not given to it, and all weights once it is gone, are
+// transformed at each call, so a change to their values is seen.
+TEST_CASE("conv2d: FixedConvWeights gives the same numbers and keeps only the weights given") {
+  Rng rng(36);
+  const Tensor<float> x = Tensor<float>::normal({2, 16, 9, 11}, rng);
+  Tensor<float> w = Tensor<float>::normal({24, 16, 3, 3}, rng);
+  const Tensor<float> seed = Tensor<float>::normal({2, 24, 9, 11}, rng);
+  REQUIRE(detail::winograd_applies(detail::conv_geom(x.shape(), w.shape(), 1, 1)));
+  auto run = [&](Var<float>& wv) {
+    auto xv = parameter(x);
+    Var<float> y = conv2d(xv, wv, {1, 1});
+    backward<float>({y}, {seed});
+    return std::vector<Tensor<float>>{y.value(), xv.grad()};
+  };
+  auto same = [](const std::vector<Tensor<float>>& a, const std::vector<Tensor<float>>& b) {
+    return (a[0].vec() == b[0].vec()).all() && (a[1].vec() == b[1].vec()).all();
+  };
+  auto wv = parameter(w), other = parameter(w);
+  const auto plain = run(wv);
+  const Tensor<float> dW = wv.grad();
+  wv.zero_grad();
+  Tensor<float> w2 = w;
+  w2.vec() *= 0.5f;
+  const auto halved = [&] {
+    auto v = parameter(w2);
+    return run(v);
+  }();
+  REQUIRE_FALSE(same(plain, halved));
+  {
+    const FixedConvWeights<float> fixed({wv.value().data()});
+    for (int call = 0; call < 3; ++call) {
+      CAPTURE(call);
+      CHECK(same(run(wv), plain));
+    }
+    CHECK((wv.grad().vec() == 3.0f * dW.vec()).all());
+    // not given to the cache: a change of value is seen
+    CHECK(same(run(other), plain));
+    other.mutable_value().vec() = w2.vec();  // in place
+    CHECK(same(run(other), halved));
+    {
+      const FixedConvWeights<float> inner(std::vector<const float*>{});  // keeps nothing
+      wv.mutable_value().vec() = w2.vec();  // in place: the same buffer
+      CHECK(same(run(wv), halved));
+    }
+    // the outer one again: it kept the transform of the values it saw first
+    CHECK(same(run(wv), plain));
+  }
+  CHECK(same(run(wv), halved));  // no cache: the current value
+}
+
 TEST_CASE("conv2d: results do not depend on the run") {
   Rng rng(33);
   const Tensor<float> x = Tensor<float>::normal({4, 16, 24, 20}, rng);

@@ -38,6 +38,7 @@
 #include "../io/npy.hpp"
 #include "../nn/disp_resnet.hpp"
 #include "../nn/pose_resnet.hpp"
+#include "../ops/conv.hpp"
 #include "../thermal/representation.hpp"
 #include "depth_metrics.hpp"
 #include "frame.hpp"
@@ -279,6 +280,8 @@ inline EvalResult evaluate(nn::DispResNet<float>& disp, nn::PoseResNet<float>* p
 
   const detail::EvalModeScope modes(disp, pose);
   const NoGradGuard no_grad;
+  const FixedConvWeights<float> fixed(pose ? nn::parameter_data<float>(disp, *pose)
+                                           : nn::parameter_data<float>(disp));
   EvalResult r;
   r.depth_cap = opt.depth_cap;
   DepthAccumulator depth, constant;

@@ -45,6 +45,7 @@
 #include "../io/npy.hpp"
 #include "../nn/disp_resnet.hpp"
 #include "../nn/pose_resnet.hpp"
+#include "../ops/conv.hpp"
 #include "../thermal/colormap.hpp"
 #include "../thermal/radiometry.hpp"
 #include "../thermal/representation.hpp"
@@ -404,6 +405,8 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
   std::vector<std::pair<io::Image8, io::Image8>> sheet;
 
   NoGradGuard no_grad;
+  const FixedConvWeights<float> fixed(pose ? nn::parameter_data<float>(disp, *pose)
+                                           : nn::parameter_data<float>(disp));
   detail::EvalScope<nn::DispResNet<float>> disp_eval(&disp);
   detail::EvalScope<nn::PoseResNet<float>> pose_eval(pose);
   const Index hw = static_cast<Index>(H) * W;

@@ -94,6 +94,17 @@ std::vector<Var<T>*> parameters(Net& net) {
   return ps;
 }
 
+// Where the parameters' values of one or more networks are, for FixedConvWeights while they are
+// not changed (a training step before the optimiser's, an evaluation).
+template <class T, class... Nets>
+std::vector<const T*> parameter_data(Nets&... nets) {
+  std::vector<const T*> d;
+  (..., [&](auto& net) {
+    for (Var<T>* p : parameters<T>(net)) d.push_back(p->value().data());
+  }(nets));
+  return d;
+}
+
 template <class T, class Net>
 Index parameter_count(Net& net) {
   Index n = 0;

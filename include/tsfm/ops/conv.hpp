@@ -311,6 +311,12 @@ void conv2d_backward_fast(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Ten
   if (dB) detail::conv2d_backward_bias(*dB, dOut, g);
 }
 
+// While alive on the thread that made it, the conv weight tensors given are fixed: the fast path
+// transforms each one once and reuses that in every forward and backward until then (a training
+// step runs each layer several times). Their values must not change meanwhile.
+template <class T>
+using FixedConvWeights = detail::WinoWeightCache<T>;
+
 // ---- op --------------------------------------------------------------------------------------
 
 namespace detail {

@@ -16,6 +16,7 @@
 #include "../loss/multispectral.hpp"
 #include "../nn/disp_resnet.hpp"
 #include "../nn/pose_resnet.hpp"
+#include "../ops/conv.hpp"
 #include "adam.hpp"
 
 namespace tsfm::train {
@@ -125,6 +126,8 @@ inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch&
   opt.zero_grad();
   StepResult r;
   {
+    // The weights are fixed until opt.step(): each conv layer's transform is made once a step.
+    const FixedConvWeights<float> fixed(nn::parameter_data<float>(m.disp, m.pose));
     const loss::LossTerms<float> t = loss::multispectral_loss(predict(m, b, cfg.mode, cfg.num_scales),
                                                               loss_inputs(b), cfg);
     r.loss = double(t.total.value()[0]);

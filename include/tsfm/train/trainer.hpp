@@ -362,6 +362,7 @@ class Trainer {
     data::BatchLoader vl(ds, lo);
     const Index n = std::min<Index>(cfg_.val_batches, vl.batches_per_epoch());
     NoGradGuard ng;
+    const FixedConvWeights<float> fixed(nn::parameter_data<float>(model_.disp, model_.pose));
     model_.set_mode(Mode::Eval);
     std::array<double, 3> s{0, 0, 0};
     for (Index j = 0; j < n; ++j) {

@@ -13,7 +13,10 @@
 //
 // Backward, as the adjoint of the same identity:
 // - dX: a 3×3 stride-1 convolution of dY with the kernel flipped and Cin, Cout swapped, padding
-//   2 - pad, which is the forward kernel again (accumulating into dX);
+//   2 - pad, which is the forward kernel again (accumulating into dX). Its weight transform is the
+//   forward one rearranged: G J = P G for the column reversal J and the swap P of rows 0 and 3,
+//   so G·rot180(g)·Gᵀ = P (G g Gᵀ) Pᵀ, and the backward GEMM at ξ reads the forward U at P(ξ),
+//   transposed;
 // - dW: dg = Gᵀ [ Σ_tiles (A dy Aᵀ) ⊙ (Bᵀ d B) ] G, the sum over tiles being per ξ the GEMM
 //   dU_ξ (Cin, Cout) += V_ξᵀ · Ŷ_ξ with Ŷ = A dy Aᵀ from each 2×2 tile of dY.
 //
@@ -25,6 +28,7 @@
 #pragma once
 #include <Eigen/Core>
 #include <algorithm>
+#include <unordered_map>
 #include <vector>
 
 #include "../../core/parallel.hpp"
@@ -66,62 +70,79 @@ inline WinoTiling wino_tiling(const ConvGeom& g, Index N, int threads) {
   return t;
 }
 
-// U[(ξ·Cout + co)·Cin + ci] = (G g Gᵀ)_ξ, g = w(co, ci) or, flipped, w(ci, co) rotated by 180°.
-// w (Cout, Cin, 3, 3) as stored; with flip the transform is of the (Cin → Cout) swapped kernel, so
-// Cout, Cin here are the effective ones.
+// The weight transforms go through blocks of kWinoBlock input channels, held as 9 rows of taps
+// g_k(ci). w stores the 9 taps of a channel together, and a vectorised loop over channels that
+// reads or writes them there, 9 apart, ran 2–5x slower (AVX2, measured) than this: a strided copy
+// between w and the block, and the arithmetic on the block's contiguous rows.
+constexpr Index kWinoBlock = 64;
 template <class T>
-void wino_weights(T* U, const T* w, Index Cout, Index Cin, bool flip) {
+using WinoTaps = Eigen::Map<Eigen::Matrix<T, 9, Eigen::Dynamic, Eigen::RowMajor>, 0,
+                            Eigen::OuterStride<kWinoBlock>>;
+template <class T>
+using WinoKernels = Eigen::Matrix<T, 9, Eigen::Dynamic>;  // column ci: the 9 taps of channel ci
+
+// U[(ξ·Cout + co)·Cin + ci] = (G g Gᵀ)_ξ, g = w(co, ci), w (Cout, Cin, 3, 3).
+template <class T>
+void wino_weights(T* U, const T* w, Index Cout, Index Cin) {
   parallel_for(Cout, [&](Index co) {
-    // g(a, b) of input channel ci at w[base + ci·step + off[a][b]]
-    const Index base = flip ? co * 9 : co * Cin * 9, step = flip ? Cout * 9 : 9;
-    Index off[3][3];
-    for (int a = 0; a < 3; ++a)
-      for (int b = 0; b < 3; ++b) off[a][b] = flip ? (2 - a) * 3 + (2 - b) : a * 3 + b;
-    T* u = U + co * Cin;
+    alignas(64) T taps[9][kWinoBlock];
     const Index s = Cout * Cin;  // ξ stride
+    for (Index c0 = 0; c0 < Cin; c0 += kWinoBlock) {
+      const Index nb = std::min(kWinoBlock, Cin - c0);
+      WinoTaps<T>(taps[0], 9, nb) = Eigen::Map<const WinoKernels<T>>(w + (co * Cin + c0) * 9, 9, nb);
+      T* u = U + co * Cin + c0;
 #pragma omp simd
-    for (Index ci = 0; ci < Cin; ++ci) {
-      const T* src = w + base + ci * step;
-      T e[4][3];  // G g
-      for (int b = 0; b < 3; ++b) {
-        const T g0 = src[off[0][b]], g1 = src[off[1][b]], g2 = src[off[2][b]];
-        e[0][b] = g0;
-        e[1][b] = T(0.5) * (g0 + g1 + g2);
-        e[2][b] = T(0.5) * (g0 - g1 + g2);
-        e[3][b] = g2;
-      }
-      for (int a = 0; a < 4; ++a) {
-        u[(a * 4 + 0) * s + ci] = e[a][0];
-        u[(a * 4 + 1) * s + ci] = T(0.5) * (e[a][0] + e[a][1] + e[a][2]);
-        u[(a * 4 + 2) * s + ci] = T(0.5) * (e[a][0] - e[a][1] + e[a][2]);
-        u[(a * 4 + 3) * s + ci] = e[a][2];
+      for (Index j = 0; j < nb; ++j) {
+        T e[4][3];  // G g
+        for (int b = 0; b < 3; ++b) {
+          const T g0 = taps[b][j], g1 = taps[3 + b][j], g2 = taps[6 + b][j];
+          e[0][b] = g0;
+          e[1][b] = T(0.5) * (g0 + g1 + g2);
+          e[2][b] = T(0.5) * (g0 - g1 + g2);
+          e[3][b] = g2;
+        }
+        for (int a = 0; a < 4; ++a) {
+          u[(a * 4 + 0) * s + j] = e[a][0];
+          u[(a * 4 + 1) * s + j] = T(0.5) * (e[a][0] + e[a][1] + e[a][2]);
+          u[(a * 4 + 2) * s + j] = T(0.5) * (e[a][0] - e[a][1] + e[a][2]);
+          u[(a * 4 + 3) * s + j] = e[a][2];
+        }
       }
     }
   }, Cout * Cin * 64);
+}
+
+// The position of the 4×4 transform that P moves ξ to: rows and columns 0 and 3 swapped.
+constexpr Index wino_flip(Index xi) {
+  return (xi / 4 == 0 ? 3 : xi / 4 == 3 ? 0 : xi / 4) * 4 + (xi % 4 == 0 ? 3 : xi % 4 == 3 ? 0 : xi % 4);
 }
 
 // dW(co, ci) += Gᵀ dU_ξ(ci, co) G, dU[(ξ·Cout + co)·Cin + ci] (Cin × Cout column-major per ξ).
 template <class T>
 void wino_weights_adjoint(T* dW, const T* dU, Index Cout, Index Cin) {
   parallel_for(Cout, [&](Index co) {
-    const T* u = dU + co * Cin;
+    alignas(64) T taps[9][kWinoBlock];
     const Index s = Cout * Cin;  // ξ stride
-    T* dst = dW + co * Cin * 9;
+    for (Index c0 = 0; c0 < Cin; c0 += kWinoBlock) {
+      const Index nb = std::min(kWinoBlock, Cin - c0);
+      const T* u = dU + co * Cin + c0;
 #pragma omp simd
-    for (Index ci = 0; ci < Cin; ++ci) {
-      T e[3][4];  // Gᵀ u
-      for (int b = 0; b < 4; ++b) {
-        const T u0 = u[(0 + b) * s + ci], u1 = u[(4 + b) * s + ci], u2 = u[(8 + b) * s + ci],
-                u3 = u[(12 + b) * s + ci];
-        e[0][b] = u0 + T(0.5) * (u1 + u2);
-        e[1][b] = T(0.5) * (u1 - u2);
-        e[2][b] = T(0.5) * (u1 + u2) + u3;
+      for (Index j = 0; j < nb; ++j) {
+        T e[3][4];  // Gᵀ u
+        for (int b = 0; b < 4; ++b) {
+          const T u0 = u[(0 + b) * s + j], u1 = u[(4 + b) * s + j], u2 = u[(8 + b) * s + j],
+                  u3 = u[(12 + b) * s + j];
+          e[0][b] = u0 + T(0.5) * (u1 + u2);
+          e[1][b] = T(0.5) * (u1 - u2);
+          e[2][b] = T(0.5) * (u1 + u2) + u3;
+        }
+        for (int a = 0; a < 3; ++a) {
+          taps[a * 3 + 0][j] = e[a][0] + T(0.5) * (e[a][1] + e[a][2]);
+          taps[a * 3 + 1][j] = T(0.5) * (e[a][1] - e[a][2]);
+          taps[a * 3 + 2][j] = T(0.5) * (e[a][1] + e[a][2]) + e[a][3];
+        }
       }
-      for (int a = 0; a < 3; ++a) {
-        dst[ci * 9 + a * 3 + 0] += e[a][0] + T(0.5) * (e[a][1] + e[a][2]);
-        dst[ci * 9 + a * 3 + 1] += T(0.5) * (e[a][1] - e[a][2]);
-        dst[ci * 9 + a * 3 + 2] += T(0.5) * (e[a][1] + e[a][2]) + e[a][3];
-      }
+      Eigen::Map<WinoKernels<T>>(dW + (co * Cin + c0) * 9, 9, nb) += WinoTaps<T>(taps[0], 9, nb);
     }
   }, Cout * Cin * 64);
 }
@@ -319,18 +340,22 @@ void wino_split(Index n, int threads, F&& f) {
 }
 
 // out (N, Cout, Ho, Wo) (+)= conv of x (N, Cin, H, W) with the transformed weights
-// U (16, Cout, Cin) of wino_weights, geometry g (3×3, stride 1).
+// U (16, Cout, Cin) of wino_weights, geometry g (3×3, stride 1). flipped: U is the transform of
+// the forward conv (Cin → Cout swapped) whose backward this is, and g's kernel the flipped one.
 template <class T>
-void winograd_conv(T* out, const T* x, const T* U, const T* bias, bool accumulate, Index N,
-                   const ConvGeom& g) {
+void winograd_conv(T* out, const T* x, const T* U, bool flipped, const T* bias, bool accumulate,
+                   Index N, const ConvGeom& g) {
   using Mat = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic>;
   const int threads = max_threads();
   const WinoTiling tl = wino_tiling(g, N, threads);
   const Index Tmax = tl.chunk_rows * tl.tw;
   auto gemm = [&](const T* V, T* M, Index Tc, Index xi) {
-    Eigen::Map<Mat>(M + xi * g.Cout * Tc, Tc, g.Cout).noalias() =
-        Eigen::Map<const Mat>(V + xi * g.Cin * Tc, Tc, g.Cin) *
-        Eigen::Map<const Mat>(U + xi * g.Cout * g.Cin, g.Cin, g.Cout);
+    Eigen::Map<Mat> Mx(M + xi * g.Cout * Tc, Tc, g.Cout);
+    const Eigen::Map<const Mat> Vx(V + xi * g.Cin * Tc, Tc, g.Cin);
+    if (flipped)
+      Mx.noalias() = Vx * Eigen::Map<const Mat>(U + wino_flip(xi) * g.Cout * g.Cin, g.Cout, g.Cin).transpose();
+    else
+      Mx.noalias() = Vx * Eigen::Map<const Mat>(U + xi * g.Cout * g.Cin, g.Cin, g.Cout);
   };
   if (tl.wide) {
     WinoBuf<T> V(static_cast<std::size_t>(16 * g.Cin * Tmax)),
@@ -420,12 +445,67 @@ void winograd_conv_dw(T* dW, const T* x, const T* dy, Index N, const ConvGeom& g
   if (!sum.empty()) wino_weights_adjoint(dW, sum.data(), g.Cout, g.Cin);
 }
 
+// ---- the weights' transforms, kept while the weights are fixed --------------------------------
+// In a training step each conv layer runs several times with the same weights: the depth net
+// once a view, the pose net twice a pair and again when it is recomputed in backward, and every
+// backward needs the transform again. While a WinoWeightCache is alive on a thread, the weight
+// tensors it was made with are taken to be fixed: each one's U is made on its first use there
+// and kept until the cache is destroyed (16/9 of the weights' memory), forward and backward
+// sharing it. Other weights are transformed at each call, as without a cache.
+template <class T>
+class WinoWeightCache {
+ public:
+  explicit WinoWeightCache(const std::vector<const T*>& fixed) : prev_(active()) {
+    for (const T* w : fixed) kept_.emplace(w, Kept{});
+    active() = this;
+  }
+  ~WinoWeightCache() { active() = prev_; }
+  WinoWeightCache(const WinoWeightCache&) = delete;
+  WinoWeightCache& operator=(const WinoWeightCache&) = delete;
+
+  // U (16, Cout, Cin) of w (Cout, Cin, 3, 3) from the cache active on this thread, made on first
+  // use; nullptr where no cache is active or w is not one of its weights.
+  static const T* find(const T* w, Index Cout, Index Cin) {
+    WinoWeightCache* c = active();
+    if (!c) return nullptr;
+    const auto it = c->kept_.find(w);
+    if (it == c->kept_.end()) return nullptr;
+    Kept& k = it->second;
+    if (k.U.empty()) {
+      k.U.resize(static_cast<std::size_t>(16 * Cout * Cin));
+      k.Cout = Cout, k.Cin = Cin;
+      wino_weights(k.U.data(), w, Cout, Cin);
+    }
+    return k.Cout == Cout && k.Cin == Cin ? k.U.data() : nullptr;
+  }
+
+ private:
+  struct Kept {
+    WinoBuf<T> U;
+    Index Cout = 0, Cin = 0;
+  };
+  static WinoWeightCache*& active() {
+    thread_local WinoWeightCache* cache = nullptr;
+    return cache;
+  }
+  std::unordered_map<const T*, Kept> kept_;
+  WinoWeightCache* prev_;
+};
+
+// U of w for geometry g: the cached one, or made into `own`.
+template <class T>
+const T* wino_weights_of(WinoBuf<T>& own, const T* w, const ConvGeom& g) {
+  if (const T* U = WinoWeightCache<T>::find(w, g.Cout, g.Cin)) return U;
+  own.resize(static_cast<std::size_t>(16 * g.Cout * g.Cin));
+  wino_weights(own.data(), w, g.Cout, g.Cin);
+  return own.data();
+}
+
 // Forward: out (N, Cout, Ho, Wo) = conv(x, w) + b.
 template <class T>
 void winograd_forward(T* out, const T* x, const T* w, const T* b, Index N, const ConvGeom& g) {
-  WinoBuf<T> U(static_cast<std::size_t>(16 * g.Cout * g.Cin));
-  wino_weights(U.data(), w, g.Cout, g.Cin, false);
-  winograd_conv(out, x, U.data(), b, false, N, g);
+  WinoBuf<T> own;
+  winograd_conv(out, x, wino_weights_of(own, w, g), false, b, false, N, g);
 }
 
 // Backward: dX (N, Cin, H, W) += conv(dy, flipped w) with padding 2 - pad; dW += as above.
@@ -433,10 +513,10 @@ template <class T>
 void winograd_backward(T* dX, T* dW, const T* dy, const T* x, const T* w, Index N,
                        const ConvGeom& g) {
   if (dX) {
-    ConvGeom gb{g.Cout, g.Ho, g.Wo, g.Cin, 3, 3, 1, 2 - g.pad, g.H, g.W};
-    WinoBuf<T> U(static_cast<std::size_t>(16 * g.Cout * g.Cin));
-    wino_weights(U.data(), w, g.Cin, g.Cout, true);
-    winograd_conv(dX, dy, U.data(), static_cast<const T*>(nullptr), true, N, gb);
+    const ConvGeom gb{g.Cout, g.Ho, g.Wo, g.Cin, 3, 3, 1, 2 - g.pad, g.H, g.W};
+    WinoBuf<T> own;
+    winograd_conv(dX, dy, wino_weights_of(own, w, g), true, static_cast<const T*>(nullptr), true,
+                  N, gb);
   }
   if (dW) winograd_conv_dw(dW, x, dy, N, g);
 }
