@@ -9,3 +9,8 @@ foreach(tool train eval infer)
   add_executable(tsfm-${tool} tsfm_${tool}.cpp)
   target_link_libraries(tsfm-${tool} PRIVATE tsfm::tsfm CLI11::CLI11)
 endforeach()
+
+# The four tools scripts/demo runs, as one target: building it compiles them side by side (the
+# Makefile generator builds the targets named on one command line one after another).
+add_custom_target(tsfm-tools)
+add_dependencies(tsfm-tools tsfm-synth tsfm-train tsfm-eval tsfm-infer)
