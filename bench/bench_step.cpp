@@ -12,7 +12,7 @@
 
 #include <filesystem>
 
-#include <tsfm/data/synth.hpp>
+#include <tsfm/synth/world.hpp>
 #include <tsfm/train/checkpoint.hpp>
 #include <tsfm/train/step.hpp>
 

@@ -11,7 +11,7 @@
 #include <string>
 #include <tsfm/core/parallel.hpp>
 #include <tsfm/eval/evaluate.hpp>
-#include <tsfm/io/net_files.hpp>
+#include <tsfm/nn/net_files.hpp>
 
 int main(int argc, char** argv) {
   CLI::App app{"Depth and pose errors of trained networks on a test split (ViViD layout)"};
@@ -70,11 +70,11 @@ int main(int argc, char** argv) {
     opt.depth_cap = cap > 0 ? cap : outdoor ? 80 : 10;
     if (name.empty()) name = std::filesystem::path(disp_file).stem().string();
 
-    tsfm::nn::DispResNet<float> disp = tsfm::io::open_disp_net<float>(disp_file);
+    tsfm::nn::DispResNet<float> disp = tsfm::nn::open_disp_net<float>(disp_file);
     opt.rgb_input = disp.encoder.in_channels == 3;
     tsfm::nn::PoseResNet<float> pose;
     if (!pose_file.empty()) {
-      pose = tsfm::io::open_pose_net<float>(pose_file);
+      pose = tsfm::nn::open_pose_net<float>(pose_file);
       tsfm::check(pose.image_channels == disp.encoder.in_channels, pose_file,
                   ": the PoseResNet takes ", pose.image_channels, "-channel images, but ",
                   disp_file, " takes ", disp.encoder.in_channels);

@@ -11,7 +11,7 @@
 #include <string>
 #include <tsfm/core/parallel.hpp>
 #include <tsfm/eval/infer.hpp>
-#include <tsfm/io/net_files.hpp>
+#include <tsfm/nn/net_files.hpp>
 
 namespace {
 
@@ -82,7 +82,7 @@ int run(int argc, char** argv) {
   o.intrinsics = intrinsics;
 
   auto disp =
-      with_flag("--pretrained-disp", [&] { return tsfm::io::open_disp_net<float>(disp_path); });
+      with_flag("--pretrained-disp", [&] { return tsfm::nn::open_disp_net<float>(disp_path); });
   tsfm::check(disp.encoder.in_channels == 1, "--pretrained-disp: ", disp_path,
               ": the network takes ", disp.encoder.in_channels,
               "-channel (RGB) input; tsfm-infer takes thermal input (a thermal DispResNet's conv1 "
@@ -90,7 +90,7 @@ int run(int argc, char** argv) {
   std::optional<tsfm::nn::PoseResNet<float>> pose;
   if (!pose_path.empty()) {
     pose =
-        with_flag("--pretrained-pose", [&] { return tsfm::io::open_pose_net<float>(pose_path); });
+        with_flag("--pretrained-pose", [&] { return tsfm::nn::open_pose_net<float>(pose_path); });
     tsfm::check(pose->image_channels == 1, "--pretrained-pose: ", pose_path, ": the network takes ",
                 pose->image_channels,
                 "-channel (RGB) images; tsfm-infer takes thermal input (1 channel per image)");

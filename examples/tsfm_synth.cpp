@@ -9,7 +9,7 @@
 #include <map>
 #include <string>
 #include <tsfm/core/parallel.hpp>
-#include <tsfm/data/synth.hpp>
+#include <tsfm/synth/world.hpp>
 
 int main(int argc, char** argv) {
   CLI::App app{"Render the synthetic RGB-thermal world in the prepared ViViD layout"};

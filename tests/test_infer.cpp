@@ -12,8 +12,8 @@
 #include <tsfm/eval/infer.hpp>
 #include <tsfm/eval/pose_metrics.hpp>
 #include <tsfm/eval/trajectory.hpp>
-#include <tsfm/io/net_files.hpp>
-#include <tsfm/io/weights.hpp>
+#include <tsfm/nn/net_files.hpp>
+#include <tsfm/nn/weights.hpp>
 #include <vector>
 
 #include "test_util.hpp"
@@ -65,8 +65,8 @@ nn::DispResNet<float>& fresh_disp_net() {
   static nn::DispResNet<float> net = [] {
     const std::string file = scratch_dir().string() + "/disp.safetensors";
     nn::DispResNet<float> d(1, 7);
-    io::save_state<float>(d, file);
-    return io::open_disp_net<float>(file);
+    nn::save_state<float>(d, file);
+    return nn::open_disp_net<float>(file);
   }();
   return net;
 }

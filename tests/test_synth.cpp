@@ -17,7 +17,7 @@
 #include <tsfm/data/dataset.hpp>
 #include <tsfm/data/loader.hpp>
 #include <tsfm/data/pose.hpp>
-#include <tsfm/data/synth.hpp>
+#include <tsfm/synth/world.hpp>
 #include <tsfm/geometry/forward_warp.hpp>
 #include <tsfm/geometry/inverse_warp.hpp>
 #include <vector>

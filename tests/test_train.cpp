@@ -5,8 +5,8 @@
 #include <filesystem>
 #include <fstream>
 #include <sstream>
-#include <tsfm/io/net_files.hpp>
-#include <tsfm/data/synth.hpp>
+#include <tsfm/nn/net_files.hpp>
+#include <tsfm/synth/world.hpp>
 #include <tsfm/train/trainer.hpp>
 
 #include "test_util.hpp"
@@ -204,7 +204,7 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
     CHECK(rows == (std::string(f).find("full") != std::string::npos ? 4 : 2));
   }
   // The networks' files load into PyTorch-named networks.
-  nn::DispResNet<float> d = io::open_disp_net<float>(dir + "/whole/dispnet_checkpoint.safetensors");
+  nn::DispResNet<float> d = nn::open_disp_net<float>(dir + "/whole/dispnet_checkpoint.safetensors");
   CHECK(d.encoder.in_channels == 1);
 
   // One epoch, then a resume: every file as in the whole run, byte for byte.

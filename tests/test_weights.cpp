@@ -2,7 +2,7 @@
 // its report, round trips, and ImageNet initialisation of the encoder.
 #include <cstdio>
 #include <filesystem>
-#include <tsfm/io/weights.hpp>
+#include <tsfm/nn/weights.hpp>
 #include <tsfm/nn/disp_resnet.hpp>
 #include <tsfm/nn/pose_resnet.hpp>
 
@@ -27,7 +27,7 @@ struct Block {
 TEST_CASE("a checkpoint exported from PyTorch loads and gives PyTorch's outputs") {
   Rng rng(1);
   Block block{nn::BasicBlock<float>(4, 8, 2, rng)};
-  io::load_state<float>(block, test::data_path("fixtures/torch_export_basic_block.safetensors"));
+  nn::load_state<float>(block, test::data_path("fixtures/torch_export_basic_block.safetensors"));
   const io::SafeTensors ref = test::fixture("torch_export_basic_block_io");
   Var<float> x(ref.tensor<float>("x"));
   NoGradGuard ng;
@@ -40,7 +40,7 @@ TEST_CASE("a checkpoint exported from PyTorch loads and gives PyTorch's outputs"
 TEST_CASE("strict loading lists missing, unexpected and mis-shaped keys and changes nothing") {
   Rng rng(2);
   Block block{nn::BasicBlock<float>(4, 8, 2, rng)};
-  std::vector<io::WriteEntry> es = io::state_entries<float>(block);
+  std::vector<io::WriteEntry> es = nn::state_entries<float>(block);
   const Tensor<float> before = block.b.conv1.weight.value();
   SUBCASE("missing and unexpected") {
     es.erase(es.begin() + 1);  // bn1.weight
@@ -49,7 +49,7 @@ TEST_CASE("strict loading lists missing, unexpected and mis-shaped keys and chan
     es.push_back(io::WriteEntry::of("fc.weight", Tensor<float>({10, 8})));  // ignored
     const std::string path = tmp_path("strict1.safetensors");
     io::write_safetensors(path, es);
-    CHECK_THROWS_WITH_AS(io::load_state<float>(block, path),
+    CHECK_THROWS_WITH_AS(nn::load_state<float>(block, path),
                          (path + ": does not match the network\n  missing (1): bn1.weight\n"
                                  "  unexpected (1): head.weight").c_str(),
                          Error);
@@ -59,7 +59,7 @@ TEST_CASE("strict loading lists missing, unexpected and mis-shaped keys and chan
     es[0] = io::WriteEntry::of("conv1.weight", Tensor<float>({8, 4, 1, 1}));
     const std::string path = tmp_path("strict2.safetensors");
     io::write_safetensors(path, es);
-    CHECK_THROWS_WITH_AS(io::load_state<float>(block, path),
+    CHECK_THROWS_WITH_AS(nn::load_state<float>(block, path),
                          doctest::Contains("mis-shaped (1): conv1.weight (8, 4, 1, 1) (expected (8, 4, 3, 3))"),
                          Error);
     fs::remove(path);
@@ -71,8 +71,8 @@ TEST_CASE("save and load round-trip every parameter and running stat, bit for bi
   nn::DispResNet<float> a(1, 3), b(1, 4);
   a.encoder.layers[2][1].bn2.running_mean.fill(0.25f);
   const std::string path = tmp_path("disp.safetensors");
-  io::save_state<float>(a, path);
-  io::load_state<float>(b, path);
+  nn::save_state<float>(a, path);
+  nn::load_state<float>(b, path);
   fs::remove(path);
   std::vector<Tensor<float>*> ta, tb;
   a.visit("", [&](const std::string&, nn::StateRef<float> r) { ta.push_back(r.tensor); });
@@ -86,7 +86,7 @@ TEST_CASE("ImageNet initialisation: conv1 is the RGB mean, repeated per image, o
   // A stand-in for torchvision's resnet18 weights: an RGB encoder with plain names, plus fc.
   Rng rng(5);
   nn::ResNet18Encoder<float> rgb(3, rng);
-  std::vector<io::WriteEntry> es = io::state_entries<float>(rgb);
+  std::vector<io::WriteEntry> es = nn::state_entries<float>(rgb);
   es.push_back(io::WriteEntry::of("fc.weight", Tensor<float>({1000, 512})));
   es.push_back(io::WriteEntry::of("fc.bias", Tensor<float>({1000})));
   const std::string path = tmp_path("imagenet.safetensors");
@@ -98,7 +98,7 @@ TEST_CASE("ImageNet initialisation: conv1 is the RGB mean, repeated per image, o
   for (Case c : {Case{1, 1}, Case{2, 1}, Case{3, 3}, Case{6, 3}}) {
     CAPTURE(c.in_ch);
     nn::ResNet18Encoder<float> enc(c.in_ch, rng);
-    io::init_encoder_from_imagenet(enc, path, c.image_ch);
+    nn::init_encoder_from_imagenet(enc, path, c.image_ch);
     const Tensor<float>& v = enc.conv1.weight.value();
     const float images = float(c.in_ch / c.image_ch);
     for (Index o : {0, 17, 63})
@@ -114,7 +114,7 @@ TEST_CASE("ImageNet initialisation: conv1 is the RGB mean, repeated per image, o
     CHECK((enc.layers[0][0].bn1.running_var.vec() == rgb.layers[0][0].bn1.running_var.vec()).all());
   }
   nn::ResNet18Encoder<float> odd(4, rng);
-  CHECK_THROWS_WITH_AS(io::init_encoder_from_imagenet(odd, path, 3),
+  CHECK_THROWS_WITH_AS(nn::init_encoder_from_imagenet(odd, path, 3),
                        (path + ": encoder input of 4 channels is not a whole number of 3-channel images").c_str(),
                        Error);
   fs::remove(path);
@@ -135,10 +135,10 @@ TEST_CASE("a pose net trained at another output scale computes the same and save
   scaled.net[3].bias.mutable_value()[2] += 0.5f;  // as if trained: tz moves by 0.1 · 0.5
   const Tensor<float> trained = scaled(a, b).value();
   const std::string path = tmp_path("pose_scaled.safetensors");
-  io::save_state<float>(scaled, path);
+  nn::save_state<float>(scaled, path);
   nn::PoseResNet<float> back(1, 9);
   back.mode = Mode::Eval;
-  io::load_state<float>(back, path);
+  nn::load_state<float>(back, path);
   fs::remove(path);
   CHECK(back.output_scale == nn::PoseResNet<float>::kReferenceScale);
   const Tensor<float> again = back(a, b).value();

@@ -31,8 +31,10 @@
 
 #include "nn/disp_resnet.hpp"
 #include "nn/module.hpp"
+#include "nn/net_files.hpp"
 #include "nn/pose_resnet.hpp"
 #include "nn/resnet.hpp"
+#include "nn/weights.hpp"
 #include "loss/multispectral.hpp"
 #include "loss/pairwise.hpp"
 #include "loss/smoothness.hpp"
@@ -42,10 +44,8 @@
 #include "thermal/representation.hpp"
 
 #include "io/image.hpp"
-#include "io/net_files.hpp"
 #include "io/npy.hpp"
 #include "io/safetensors.hpp"
-#include "io/weights.hpp"
 
 #include "data/augment.hpp"
 #include "data/calib.hpp"
@@ -53,7 +53,6 @@
 #include "data/layout.hpp"
 #include "data/loader.hpp"
 #include "data/pose.hpp"
-#include "data/synth.hpp"
 
 #include "train/adam.hpp"
 #include "train/checkpoint.hpp"

@@ -7,7 +7,7 @@
 #include <string>
 
 #include "../io/safetensors.hpp"
-#include "../io/weights.hpp"
+#include "../nn/weights.hpp"
 #include "../nn/module.hpp"
 #include "adam.hpp"
 
@@ -31,7 +31,7 @@ std::vector<std::pair<std::string, Var<T>*>> named_parameters(Model& model) {
 
 template <class T, class Model>
 void save_checkpoint(const std::string& path, Model& model, const Adam<T>& opt, const TrainState& s) {
-  std::vector<io::WriteEntry> es = io::state_entries<T>(model);
+  std::vector<io::WriteEntry> es = nn::state_entries<T>(model);
   for (const auto& slot : opt.slots()) {
     es.push_back(io::WriteEntry::of("adam.exp_avg." + slot.name, slot.exp_avg));
     es.push_back(io::WriteEntry::of("adam.exp_avg_sq." + slot.name, slot.exp_avg_sq));
@@ -81,7 +81,7 @@ TrainState load_checkpoint(const std::string& path, Model& model, Adam<T>& opt) 
     v.push_back(moment("adam.exp_avg_sq." + slot.name, slot.exp_avg.shape()));
   }
   // The model's keys, strictly; Adam's were read above.
-  io::detail::load_strict<T>(
+  nn::detail::load_strict<T>(
       st, path, [&](auto&& f) { model.visit("", f); },
       [](const std::string&, Tensor<T> t) { return t; }, "adam.");
   for (std::size_t i = 0; i < opt.slots().size(); ++i) {

@@ -36,7 +36,7 @@
 #include "../data/loader.hpp"
 #include "../eval/evaluate.hpp"
 #include "../io/detail/file.hpp"
-#include "../io/weights.hpp"
+#include "../nn/weights.hpp"
 #include "checkpoint.hpp"
 #include "step.hpp"
 
@@ -240,12 +240,12 @@ class Trainer {
     model_ = TrainModel(ch, cfg_.seed);
     model_.recompute = cfg_.recompute;
     if (!cfg_.pretrained_encoder.empty()) {
-      io::init_encoder_from_imagenet(model_.disp.encoder, cfg_.pretrained_encoder, ch);
-      io::init_encoder_from_imagenet(model_.pose.encoder, cfg_.pretrained_encoder, ch);
+      nn::init_encoder_from_imagenet(model_.disp.encoder, cfg_.pretrained_encoder, ch);
+      nn::init_encoder_from_imagenet(model_.pose.encoder, cfg_.pretrained_encoder, ch);
     }
-    if (!cfg_.pretrained_disp.empty()) io::load_state<float>(model_.disp, cfg_.pretrained_disp);
+    if (!cfg_.pretrained_disp.empty()) nn::load_state<float>(model_.disp, cfg_.pretrained_disp);
     if (cfg_.init_depth > 0) model_.disp.set_initial_depth(cfg_.init_depth);
-    if (!cfg_.pretrained_pose.empty()) io::load_state<float>(model_.pose, cfg_.pretrained_pose);
+    if (!cfg_.pretrained_pose.empty()) nn::load_state<float>(model_.pose, cfg_.pretrained_pose);
     model_.pose.set_output_scale(cfg_.pose_scale);  // the same function, reparametrised
     opt_ = std::make_unique<Adam<float>>(named_parameters<float>(model_), cfg_.adam);
     if (cfg_.pose_lr_scale != 1) opt_->scale_lr("pose.", cfg_.pose_lr_scale);
@@ -459,12 +459,12 @@ class Trainer {
     row.push_back(best ? "1" : "0");
     // Weights first, the resume checkpoint last: a kill between them resumes from the previous
     // epoch, which rewrites these files identically.
-    io::save_state<float>(model_.disp, dir + "/dispnet_checkpoint.safetensors");
-    io::save_state<float>(model_.pose, dir + "/exp_pose_checkpoint.safetensors");
+    nn::save_state<float>(model_.disp, dir + "/dispnet_checkpoint.safetensors");
+    nn::save_state<float>(model_.pose, dir + "/exp_pose_checkpoint.safetensors");
     if (best) {
       best_ = figure;
-      io::save_state<float>(model_.disp, dir + "/dispnet_model_best.safetensors");
-      io::save_state<float>(model_.pose, dir + "/exp_pose_model_best.safetensors");
+      nn::save_state<float>(model_.disp, dir + "/dispnet_model_best.safetensors");
+      nn::save_state<float>(model_.pose, dir + "/exp_pose_model_best.safetensors");
       const nlohmann::json j{{"value", figure},
                              {"metric", cfg_.with_gt ? "abs_rel" : "val_loss"},
                              {"epoch", st.epoch},

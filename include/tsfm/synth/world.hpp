@@ -1,6 +1,6 @@
 // The synthetic RGB-thermal world, written in the prepared ViViD layout (layout.hpp) with exact
 // ground truth: Depth_T (thermal camera, metres, 0 = sky) and poses_T.txt (camera-to-world, 3 x 4
-// rows). A sequence is a scene (room, corridor or street; synth_scene.hpp), a lighting (well-lit,
+// rows). A sequence is a scene (room, corridor or street; scene.hpp), a lighting (well-lit,
 // varying or dark indoors; day or night outdoors), a motion (slow or aggressive) and a seed; the
 // rig is a thermal camera and an RGB camera with its own intrinsics, offset by 5-10 cm and about
 // a degree (Tr_T2RGB). The demo dataset follows the paper's splits: train on well-lit and day
@@ -26,11 +26,13 @@
 #include "../io/npy.hpp"
 #include "../thermal/colormap.hpp"
 #include "../thermal/representation.hpp"
-#include "calib.hpp"
-#include "layout.hpp"
-#include "pose.hpp"
-#include "synth_render.hpp"
-#include "synth_scene.hpp"
+#include "../data/calib.hpp"
+#include "../data/layout.hpp"
+#include "../data/pose.hpp"
+#include "raycast.hpp"
+#include "sensor.hpp"
+#include "texture.hpp"
+#include "scene.hpp"
 
 namespace tsfm::synth {
 

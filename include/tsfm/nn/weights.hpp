@@ -14,12 +14,12 @@
 #include <string>
 #include <vector>
 
-#include "../nn/module.hpp"
-#include "../nn/pose_resnet.hpp"
-#include "../nn/resnet.hpp"
-#include "safetensors.hpp"
+#include "module.hpp"
+#include "pose_resnet.hpp"
+#include "resnet.hpp"
+#include "../io/safetensors.hpp"
 
-namespace tsfm::io {
+namespace tsfm::nn {
 
 inline bool ignored_key(const std::string& k) {
   const std::string nbt = "num_batches_tracked";
@@ -45,19 +45,19 @@ inline void append_list(std::ostringstream& os, const char* what, const std::vec
 // before the shape check. Keys starting with `other_prefix` belong to someone else and are not
 // unexpected. Nothing changes unless everything matches.
 template <class T, class Visit, class Convert>
-void load_strict(const SafeTensors& st, const std::string& file, Visit&& visit, Convert&& convert,
+void load_strict(const io::SafeTensors& st, const std::string& file, Visit&& visit, Convert&& convert,
                  const std::string& other_prefix = "") {
   std::vector<std::string> missing, misshaped, unexpected;
   std::vector<std::string> used;
   std::vector<std::pair<Tensor<T>*, Tensor<T>>> staged;
-  visit([&](const std::string& key, nn::StateRef<T> r) {
+  visit([&](const std::string& key, StateRef<T> r) {
     if (!st.has(key)) {
       missing.push_back(key);
       return;
     }
     used.push_back(key);
-    const TensorInfo& info = st.info(key);
-    if (info.shape.size() > 4 || info.dtype == DType::I64) {
+    const io::TensorInfo& info = st.info(key);
+    if (info.shape.size() > 4 || info.dtype == io::DType::I64) {
       misshaped.push_back(key + " " + shape_of(info.shape) + " " + dtype_name(info.dtype));
       return;
     }
@@ -88,7 +88,7 @@ void load_strict(const SafeTensors& st, const std::string& file, Visit&& visit, 
 // Loads every parameter and buffer of `net` (a DispResNet, PoseResNet or any module with visit);
 // `file` names the source in errors.
 template <class T, class Net>
-void load_state(Net& net, const SafeTensors& st, const std::string& file) {
+void load_state(Net& net, const io::SafeTensors& st, const std::string& file) {
   detail::load_strict<T>(
       st, file, [&](auto&& f) { net.visit("", f); },
       [](const std::string&, Tensor<T> v) { return v; });
@@ -96,46 +96,46 @@ void load_state(Net& net, const SafeTensors& st, const std::string& file) {
 
 template <class T, class Net>
 void load_state(Net& net, const std::string& path) {
-  load_state<T>(net, SafeTensors::read(path), path);
+  load_state<T>(net, io::SafeTensors::read(path), path);
 }
 
-// The network's entries (with `prefix` before each name) for write_safetensors.
+// The network's entries (with `prefix` before each name) for io::write_safetensors.
 template <class T, class Net>
-std::vector<WriteEntry> state_entries(Net& net, const std::string& prefix = "") {
-  std::vector<WriteEntry> es;
-  net.visit(prefix, [&](const std::string& name, nn::StateRef<T> r) {
-    es.push_back(WriteEntry::of(name, *r.tensor));
+std::vector<io::WriteEntry> state_entries(Net& net, const std::string& prefix = "") {
+  std::vector<io::WriteEntry> es;
+  net.visit(prefix, [&](const std::string& name, StateRef<T> r) {
+    es.push_back(io::WriteEntry::of(name, *r.tensor));
   });
   return es;
 }
 
 // A PoseResNet trained at another output scale is written as at the reference's.
 template <class T>
-std::vector<WriteEntry> state_entries(nn::PoseResNet<T>& net, const std::string& prefix = "") {
-  std::vector<WriteEntry> es;
-  net.visit(prefix, [&](const std::string& name, nn::StateRef<T> r) {
-    if (r.param == &net.net[3].weight) es.push_back(WriteEntry::of(name, net.reference_last_conv(0)));
-    else if (r.param == &net.net[3].bias) es.push_back(WriteEntry::of(name, net.reference_last_conv(1)));
-    else es.push_back(WriteEntry::of(name, *r.tensor));
+std::vector<io::WriteEntry> state_entries(PoseResNet<T>& net, const std::string& prefix = "") {
+  std::vector<io::WriteEntry> es;
+  net.visit(prefix, [&](const std::string& name, StateRef<T> r) {
+    if (r.param == &net.net[3].weight) es.push_back(io::WriteEntry::of(name, net.reference_last_conv(0)));
+    else if (r.param == &net.net[3].bias) es.push_back(io::WriteEntry::of(name, net.reference_last_conv(1)));
+    else es.push_back(io::WriteEntry::of(name, *r.tensor));
   });
   return es;
 }
 
 template <class T, class Net>
 void save_state(Net& net, const std::string& path) {
-  write_safetensors(path, state_entries<T>(net), {{"format", "pt"}});
+  io::write_safetensors(path, state_entries<T>(net), {{"format", "pt"}});
 }
 
 // encoder: a ResNet18Encoder whose input is n images of image_channels each (1 or 3).
 template <class T>
-void init_encoder_from_imagenet(nn::ResNet18Encoder<T>& encoder, const std::string& path,
+void init_encoder_from_imagenet(ResNet18Encoder<T>& encoder, const std::string& path,
                                 Index image_channels) {
   check(image_channels == 1 || image_channels == 3, path, ": images must have 1 or 3 channels, got ",
         image_channels);
   check(encoder.in_channels % image_channels == 0, path, ": encoder input of ", encoder.in_channels,
         " channels is not a whole number of ", image_channels, "-channel images");
   const Index images = encoder.in_channels / image_channels;
-  const SafeTensors st = SafeTensors::read(path);
+  const io::SafeTensors st = io::SafeTensors::read(path);
   auto convert = [&](const std::string& key, Tensor<T> v) {
     if (key != "conv1.weight" || v.rank() != 4 || v.dim(1) != 3) return v;
     const Index O = v.dim(0), K = v.dim(2) * v.dim(3);
@@ -154,4 +154,4 @@ void init_encoder_from_imagenet(nn::ResNet18Encoder<T>& encoder, const std::stri
       st, path, [&](auto&& f) { encoder.visit("", f); }, convert);
 }
 
-}  // namespace tsfm::io
+}  // namespace tsfm::nn

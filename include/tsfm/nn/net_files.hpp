@@ -3,17 +3,17 @@
 #pragma once
 #include <string>
 
-#include "../nn/disp_resnet.hpp"
-#include "../nn/pose_resnet.hpp"
+#include "disp_resnet.hpp"
+#include "pose_resnet.hpp"
 #include "weights.hpp"
 
-namespace tsfm::io {
+namespace tsfm::nn {
 
 namespace detail {
 constexpr const char* kConv1 = "encoder.encoder.conv1.weight";
 
 // conv1's input channels, checked to be one of `allowed`.
-inline Index conv1_channels(const SafeTensors& st, const std::string& path, const char* net,
+inline Index conv1_channels(const io::SafeTensors& st, const std::string& path, const char* net,
                             std::initializer_list<Index> allowed) {
   check(st.has(kConv1), path, ": not a ", net, " weight file (no tensor '", kConv1, "')");
   const auto& s = st.info(kConv1).shape;
@@ -28,9 +28,9 @@ inline Index conv1_channels(const SafeTensors& st, const std::string& path, cons
 
 // In eval mode; in_ch from the file.
 template <class T>
-nn::DispResNet<T> open_disp_net(const std::string& path) {
-  const SafeTensors st = SafeTensors::read(path);
-  nn::DispResNet<T> net(detail::conv1_channels(st, path, "DispResNet", {1, 3}));
+DispResNet<T> open_disp_net(const std::string& path) {
+  const io::SafeTensors st = io::SafeTensors::read(path);
+  DispResNet<T> net(detail::conv1_channels(st, path, "DispResNet", {1, 3}));
   load_state<T>(net, st, path);
   net.mode = Mode::Eval;
   return net;
@@ -38,12 +38,12 @@ nn::DispResNet<T> open_disp_net(const std::string& path) {
 
 // In eval mode; image channels from the file (conv1 takes two images).
 template <class T>
-nn::PoseResNet<T> open_pose_net(const std::string& path) {
-  const SafeTensors st = SafeTensors::read(path);
-  nn::PoseResNet<T> net(detail::conv1_channels(st, path, "PoseResNet", {2, 6}) / 2);
+PoseResNet<T> open_pose_net(const std::string& path) {
+  const io::SafeTensors st = io::SafeTensors::read(path);
+  PoseResNet<T> net(detail::conv1_channels(st, path, "PoseResNet", {2, 6}) / 2);
   load_state<T>(net, st, path);
   net.mode = Mode::Eval;
   return net;
 }
 
-}  // namespace tsfm::io
+}  // namespace tsfm::nn

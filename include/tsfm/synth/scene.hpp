@@ -25,7 +25,7 @@ using Vec3 = Eigen::Vector3d;
 
 enum class SceneKind { Room, Corridor, Street };
 
-// How a surface looks (procedural, synth_render.hpp) in visible light.
+// How a surface looks (procedural, texture.hpp) in visible light.
 enum class Pattern {
   Plaster,
   Tiles,
