@@ -1,6 +1,7 @@
 // tsfm: self-supervised depth and ego-motion from monocular thermal video, in C++17.
-// The umbrella header; each layer includes only those beneath it:
-// core → ops → geometry → nn → data, io, thermal → train.
+// The umbrella header; each tier includes only those beneath it (docs/architecture.md):
+// core → io, thermal → ops → geometry → nn → loss → data → eval → train. The synthetic world
+// (synth/, beside eval) is not included here: #include <tsfm/synth/world.hpp>.
 #pragma once
 
 #include "core/error.hpp"
