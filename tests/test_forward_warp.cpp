@@ -38,13 +38,13 @@ Tensor<double> extrinsics(Index N, double rx, double ry, double rz, double tx, d
   return T;
 }
 
-struct Scene {
+struct WarpScene {
   Tensor<double> depth, T, Kv, Kt;
 };
 
 // Nudges depths until every landing q = π(...) is at least 2e-3 (in pixels) from an integer
 // along x and y, so gradient checks never cross a splat floor boundary.
-void off_kinks(Scene& s) {
+void off_kinks(WarpScene& s) {
   for (int iter = 0; iter < 50; ++iter) {
     NoGradGuard ng;
     const auto co = detail::rigid_coeffs(s.T, s.Kv, s.Kt);
@@ -67,11 +67,11 @@ void off_kinks(Scene& s) {
   FAIL("could not move the landings off the splat kinks");
 }
 
-Scene make_scene(Index N, Index H, Index W, double baseline, std::uint64_t seed) {
+WarpScene make_scene(Index N, Index H, Index W, double baseline, std::uint64_t seed) {
   Rng rng(seed);
-  Scene s{Tensor<double>::uniform({N, 1, H, W}, rng, 1, 5),
-          extrinsics(N, 0.01, -0.02, 0.015, baseline, -0.4 * baseline, 0.25 * baseline),
-          intrinsics(N, H, W, 1.1 * W, -0.4, 0.5), intrinsics(N, H, W, 0.9 * W, 0.3, -0.2)};
+  WarpScene s{Tensor<double>::uniform({N, 1, H, W}, rng, 1, 5),
+              extrinsics(N, 0.01, -0.02, 0.015, baseline, -0.4 * baseline, 0.25 * baseline),
+              intrinsics(N, H, W, 1.1 * W, -0.4, 0.5), intrinsics(N, H, W, 0.9 * W, 0.3, -0.2)};
   off_kinks(s);
   return s;
 }
@@ -124,7 +124,7 @@ TEST_CASE("forward_depth_warp: gradient checks for every option") {
   };
   for (const Case& c : cases) {
     SUBCASE(c.name) {
-      const Scene s = make_scene(c.N, c.H, c.W, c.baseline, 51);
+      const WarpScene s = make_scene(c.N, c.H, c.W, c.baseline, 51);
       const ForwardWarpOptions opt = c.opt;
       if (c.holes)
         CHECK(forward_depth_warp(V(s.depth), s.T, s.Kv, s.Kt).hole_mask.vec().minCoeff() == 0);
@@ -138,7 +138,7 @@ TEST_CASE("forward_depth_warp: gradient checks for every option") {
 }
 
 TEST_CASE("forward_depth_warp: fast equals naive for every option") {
-  const Scene s = make_scene(2, 13, 17, 0.5, 52);
+  const WarpScene s = make_scene(2, 13, 17, 0.5, 52);
   for (bool holes : {false, true})
     for (CarriedDepth carried : {CarriedDepth::Thermal, CarriedDepth::Visible})
       for (bool order : {false, true}) {

@@ -25,7 +25,7 @@ Tensor<double> intrinsics(Index N, Index H, Index W) {
   return K;
 }
 
-struct Scene {
+struct WarpScene {
   Tensor<double> img, depth, ref_depth, pose, K;  // (N,C,H,W), (N,1,H,W) ×2, (N,6), (N,3,3)
 };
 
@@ -60,7 +60,7 @@ double kink_distance(double x) { return std::abs(x - std::round(x)); }
 
 // Redraws the target depth of pixels whose u or v lies within 1e-3 of an integer (cell edges
 // and the validity bounds) or whose X'_z lies within 1e-4 of the 1e-3 clamp.
-void move_off_kinks(Scene& s, Rng& rng, double lo, double hi) {
+void move_off_kinks(WarpScene& s, Rng& rng, double lo, double hi) {
   for (int round = 0; round < 100; ++round) {
     const Raw r = raw_projection(s.depth, s.pose, s.K);
     bool moved = false;
@@ -77,9 +77,9 @@ void move_off_kinks(Scene& s, Rng& rng, double lo, double hi) {
 
 // Motion scales: translation t·N(0,1), rotation r·N(0,1); tz_shift moves the scene towards the
 // camera (negative: some points end up behind it, where the depth clamp acts).
-Scene make_scene(Index N, Index C, Index H, Index W, double t, double r, double tz_shift, Rng& rng,
-                 bool off_kinks = true) {
-  Scene s;
+WarpScene make_scene(Index N, Index C, Index H, Index W, double t, double r, double tz_shift,
+                     Rng& rng, bool off_kinks = true) {
+  WarpScene s;
   s.img = Tensor<double>::uniform({N, C, H, W}, rng);
   s.depth = Tensor<double>::uniform({N, 1, H, W}, rng, 1, 5);
   s.ref_depth = Tensor<double>::uniform({N, 1, H, W}, rng, 1, 5);
@@ -100,7 +100,7 @@ struct WarpRun {
 
 // Outputs and the gradients of Σ <w, outputs> for seeds drawn from `seed`.
 template <class T>
-WarpRun<T> run_warp(const Scene& s, WarpImpl impl, std::uint64_t seed) {
+WarpRun<T> run_warp(const WarpScene& s, WarpImpl impl, std::uint64_t seed) {
   Var<T> img = parameter(s.img.template cast<T>()), depth = parameter(s.depth.template cast<T>()),
          ref = parameter(s.ref_depth.template cast<T>()),
          pose = parameter(s.pose.template cast<T>());
@@ -159,7 +159,7 @@ TEST_CASE("inverse_warp matches the PyTorch fixture, fused and composite, double
 
 TEST_CASE("inverse_warp: identity motion returns the reference image and depths") {
   Rng rng(61);
-  Scene s = make_scene(2, 3, 9, 11, 0, 0, 0, rng, false);
+  WarpScene s = make_scene(2, 3, 9, 11, 0, 0, 0, rng, false);
   s.pose.set_zero();
   const WarpRun<double> r = run_warp<double>(s, WarpImpl::Fused, 1);
   TSFM_CHECK_CLOSE(r.computed, s.depth, 1e-14);
@@ -178,7 +178,7 @@ TEST_CASE("inverse_warp: identity motion returns the reference image and depths"
 TEST_CASE("inverse_warp: a sideways translation shifts by 1.5 pixels, the last 2 columns invalid") {
   const Index H = 5, W = 8;
   Rng rng(62);
-  Scene s;
+  WarpScene s;
   s.img = Tensor<double>::uniform({1, 2, H, W}, rng);
   s.depth = Tensor<double>({1, 1, H, W}, 2.0);
   s.ref_depth = Tensor<double>::uniform({1, 1, H, W}, rng, 1, 5);
@@ -213,7 +213,7 @@ TEST_CASE("inverse_warp: fused equals composite over shapes × motions, double a
   cases.insert(cases.end(), std::begin(big), std::end(big));
   for (const Case& c : cases) {
     CAPTURE(c.what);
-    const Scene s = make_scene(c.N, c.C, c.H, c.W, c.t, c.r, c.tz_shift, rng);
+    const WarpScene s = make_scene(c.N, c.C, c.H, c.W, c.t, c.r, c.tz_shift, rng);
     const auto fd = run_warp<double>(s, WarpImpl::Fused, 3);
     const auto cd = run_warp<double>(s, WarpImpl::Composite, 3);
     check_runs_close(fd, cd, 1e-11);
@@ -235,7 +235,7 @@ TEST_CASE("inverse_warp: gradient checks, fused and composite") {
     for (WarpImpl impl : {WarpImpl::Fused, WarpImpl::Composite}) {
       CAPTURE(c.what);
       CAPTURE(name(impl));
-      const Scene s = make_scene(c.N, c.C, c.H, c.W, c.t, c.r, c.tz_shift, rng);
+      const WarpScene s = make_scene(c.N, c.C, c.H, c.W, c.t, c.r, c.tz_shift, rng);
       auto f = [&s, impl](const Vs& v) {
         WarpResult<double> r = inverse_warp(v[0], v[1], v[2], v[3], s.K, impl);
         return Vs{r.warped, r.projected_depth, r.computed_depth};
@@ -254,7 +254,7 @@ TEST_CASE("inverse_warp: gradient checks, fused and composite") {
 
 TEST_CASE("inverse_warp: a (N, 3, 4) pose matrix, with gradient to its entries") {
   Rng rng(65);
-  const Scene s = make_scene(2, 2, 6, 7, 0.2, 0.05, 0, rng);
+  const WarpScene s = make_scene(2, 2, 6, 7, 0.2, 0.05, 0, rng);
   V mat = pose_vec2mat(V(s.pose));
   const Tensor<double> P = mat.value();
   for (WarpImpl impl : {WarpImpl::Fused, WarpImpl::Composite}) {
@@ -276,7 +276,7 @@ TEST_CASE("inverse_warp: a (N, 3, 4) pose matrix, with gradient to its entries")
 
 TEST_CASE("inverse_warp: invalid points sample 0 and pass no gradient to u") {
   Rng rng(66);
-  const Scene s = make_scene(2, 3, 8, 10, 0.8, 0.1, 0, rng);
+  const WarpScene s = make_scene(2, 3, 8, 10, 0.8, 0.1, 0, rng);
   for (WarpImpl impl : {WarpImpl::Fused, WarpImpl::Composite}) {
     CAPTURE(name(impl));
     V img = parameter(s.img), depth = parameter(s.depth), pose = parameter(s.pose);
@@ -313,7 +313,7 @@ TEST_CASE("inverse_warp: invalid points sample 0 and pass no gradient to u") {
 
 TEST_CASE("inverse_warp: results do not depend on the thread count") {
   Rng rng(67);
-  const Scene s = make_scene(3, 3, 30, 40, 0.3, 0.05, 0, rng);
+  const WarpScene s = make_scene(3, 3, 30, 40, 0.3, 0.05, 0, rng);
   const int threads = max_threads();
   set_threads(1);
   const auto one = run_warp<float>(s, WarpImpl::Fused, 4);
@@ -325,7 +325,7 @@ TEST_CASE("inverse_warp: results do not depend on the thread count") {
 
 TEST_CASE("inverse_warp errors name the op, the expected and the actual") {
   Rng rng(68);
-  const Scene s = make_scene(2, 3, 6, 8, 0.1, 0.02, 0, rng);
+  const WarpScene s = make_scene(2, 3, 6, 8, 0.1, 0.02, 0, rng);
   const V img(s.img), depth(s.depth), ref(s.ref_depth), pose(s.pose);
   CHECK_THROWS_WITH_AS(
       inverse_warp(V(Tensor<double>({3, 6, 8})), depth, ref, pose, s.K),

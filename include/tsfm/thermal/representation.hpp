@@ -4,8 +4,8 @@
 //   WideClip    N_WC     clipped to [raw(0 °C), raw(60 °C)], scaled to [0, 1]
 //   NarrowClip  N_NC     clipped to [raw(τmin), raw(τmax)], scaled to [0, 1]; one channel
 //   ClipColour  N_CC     N_NC through matplotlib's jet; three channels
-// τ is 10-40 °C indoors and 0-30 °C outdoors. The network input is the N_NC image and the thermal
-// loss image the N_CC one, each then normalised as (x - 0.45) / 0.225.
+// τ is 10-40 °C indoors and 0-30 °C outdoors (core/scene.hpp). The network input is the N_NC
+// image and the thermal loss image the N_CC one, each then normalised as (x - 0.45) / 0.225.
 #pragma once
 #include <algorithm>
 #include <cmath>
@@ -13,6 +13,7 @@
 
 #include "../core/error.hpp"
 #include "../core/parallel.hpp"
+#include "../core/scene.hpp"
 #include "../core/tensor.hpp"
 #include "colormap.hpp"
 #include "radiometry.hpp"
@@ -36,11 +37,12 @@ inline int representation_channels(Representation r) {
   return r == Representation::ClipColour ? 3 : 1;
 }
 
-// The clipping range τ in °C.
+// The clipping range τ in °C; a scene type's by default (core/scene.hpp).
 struct ThermalRange {
-  double min_c = 10, max_c = 40;
-  static ThermalRange indoor() { return {10, 40}; }
-  static ThermalRange outdoor() { return {0, 30}; }
+  double min_c = scene_defaults(Scene::Indoor).t_min, max_c = scene_defaults(Scene::Indoor).t_max;
+  static ThermalRange of(Scene s) { return {scene_defaults(s).t_min, scene_defaults(s).t_max}; }
+  static ThermalRange indoor() { return of(Scene::Indoor); }
+  static ThermalRange outdoor() { return of(Scene::Outdoor); }
   static ThermalRange wide() { return {0, 60}; }
 };
 
