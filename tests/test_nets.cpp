@@ -140,6 +140,34 @@ TEST_CASE("networks: batch norm in train and eval modes") {
   CHECK(!test::mismatch(e1, e2, 1e-9).empty());  // eval now sees the updated stats
 }
 
+TEST_CASE("networks: ModeGuard sets a mode for its scope and gives each net its own back") {
+  DispResNet<float> disp;
+  PoseResNet<float> pose;
+  pose.mode = Mode::Eval;
+  {
+    const nn::ModeGuard eval(Mode::Eval, &disp, &pose, static_cast<PoseResNet<float>*>(nullptr));
+    CHECK(disp.mode == Mode::Eval);
+    CHECK(pose.mode == Mode::Eval);
+  }
+  CHECK(disp.mode == Mode::Train);
+  CHECK(pose.mode == Mode::Eval);
+  // An exception out of the scope: the modes before it, each net its own.
+  const auto fail = [&] {
+    const nn::ModeGuard train(Mode::Train, &disp, &pose);
+    CHECK(pose.mode == Mode::Train);
+    const nn::ModeGuard eval(Mode::Eval, &disp);
+    CHECK(disp.mode == Mode::Eval);
+    throw Error("inside the scope");
+  };
+  CHECK_THROWS_WITH_AS(fail(), "inside the scope", Error);
+  CHECK(disp.mode == Mode::Train);
+  CHECK(pose.mode == Mode::Eval);
+  {  // one net twice: the mode it had before the guard
+    const nn::ModeGuard twice(Mode::Train, &pose, &pose);
+  }
+  CHECK(pose.mode == Mode::Eval);
+}
+
 TEST_CASE("networks: gradient checks through both whole networks on random parameters") {
   Rng rng(5);
   const Tensor<double> x0 = Tensor<double>::normal({2, 1, 64, 64}, rng);

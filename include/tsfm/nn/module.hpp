@@ -1,9 +1,10 @@
-// Building blocks of the networks: Conv2d and BatchNorm2d modules that own their parameters, and
-// the state walk every network provides. `visit(prefix, f)` calls f(name, entry) for each parameter
+// Building blocks of the networks: Conv2d and BatchNorm2d modules that own their parameters, the
+// state walk every network provides, and ModeGuard, a scope's train/eval mode. `visit(prefix, f)` calls f(name, entry) for each parameter
 // and buffer in PyTorch's state_dict order, with PyTorch's names, so weights move between the two.
 #pragma once
 #include <cmath>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "../ops/batchnorm.hpp"
@@ -111,6 +112,28 @@ Index parameter_count(Net& net) {
   for (Var<T>* p : parameters<T>(net)) n += p->value().numel();
   return n;
 }
+
+// Puts networks (each with a `mode`) in one mode for a scope and gives each its previous mode back
+// when the scope ends, also when an exception leaves it. A null network is skipped.
+class ModeGuard {
+ public:
+  template <class... Nets>
+  explicit ModeGuard(Mode m, Nets*... nets) {
+    (..., [&](auto* net) {
+      if (!net) return;
+      saved_.emplace_back(&net->mode, net->mode);
+      net->mode = m;
+    }(nets));
+  }
+  ~ModeGuard() {
+    for (auto it = saved_.rbegin(); it != saved_.rend(); ++it) *it->first = it->second;
+  }
+  ModeGuard(const ModeGuard&) = delete;
+  ModeGuard& operator=(const ModeGuard&) = delete;
+
+ private:
+  std::vector<std::pair<Mode*, Mode>> saved_;  // each net's mode and what it was
+};
 
 template <class T, class Net>
 void zero_grad(Net& net) {
