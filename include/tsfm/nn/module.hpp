@@ -1,6 +1,7 @@
 // Building blocks of the networks: Conv2d and BatchNorm2d modules that own their parameters, the
-// state walk every network provides, and ModeGuard, a scope's train/eval mode. `visit(prefix, f)` calls f(name, entry) for each parameter
-// and buffer in PyTorch's state_dict order, with PyTorch's names, so weights move between the two.
+// state walk every network provides, and ModeGuard, a scope's train/eval mode. `visit(prefix, f)`
+// calls f(name, entry) for each parameter and buffer in PyTorch's state_dict order, with
+// PyTorch's names, so weights move between the two.
 #pragma once
 #include <cmath>
 #include <string>
