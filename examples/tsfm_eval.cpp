@@ -2,16 +2,27 @@
 // layout, as the paper's Table I (reference-notes §6, §7).
 //   tsfm-eval DATA --pretrained-disp disp.safetensors [--pretrained-pose pose.safetensors]
 //             [--scene-type indoor|outdoor] [--split test_indoor.txt] [--json]
-// The scene type picks the split (test_<type>.txt), the depth cap (10 m indoor, 80 m outdoor) and
-// the thermal range τ; without it they follow the split's name. The disp file's conv1 decides the
-// input: 3 channels is the RGB baseline, 1 is thermal.
+// The scene type picks the split (test_<type>.txt), the depth cap and the thermal range τ
+// (core/scene.hpp: 10 m and 10-40 °C indoor, 80 m and 0-30 °C outdoor); without it they follow
+// the split's name (scene_of_split). The disp file's conv1 decides the input: 3 channels is the
+// RGB baseline, 1 is thermal.
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <filesystem>
 #include <string>
 #include <tsfm/core/parallel.hpp>
+#include <tsfm/core/scene.hpp>
 #include <tsfm/eval/evaluate.hpp>
 #include <tsfm/nn/net_files.hpp>
+
+namespace {
+// A scene type's depth cap in metres, as help text.
+std::string cap_of(tsfm::Scene s) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%g", tsfm::scene_defaults(s).depth_cap);
+  return b;
+}
+}  // namespace
 
 int main(int argc, char** argv) {
   CLI::App app{"Depth and pose errors of trained networks on a test split (ViViD layout)"};
@@ -22,9 +33,13 @@ int main(int argc, char** argv) {
   int threads = 0;
   bool json = false;
   app.add_option("data", root, "Dataset root (prepared ViViD layout)")->required();
-  app.add_option("--scene-type", scene, "indoor or outdoor: split test_<type>.txt, cap 10 / 80 m")
+  const std::string cap_in = cap_of(tsfm::Scene::Indoor), cap_out = cap_of(tsfm::Scene::Outdoor);
+  app.add_option("--scene-type", scene,
+                 "indoor or outdoor: split test_<type>.txt, cap " + cap_in + " / " + cap_out + " m")
       ->check(CLI::IsMember({"indoor", "outdoor"}));
-  app.add_option("--split", opt.data.split, "Split file under the root (default test_indoor.txt)");
+  app.add_option("--split", opt.data.split,
+                 "Split file under the root (default " +
+                     tsfm::split_name(tsfm::Scene::Indoor, tsfm::Split::Test) + ")");
   app.add_option("--pretrained-disp", disp_file, "DispResNet weights (safetensors)")->required();
   app.add_option("--pretrained-pose", pose_file, "PoseResNet weights (safetensors)");
   app.add_option("--height", opt.data.height, "Network input height")
@@ -33,7 +48,8 @@ int main(int argc, char** argv) {
   app.add_option("--width", opt.data.width, "Network input width")
       ->capture_default_str()
       ->check(CLI::Range(32, 4096));
-  app.add_option("--depth-cap", cap, "GT depth cap in metres (default 10 indoor, 80 outdoor)")
+  app.add_option("--depth-cap", cap,
+                 "GT depth cap in metres (default " + cap_in + " indoor, " + cap_out + " outdoor)")
       ->check(CLI::PositiveNumber);
   app.add_option("--frame-step", opt.frame_step,
                  "Depth on every k-th frame; pose snippets start every k-th frame")
@@ -62,12 +78,12 @@ int main(int argc, char** argv) {
   tsfm::set_threads(threads);
   try {
     if (opt.data.split.empty())
-      opt.data.split = "test_" + (scene.empty() ? "indoor" : scene) + ".txt";
-    const bool outdoor =
-        scene.empty() ? opt.data.split.find("outdoor") != std::string::npos : scene == "outdoor";
-    opt.data.range =
-        outdoor ? tsfm::thermal::ThermalRange::outdoor() : tsfm::thermal::ThermalRange::indoor();
-    opt.depth_cap = cap > 0 ? cap : outdoor ? 80 : 10;
+      opt.data.split = tsfm::split_name(
+          scene.empty() ? tsfm::Scene::Indoor : tsfm::parse_scene(scene), tsfm::Split::Test);
+    const tsfm::Scene sc =
+        scene.empty() ? tsfm::scene_of_split(opt.data.split) : tsfm::parse_scene(scene);
+    opt.data.range = tsfm::thermal::ThermalRange::of(sc);
+    opt.depth_cap = cap > 0 ? cap : tsfm::scene_defaults(sc).depth_cap;
     if (name.empty()) name = std::filesystem::path(disp_file).stem().string();
 
     tsfm::nn::DispResNet<float> disp = tsfm::nn::open_disp_net<float>(disp_file);

@@ -10,10 +10,19 @@
 #include <optional>
 #include <string>
 #include <tsfm/core/parallel.hpp>
+#include <tsfm/core/scene.hpp>
 #include <tsfm/eval/infer.hpp>
 #include <tsfm/nn/net_files.hpp>
 
 namespace {
+
+// A scene type's thermal range as help text: "10-40 °C".
+std::string range_of(tsfm::Scene s) {
+  const tsfm::thermal::ThermalRange r = tsfm::thermal::ThermalRange::of(s);
+  char b[64];
+  std::snprintf(b, sizeof b, "%g-%g °C", r.min_c, r.max_c);
+  return b;
+}
 
 // Runs f, prefixing any tsfm::Error with the flag whose file it was reading.
 template <class F>
@@ -27,7 +36,8 @@ auto with_flag(const char* flag, F&& f) {
 
 int run(int argc, char** argv) {
   CLI::App app{"Depth and ego-motion for a folder of thermal frames (16-bit PNG raw counts)"};
-  std::string input, out, disp_path, pose_path, scene = "indoor", intrinsics;
+  std::string input, out, disp_path, pose_path, intrinsics;
+  std::string scene = tsfm::scene_name(tsfm::Scene::Indoor);
   std::optional<double> t_min, t_max;
   tsfm::eval::InferOptions o;
   int threads = 0;
@@ -37,7 +47,9 @@ int run(int argc, char** argv) {
   app.add_option("--pretrained-disp", disp_path, "DispResNet weights (safetensors)")->required();
   app.add_option("--pretrained-pose", pose_path,
                  "PoseResNet weights: also estimate the trajectory");
-  app.add_option("--scene-type", scene, "Thermal range: indoor 10-40 °C, outdoor 0-30 °C")
+  app.add_option("--scene-type", scene,
+                 "Thermal range: indoor " + range_of(tsfm::Scene::Indoor) + ", outdoor " +
+                     range_of(tsfm::Scene::Outdoor))
       ->capture_default_str()
       ->check(CLI::IsMember({"indoor", "outdoor"}));
   app.add_option("--t-min", t_min, "Override the range's low end, °C");
@@ -64,8 +76,7 @@ int run(int argc, char** argv) {
   }
 
   tsfm::set_threads(threads);
-  o.range = scene == "outdoor" ? tsfm::thermal::ThermalRange::outdoor()
-                               : tsfm::thermal::ThermalRange::indoor();
+  o.range = tsfm::thermal::ThermalRange::of(tsfm::parse_scene(scene));
   if (t_min) o.range.min_c = *t_min;
   if (t_max) o.range.max_c = *t_max;
   tsfm::check(o.range.max_c > o.range.min_c,

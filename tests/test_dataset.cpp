@@ -546,7 +546,7 @@ TEST_CASE("dataset: the shipped sample (data/sample) reads back through the load
     o.split = split;
     o.height = 96;
     o.width = 128;
-    o.range = range_for_split(split);
+    o.range = thermal::ThermalRange::of(scene_of_split(split));
     o.augment = true;
     const Dataset ds = Dataset::open(root, o);
     REQUIRE(ds.sequences().size() == 1);

@@ -66,7 +66,7 @@ data::DatasetOptions options_for(const std::string& split) {
   o.split = split;
   o.height = world().opt.height;
   o.width = world().opt.width;
-  o.range = data::range_for_split(split);
+  o.range = thermal::ThermalRange::of(scene_of_split(split));
   return o;
 }
 

@@ -9,6 +9,7 @@
 #include "core/parallel.hpp"
 #include "core/recompute.hpp"
 #include "core/rng.hpp"
+#include "core/scene.hpp"
 #include "core/tape.hpp"
 #include "core/tensor.hpp"
 
@@ -51,6 +52,7 @@
 #include "data/augment.hpp"
 #include "data/calib.hpp"
 #include "data/dataset.hpp"
+#include "data/frame.hpp"
 #include "data/layout.hpp"
 #include "data/loader.hpp"
 #include "data/pose.hpp"

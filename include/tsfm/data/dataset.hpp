@@ -6,8 +6,8 @@
 //
 // Thermal frames become the network input (the N_NC image, one channel) and the thermal loss image
 // (N_CC, jet-colourised, three channels), both normalised (x - 0.45) / 0.225 by default; RGB
-// becomes (rgb / 255 - 0.45) / 0.225. An 8-bit thermal file, read only when allowed, has no
-// radiometry: its values / 255 stand in for the clipped image of every representation.
+// becomes (rgb / 255 - 0.45) / 0.225 (frame.hpp). An 8-bit thermal file, read only when allowed,
+// has no radiometry: its values / 255 stand in for the clipped image of every representation.
 #pragma once
 #include <Eigen/Core>
 #include <cstdint>
@@ -17,13 +17,14 @@
 
 #include "../core/error.hpp"
 #include "../core/rng.hpp"
+#include "../core/scene.hpp"
 #include "../core/tensor.hpp"
 #include "../io/image.hpp"
 #include "../io/npy.hpp"
-#include "../thermal/colormap.hpp"
 #include "../thermal/radiometry.hpp"
 #include "../thermal/representation.hpp"
 #include "augment.hpp"
+#include "frame.hpp"
 #include "layout.hpp"
 #include "pose.hpp"
 
@@ -37,7 +38,8 @@ struct DatasetOptions {
   bool augment = false;                    // flip and zoom-crop (only where a Rng is given)
   double flip_probability = 0.5;
   double max_zoom = 1.15;
-  // τ; unset: chosen by the split's name (range_for_split)
+  // τ, set by a caller who knows the scene type (ThermalRange::of); unset: the scene type that
+  // the split's name says (scene_of_split)
   std::optional<thermal::ThermalRange> range;
   thermal::Planck planck;
   thermal::Representation input = thermal::Representation::NarrowClip;
@@ -47,10 +49,9 @@ struct DatasetOptions {
   bool load_depth = true, load_poses = true;  // ground truth, where present
 };
 
-// τ for a split by its name: outdoor if it contains "outdoor", indoor otherwise.
-inline thermal::ThermalRange range_for_split(const std::string& split) {
-  return split.find("outdoor") != std::string::npos ? thermal::ThermalRange::outdoor()
-                                                    : thermal::ThermalRange::indoor();
+// The τ the options give: theirs, or that of the split's scene type.
+inline thermal::ThermalRange thermal_range(const DatasetOptions& o) {
+  return o.range ? *o.range : thermal::ThermalRange::of(scene_of_split(o.split));
 }
 
 // Where one batch item came from.
@@ -162,7 +163,7 @@ class Dataset {
 
   Dataset(std::vector<Sequence> sequences, const DatasetOptions& opt)
       : seqs_(std::move(sequences)), opt_(opt) {
-    if (!opt_.range) opt_.range = range_for_split(opt_.split);
+    opt_.range = thermal_range(opt_);
     check(opt.sequence_length >= 3 && opt.sequence_length % 2 == 1,
           "Dataset: sequence_length must be odd and at least 3, got ", opt.sequence_length);
     check(opt.interval >= 1, "Dataset: interval must be at least 1, got ", opt.interval);
@@ -201,38 +202,23 @@ class Dataset {
     for (int d = half; d >= 1; --d) info.frames.push_back(t - Index(d) * opt_.interval);
     for (int d = 1; d <= half; ++d) info.frames.push_back(t + Index(d) * opt_.interval);
 
-    const AxisMap tx = axis_map(s.thermal_width, W, g.zoomed_w, g.crop_x);
-    const AxisMap ty = axis_map(s.thermal_height, H, g.zoomed_h, g.crop_y);
-    const AxisMap cx = axis_map(s.rgb_width, W, g.zoomed_w, g.crop_x);
-    const AxisMap cy = axis_map(s.rgb_height, H, g.zoomed_h, g.crop_y);
+    const FrameMap tm = frame_map(s.thermal_width, s.thermal_height, W, H, g);
+    const FrameMap cm = frame_map(s.rgb_width, s.rgb_height, W, H, g);
 
     Batch b;
     const bool depth = opt_.load_depth && s.any_depth(), poses = opt_.load_poses && s.has_poses();
     const int ic = thermal::representation_channels(opt_.input);
     check(ic == 1, "Dataset: the network input must be a one-channel representation, got ",
           thermal::representation_name(opt_.input));
-    std::vector<float> raw(static_cast<std::size_t>(H) * W);
     for (Index f : info.frames) {
-      // Thermal: raw counts resampled, then the two representations.
-      const io::ThermalImage th = io::read_thermal_png(s.thermal_path(f), opt_.allow_8bit_thermal);
-      check(th.width == s.thermal_width && th.height == s.thermal_height, s.thermal_path(f),
-            ": frame is ", th.width, " x ", th.height, ", expected ", s.thermal_width, " x ",
-            s.thermal_height);
-      resample(th.data.data(), 1, th.height, th.width, false, raw.data(), H, W, tx, ty, g.flip);
-      b.thermal.push_back(thermal_image(raw, th.bit_depth, opt_.input, opt_.normalise_input, H, W));
-      b.thermal_loss.push_back(
-          thermal_image(raw, th.bit_depth, opt_.loss, opt_.normalise_loss, H, W));
-
-      const io::Image8 rgb = io::read_rgb_png(s.rgb_path(f));
-      check(rgb.width == s.rgb_width && rgb.height == s.rgb_height, s.rgb_path(f), ": frame is ",
-            rgb.width, " x ", rgb.height, ", expected ", s.rgb_width, " x ", s.rgb_height);
-      Tensor<float> c({1, 3, H, W});
-      resample(rgb.data.data(), 3, rgb.height, rgb.width, true, c.data(), H, W, cx, cy, g.flip);
-      for (Index k = 0; k < c.numel(); ++k) {
-        c[k] /= 255.0f;
-        if (opt_.normalise_loss) c[k] = (c[k] - thermal::kNormMean) / thermal::kNormStd;
-      }
-      b.rgb.push_back(std::move(c));
+      // Thermal: raw counts resampled once, then the two representations.
+      const io::ThermalImage th = read_thermal_frame(s, f, opt_.allow_8bit_thermal);
+      const std::vector<float> raw = resample_thermal(th, tm);
+      b.thermal.push_back(thermal_image(raw, th.bit_depth, H, W, opt_.input, *opt_.range,
+                                        opt_.planck, opt_.normalise_input));
+      b.thermal_loss.push_back(thermal_image(raw, th.bit_depth, H, W, opt_.loss, *opt_.range,
+                                             opt_.planck, opt_.normalise_loss));
+      b.rgb.push_back(rgb_image(read_rgb_frame(s, f), cm, opt_.normalise_loss));
 
       if (depth) {
         Tensor<float> d({1, 1, H, W});
@@ -242,8 +228,8 @@ class Dataset {
           check(gt.rank() == 2 && gt.dim(0) == s.thermal_height && gt.dim(1) == s.thermal_width, p,
                 ": depth is ", gt.shape().str(), ", expected (", s.thermal_height, ", ",
                 s.thermal_width, ") like the thermal frames");
-          resample_nearest(gt.data(), s.thermal_height, s.thermal_width, d.data(), H, W, tx, ty,
-                           g.flip);
+          resample_nearest(gt.data(), s.thermal_height, s.thermal_width, d.data(), H, W, tm.x,
+                           tm.y, g.flip);
         }
         b.depth.push_back(std::move(d));
       }
@@ -255,8 +241,8 @@ class Dataset {
         b.pose.push_back(std::move(pt));
       }
     }
-    const Eigen::Matrix3d KT = transform_intrinsics(s.K_T, tx, ty, g.flip, W);
-    const Eigen::Matrix3d KC = transform_intrinsics(s.K_RGB, cx, cy, g.flip, W);
+    const Eigen::Matrix3d KT = transform_intrinsics(s.K_T, tm.x, tm.y, g.flip, W);
+    const Eigen::Matrix3d KC = transform_intrinsics(s.K_RGB, cm.x, cm.y, g.flip, W);
     const Eigen::Matrix4d T = g.flip ? mirror_x(s.T_T2RGB) : s.T_T2RGB;
     b.K_T = Tensor<float>({1, 3, 3});
     b.K_RGB = Tensor<float>({1, 3, 3});
@@ -271,24 +257,6 @@ class Dataset {
   }
 
  private:
-  // One representation of a resampled raw image, (1, C, H, W).
-  Tensor<float> thermal_image(const std::vector<float>& raw, int bits, thermal::Representation rep,
-                              bool normalise, int H, int W) const {
-    const Index n = static_cast<Index>(H) * W;
-    const int C = thermal::representation_channels(rep);
-    Tensor<float> out({1, C, H, W});
-    if (bits == 16) {
-      thermal::thermal_representation(raw.data(), n, rep, *opt_.range, opt_.planck, out.data());
-    } else {  // 8-bit: already a clipped image
-      float* x = out.data() + (C - 1) * n;
-      for (Index i = 0; i < n; ++i)
-        x[i] = std::clamp(raw[static_cast<std::size_t>(i)] / 255.0f, 0.0f, 1.0f);
-      if (C == 3) thermal::apply_colormap(thermal::Colormap::Jet, x, n, out.data());
-    }
-    if (normalise) thermal::normalise(out.data(), out.numel());
-    return out;
-  }
-
   std::vector<Sequence> seqs_;
   DatasetOptions opt_;
   std::vector<std::pair<int, Index>> index_;

@@ -28,20 +28,22 @@
 #include <vector>
 
 #include "../core/error.hpp"
+#include "../core/scene.hpp"
 #include "../core/tape.hpp"
 #include "../core/tensor.hpp"
 #include "../data/augment.hpp"
 #include "../data/dataset.hpp"
+#include "../data/frame.hpp"
 #include "../data/layout.hpp"
 #include "../data/pose.hpp"
 #include "../io/image.hpp"
 #include "../io/npy.hpp"
 #include "../nn/disp_resnet.hpp"
+#include "../nn/module.hpp"
 #include "../nn/pose_resnet.hpp"
 #include "../ops/conv.hpp"
 #include "../thermal/representation.hpp"
 #include "depth_metrics.hpp"
-#include "frame.hpp"
 #include "pose_metrics.hpp"
 
 namespace tsfm::eval {
@@ -51,7 +53,7 @@ inline constexpr Index kSnippetLength = 5;
 struct EvalOptions {
   data::DatasetOptions data;  // split, height, width, input representation, range (sequence_length,
                               // interval and augmentation are ignored)
-  double depth_cap = 10;      // metres: 10 indoor, 80 outdoor
+  double depth_cap = scene_defaults(Scene::Indoor).depth_cap;  // metres (the scene type's)
   Index frame_step = 1;       // depth on every k-th frame; snippets start every k-th frame
   Index max_frames = 0;       // the first max_frames frames of each sequence; 0 = all
   bool rgb_input = false;     // the RGB baseline's networks take the RGB image
@@ -82,24 +84,12 @@ struct EvalResult {
 inline Tensor<float> frame_input(const data::Sequence& s, Index f, const data::DatasetOptions& opt,
                                  const thermal::ThermalRange& range, bool rgb) {
   const int H = opt.height, W = opt.width;
-  if (rgb) {
-    const io::Image8 c = io::read_rgb_png(s.rgb_path(f));
-    check(c.width == s.rgb_width && c.height == s.rgb_height, s.rgb_path(f), ": frame is ", c.width,
-          " x ", c.height, ", expected ", s.rgb_width, " x ", s.rgb_height);
-    Tensor<float> x({1, 3, H, W});
-    data::resample(c.data.data(), 3, c.height, c.width, true, x.data(), H, W,
-                   resize_map(c.width, W), resize_map(c.height, H), false);
-    for (Index i = 0; i < x.numel(); ++i) x[i] /= 255.0f;
-    if (opt.normalise_input) thermal::normalise(x.data(), x.numel());
-    return x;
-  }
-  const io::ThermalImage t = io::read_thermal_png(s.thermal_path(f), opt.allow_8bit_thermal);
-  check(t.width == s.thermal_width && t.height == s.thermal_height, s.thermal_path(f),
-        ": frame is ", t.width, " x ", t.height, ", expected ", s.thermal_width, " x ",
-        s.thermal_height);
-  Tensor<float> x = thermal_frame(t, H, W, opt.input, range, opt.planck);
-  if (opt.normalise_input) thermal::normalise(x.data(), x.numel());
-  return x;
+  if (rgb)
+    return data::rgb_image(data::read_rgb_frame(s, f),
+                           data::frame_map(s.rgb_width, s.rgb_height, W, H), opt.normalise_input);
+  return data::thermal_image(data::read_thermal_frame(s, f, opt.allow_8bit_thermal),
+                             data::frame_map(s.thermal_width, s.thermal_height, W, H), opt.input,
+                             range, opt.planck, opt.normalise_input);
 }
 
 namespace detail {
@@ -113,30 +103,6 @@ inline Tensor<float> stack(const std::vector<Tensor<float>>& xs) {
               out.data() + static_cast<Index>(i) * xs[i].numel());
   return out;
 }
-
-// Puts the nets in eval mode and restores their modes on destruction.
-class EvalModeScope {
- public:
-  EvalModeScope(nn::DispResNet<float>& disp, nn::PoseResNet<float>* pose)
-      : disp_(disp),
-        pose_(pose),
-        disp_mode_(disp.mode),
-        pose_mode_(pose ? pose->mode : Mode::Eval) {
-    disp_.mode = Mode::Eval;
-    if (pose_) pose_->mode = Mode::Eval;
-  }
-  ~EvalModeScope() {
-    disp_.mode = disp_mode_;
-    if (pose_) pose_->mode = pose_mode_;
-  }
-  EvalModeScope(const EvalModeScope&) = delete;
-  EvalModeScope& operator=(const EvalModeScope&) = delete;
-
- private:
-  nn::DispResNet<float>& disp_;
-  nn::PoseResNet<float>* pose_;
-  Mode disp_mode_, pose_mode_;
-};
 
 inline Index frames_in_span(const data::Sequence& s, const EvalOptions& opt) {
   return opt.max_frames > 0 ? std::min(s.size(), opt.max_frames) : s.size();
@@ -276,9 +242,9 @@ inline EvalResult evaluate(nn::DispResNet<float>& disp, nn::PoseResNet<float>* p
   }
   check(!opt.depth || any_gt, "evaluate: no evaluated frame of ", root, "/", d.split,
         " has Depth_T ground truth (evaluate pose only with depth = false)");
-  const thermal::ThermalRange range = d.range ? *d.range : data::range_for_split(d.split);
+  const thermal::ThermalRange range = data::thermal_range(d);
 
-  const detail::EvalModeScope modes(disp, pose);
+  const nn::ModeGuard modes(Mode::Eval, &disp, pose);
   const NoGradGuard no_grad;
   const FixedConvWeights<float> fixed(pose ? nn::parameter_data<float>(disp, *pose)
                                            : nn::parameter_data<float>(disp));

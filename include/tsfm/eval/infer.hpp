@@ -1,6 +1,6 @@
 // Inference on a folder of thermal frames (no ground truth): depth from DispResNet and, with a
 // PoseResNet, the camera trajectory. The frames go through exactly the training preprocessing
-// (data/dataset.hpp with its defaults, no augmentation): raw counts resized to the network
+// (data/frame.hpp, the Dataset's defaults, no augmentation): raw counts resized to the network
 // resolution by data::resample, clipped to τ (N_NC, thermal::thermal_representation), then
 // (x - 0.45) / 0.225. An 8-bit frame (read only when allowed) stands in as values / 255.
 //
@@ -39,17 +39,18 @@
 #include "../core/tensor.hpp"
 #include "../data/augment.hpp"
 #include "../data/calib.hpp"
+#include "../data/frame.hpp"
 #include "../geometry/pose.hpp"
 #include "../io/detail/file.hpp"
 #include "../io/image.hpp"
 #include "../io/npy.hpp"
 #include "../nn/disp_resnet.hpp"
+#include "../nn/module.hpp"
 #include "../nn/pose_resnet.hpp"
 #include "../ops/conv.hpp"
 #include "../thermal/colormap.hpp"
 #include "../thermal/radiometry.hpp"
 #include "../thermal/representation.hpp"
-#include "frame.hpp"
 #include "pose_metrics.hpp"
 #include "trajectory.hpp"
 
@@ -126,7 +127,8 @@ inline void check_network_size(int height, int width) {
 inline Tensor<float> clipped_thermal(const io::ThermalImage& th, int H, int W,
                                      const thermal::ThermalRange& range,
                                      const thermal::Planck& planck = {}) {
-  return thermal_frame(th, H, W, thermal::Representation::NarrowClip, range, planck);
+  return data::thermal_image(th, data::frame_map(th.width, th.height, W, H),
+                             thermal::Representation::NarrowClip, range, planck, false);
 }
 
 // The network input of a frame, (1, 1, H, W): the clipped image, then (x - 0.45) / 0.225.
@@ -141,7 +143,8 @@ inline Tensor<float> thermal_input(const io::ThermalImage& th, int H, int W,
 // Intrinsics of (in_w, in_h) images carried to the network resolution (W, H).
 inline Eigen::Matrix3d scale_intrinsics(const Eigen::Matrix3d& K, int in_w, int in_h, int W,
                                         int H) {
-  return data::transform_intrinsics(K, resize_map(in_w, W), resize_map(in_h, H), false, W);
+  const data::FrameMap m = data::frame_map(in_w, in_h, W, H);
+  return data::transform_intrinsics(K, m.x, m.y, false, W);
 }
 
 // A 3 x 3 intrinsics file for (width, height) images: read strictly (data::read_intrinsics), and
@@ -303,21 +306,6 @@ struct InferResult {
 };
 
 namespace detail {
-// Sets a network to eval mode for a scope.
-template <class Net>
-struct EvalScope {
-  Net* net;
-  Mode prev;
-  explicit EvalScope(Net* n) : net(n), prev(n ? n->mode : Mode::Eval) {
-    if (net) net->mode = Mode::Eval;
-  }
-  ~EvalScope() {
-    if (net) net->mode = prev;
-  }
-  EvalScope(const EvalScope&) = delete;
-  EvalScope& operator=(const EvalScope&) = delete;
-};
-
 // Images lo..hi-1 of x (N, C, H, W) as their own batch.
 inline Tensor<float> slice_n(const Tensor<float>& x, Index lo, Index hi) {
   Tensor<float> out({hi - lo, x.c(), x.h(), x.w()});
@@ -407,8 +395,7 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
   NoGradGuard no_grad;
   const FixedConvWeights<float> fixed(pose ? nn::parameter_data<float>(disp, *pose)
                                            : nn::parameter_data<float>(disp));
-  detail::EvalScope<nn::DispResNet<float>> disp_eval(&disp);
-  detail::EvalScope<nn::PoseResNet<float>> pose_eval(pose);
+  const nn::ModeGuard eval_mode(Mode::Eval, &disp, pose);
   const Index hw = static_cast<Index>(H) * W;
   std::vector<Eigen::Matrix4d> relative;
   Tensor<float> prev;  // (1, 1, H, W) the previous batch's last input

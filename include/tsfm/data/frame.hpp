@@ -1,0 +1,110 @@
+// A stored frame as the networks see it: the one preprocessing behind training (Dataset),
+// evaluation and inference. The image is resampled onto the network grid (data::resample: a plain
+// resize, or a sample's zoom, crop and flip; augment.hpp), then
+//   thermal  raw counts -> a representation (thermal/representation.hpp); an 8-bit file, which has
+//            no radiometry, gives its values / 255 clamped to [0, 1] in place of the clipped image
+//            (through jet for the three-channel N_CC)
+//   RGB      rgb / 255
+// and each is normalised (x - 0.45) / 0.225 when asked.
+#pragma once
+#include <algorithm>
+#include <vector>
+
+#include "../core/error.hpp"
+#include "../core/tensor.hpp"
+#include "../io/image.hpp"
+#include "../thermal/colormap.hpp"
+#include "../thermal/radiometry.hpp"
+#include "../thermal/representation.hpp"
+#include "augment.hpp"
+#include "layout.hpp"
+
+namespace tsfm::data {
+
+// Where a stored image's pixels land on the network grid (height × width): one axis map each way
+// and the flip.
+struct FrameMap {
+  int height = 0, width = 0;
+  AxisMap x, y;
+  bool flip = false;
+};
+
+// A stored_w × stored_h image onto the H × W grid under augmentation g (none: a plain resize).
+inline FrameMap frame_map(int stored_w, int stored_h, int W, int H, const Augmentation& g = {}) {
+  return {H, W, axis_map(stored_w, W, g.zoomed_w, g.crop_x),
+          axis_map(stored_h, H, g.zoomed_h, g.crop_y), g.flip};
+}
+
+// Frame f of s, checked against the sequence's size.
+inline io::ThermalImage read_thermal_frame(const Sequence& s, Index f, bool allow_8bit) {
+  io::ThermalImage th = io::read_thermal_png(s.thermal_path(f), allow_8bit);
+  check(th.width == s.thermal_width && th.height == s.thermal_height, s.thermal_path(f),
+        ": frame is ", th.width, " x ", th.height, ", expected ", s.thermal_width, " x ",
+        s.thermal_height);
+  return th;
+}
+
+inline io::Image8 read_rgb_frame(const Sequence& s, Index f) {
+  io::Image8 rgb = io::read_rgb_png(s.rgb_path(f));
+  check(rgb.width == s.rgb_width && rgb.height == s.rgb_height, s.rgb_path(f), ": frame is ",
+        rgb.width, " x ", rgb.height, ", expected ", s.rgb_width, " x ", s.rgb_height);
+  return rgb;
+}
+
+// A thermal frame's raw counts on the grid, height·width values.
+inline std::vector<float> resample_thermal(const io::ThermalImage& th, const FrameMap& m) {
+  check(th.width > 0 && th.height > 0 &&
+            th.data.size() == static_cast<std::size_t>(th.width) * th.height,
+        "resample_thermal: a ", th.width, " x ", th.height, " frame holds ", th.data.size(),
+        " values");
+  std::vector<float> raw(static_cast<std::size_t>(m.height) * m.width);
+  resample(th.data.data(), 1, th.height, th.width, false, raw.data(), m.height, m.width, m.x, m.y,
+           m.flip);
+  return raw;
+}
+
+// One representation of raw counts on the H × W grid, from a `bits`-bit file: (1, C, H, W),
+// C = representation_channels(rep).
+inline Tensor<float> thermal_image(const std::vector<float>& raw, int bits, int H, int W,
+                                   thermal::Representation rep, const thermal::ThermalRange& range,
+                                   const thermal::Planck& planck, bool normalise) {
+  const Index n = static_cast<Index>(H) * W;
+  check(static_cast<Index>(raw.size()) == n, "thermal_image: ", raw.size(), " raw values for a ",
+        H, " x ", W, " image");
+  const int C = thermal::representation_channels(rep);
+  Tensor<float> out({1, C, H, W});
+  if (bits == 16) {
+    thermal::thermal_representation(raw.data(), n, rep, range, planck, out.data());
+  } else {  // 8-bit: already a clipped image
+    float* x = out.data() + (C - 1) * n;
+    for (Index i = 0; i < n; ++i)
+      x[i] = std::clamp(raw[static_cast<std::size_t>(i)] / 255.0f, 0.0f, 1.0f);
+    if (C == 3) thermal::apply_colormap(thermal::Colormap::Jet, x, n, out.data());
+  }
+  if (normalise) thermal::normalise(out.data(), out.numel());
+  return out;
+}
+
+// A thermal frame on the grid in one representation, (1, C, H, W).
+inline Tensor<float> thermal_image(const io::ThermalImage& th, const FrameMap& m,
+                                   thermal::Representation rep, const thermal::ThermalRange& range,
+                                   const thermal::Planck& planck, bool normalise) {
+  return thermal_image(resample_thermal(th, m), th.bit_depth, m.height, m.width, rep, range,
+                       planck, normalise);
+}
+
+// An RGB frame on the grid, (1, 3, H, W).
+inline Tensor<float> rgb_image(const io::Image8& rgb, const FrameMap& m, bool normalise) {
+  check(rgb.channels == 3 &&
+            rgb.data.size() == static_cast<std::size_t>(rgb.width) * rgb.height * 3,
+        "rgb_image: expected a ", rgb.width, " x ", rgb.height, " RGB image, got ", rgb.channels,
+        " channels and ", rgb.data.size(), " values");
+  Tensor<float> x({1, 3, m.height, m.width});
+  resample(rgb.data.data(), 3, rgb.height, rgb.width, true, x.data(), m.height, m.width, m.x, m.y,
+           m.flip);
+  for (Index i = 0; i < x.numel(); ++i) x[i] /= 255.0f;
+  if (normalise) thermal::normalise(x.data(), x.numel());
+  return x;
+}
+
+}  // namespace tsfm::data
