@@ -53,7 +53,7 @@ void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc) {
   train::TrainModel m(1, 0);
   m.recompute = rc;
   Adam<float> opt(named_parameters<float>(m), AdamOptions{});
-  const loss::LossConfig cfg = loss::LossConfig::preset(false, mode);
+  const loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, mode);
   train::StepResult r = train::train_step(m, opt, b, cfg);  // warm-up: first-touch allocations
   reset_peak_tensor_bytes();
   const std::int64_t base = live_tensor_bytes();

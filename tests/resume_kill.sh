@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # kill -9 in the middle of an epoch, then --resume: the run must end with the same weights, Adam
-# state and logs, byte for byte, as a run that was never interrupted.
+# state and logs, byte for byte, as a run that was never interrupted; a resume with other
+# settings is refused, naming the flags.
 # Usage: resume_kill.sh TSFM_TRAIN DATA WORK
 set -euo pipefail
 train=$1 data=$2 work=$3
@@ -30,5 +31,13 @@ for f in dispnet_checkpoint.safetensors exp_pose_checkpoint.safetensors checkpoi
          dispnet_model_best.safetensors progress_log_full.csv progress_log_summary.csv validation.json; do
   if cmp -s "$work/whole/$f" "$work/cut/$f"; then echo "same: $f"; else echo "DIFFERENT: $f"; status=1; fi
 done
+# Other settings are refused, each named by its flag with both values as the flag gives them.
+if "$train" "${common[@]}" --name cut --resume --seed 7 --no-augment 2> "$work/refused.txt"; then
+  echo "a resume with other settings ran"; status=1
+elif grep -q -- "--seed 0 (now 7), --no-augment false (now true)" "$work/refused.txt"; then
+  echo "refused: other settings"
+else
+  echo "the refusal does not name the flags:"; cat "$work/refused.txt"; status=1
+fi
 rm -rf "$work"
 exit $status

@@ -246,7 +246,7 @@ TEST_CASE("multispectral_loss: gradient check through both networks (MS, T, RGB)
   for (LossMode mode : {LossMode::MS, LossMode::T, LossMode::RGB}) {
     CAPTURE(mode_name(mode));
     LossRig rig(mode == LossMode::RGB ? 3 : 1);
-    LossConfig cfg = LossConfig::preset(false, mode);
+    LossConfig cfg = LossConfig::preset(Scene::Indoor, mode);
     cfg.auto_mask = false;  // a step function: see the pairwise fixture
     cfg.num_scales = 2;
     cfg.smooth = 0.1;
@@ -270,7 +270,7 @@ TEST_CASE("multispectral_loss: visible_grad keeps the visible terms' gradient fr
     NoGradGuard ng;
     p0 = rig.predict(1);
   }
-  LossConfig cfg = LossConfig::preset(false, LossMode::MS);
+  LossConfig cfg = LossConfig::preset(Scene::Indoor, LossMode::MS);
   cfg.lambda_T = 0;
   cfg.forward_warp.mask_holes = true;
   struct Grads {
@@ -345,7 +345,7 @@ TEST_CASE("multispectral_loss: depth_unit k is the same loss as depths and trans
   }
   for (const bool options : {false, true}) {
     CAPTURE(options);
-    LossConfig cfg = LossConfig::preset(false, LossMode::MS);
+    LossConfig cfg = LossConfig::preset(Scene::Indoor, LossMode::MS);
     cfg.forward_warp.mask_holes = cfg.forward_warp.depth_order = options;
     if (options) cfg.forward_warp.carried = CarriedDepth::Visible;
     const LossTerms<double> metres = multispectral_loss(q, rig.in, cfg);
@@ -368,7 +368,7 @@ TEST_CASE("multispectral_loss: the terms, weights and modes") {
   LossRig rig(1);
   NoGradGuard ng;
   const Predictions<double> p = rig.predict(1);
-  LossConfig ms = LossConfig::preset(false, LossMode::MS);
+  LossConfig ms = LossConfig::preset(Scene::Indoor, LossMode::MS);
   const LossTerms<double> a = multispectral_loss(p, rig.in, ms);
   CHECK(a.rec_T > 0);
   CHECK(a.gc_T > 0);
@@ -379,7 +379,7 @@ TEST_CASE("multispectral_loss: the terms, weights and modes") {
   CHECK(a.total.value()[0] ==
         doctest::Approx(0.25 * (a.rec_T + 0.5 * a.gc_T) + 1.0 * (a.rec_V + 0.5 * a.gc_V)).epsilon(1e-12));
   // T: the same thermal terms, no visible ones; its images are never read.
-  LossConfig t = LossConfig::preset(false, LossMode::T);
+  LossConfig t = LossConfig::preset(Scene::Indoor, LossMode::T);
   LossInputs<double> no_rgb = rig.in;
   no_rgb.rgb.clear();
   const LossTerms<double> b = multispectral_loss(p, no_rgb, t);
@@ -387,7 +387,7 @@ TEST_CASE("multispectral_loss: the terms, weights and modes") {
   CHECK(b.rec_V == 0);
   CHECK(b.total.value()[0] == doctest::Approx(0.25 * (a.rec_T + 0.5 * a.gc_T)).epsilon(1e-12));
   // Outdoor preset: γT 0.85, λT 1, λV 0.1.
-  const LossConfig o = LossConfig::preset(true, LossMode::MS);
+  const LossConfig o = LossConfig::preset(Scene::Outdoor, LossMode::MS);
   CHECK(o.gamma_T == 0.85);
   CHECK(o.gamma_V == 0.30);
   CHECK(o.lambda_T == 1.0);

@@ -84,7 +84,7 @@ TEST_CASE("loss: ground-truth depth and poses cost less than a constant depth or
   fs::remove_all(root);
   REQUIRE(b.has_depth());
   NoGradGuard ng;
-  loss::LossConfig cfg = loss::LossConfig::preset(false, loss::LossMode::MS);
+  loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
   for (const bool paper_warp : {true, false}) {
     CAPTURE(paper_warp);
     if (!paper_warp) {
@@ -110,7 +110,7 @@ TEST_CASE("train_step: a non-finite loss skips the step and changes nothing; the
   data::Batch b = sample_batch("train_indoor.txt", false);
   train::TrainModel m(1, 3);
   Adam<float> opt(named_parameters<float>(m), AdamOptions{});
-  const loss::LossConfig cfg = loss::LossConfig::preset(false, loss::LossMode::MS);
+  const loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
   const Tensor<float> w0 = m.disp.encoder.conv1.weight.value();
   const Tensor<float> rm0 = m.disp.encoder.bn1.running_mean;
   data::Batch bad = b;
@@ -140,7 +140,7 @@ TEST_CASE("train_step: a non-finite loss skips the step and changes nothing; the
 
 TEST_CASE("train_step: recomputing the networks' activations gives the same step, bit for bit") {
   const data::Batch b = sample_batch("train_indoor.txt", false);
-  const loss::LossConfig cfg = loss::LossConfig::preset(false, loss::LossMode::MS);
+  const loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
   // The parameters and running statistics after two steps, in visiting order.
   const auto run = [&](train::Recompute rc, double* loss) {
     train::TrainModel m(1, 5);
@@ -182,7 +182,7 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
   c.batch = 1;
   c.epochs = 2, c.epoch_size = 2;
   c.val_batches = 1;
-  c.loss = loss::LossConfig::preset(false, loss::LossMode::MS);
+  c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
   c.name = "whole";
   CHECK(train::Trainer(c).run() == 4);
   for (const char* f : {"checkpoint.safetensors", "dispnet_checkpoint.safetensors",
@@ -251,20 +251,22 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
   train::TrainConfig bad = c;
   bad.height = 100;
   CHECK_THROWS_WITH(train::Trainer{bad},
-                    "tsfm-train: --height and --width must be positive multiples of 32, got 100 x 128");
+                    "TrainConfig.height and TrainConfig.width must be positive multiples of 32, got "
+                    "100 x 128");
   bad = c;
   bad.name = "nothing_here";
   CHECK_THROWS_WITH(train::Trainer(bad).run(),
-                    doctest::Contains("--resume: no checkpoint at"));
-  // A resume with other settings than the run's is refused, each flag named with both values,
-  // before anything is read or written; the run then resumes with its own.
+                    doctest::Contains("TrainConfig.resume: no checkpoint at"));
+  // A resume with other settings than the run's is refused, each field named with both values,
+  // before anything is read or written; the run then resumes with its own. (tsfm-train names
+  // the flags: tests/resume_kill.sh.)
   {
     const nlohmann::json saved = nlohmann::json::parse(slurp(dir + "/resumed/run.json"));
-    CHECK(saved["settings"]["--mode"] == "MS");
-    CHECK(saved["settings"]["--epoch-size"] == 2);
-    CHECK(saved["settings"]["-r"] == 1.0);
+    CHECK(saved["settings"]["loss.mode"] == "MS");
+    CHECK(saved["settings"]["epoch_size"] == 2);
+    CHECK(saved["settings"]["loss.lambda_V"] == 1.0);
     CHECK(saved["threads"] == max_threads());
-    CHECK_FALSE(saved["settings"].contains("--epochs"));  // a run may be extended
+    CHECK_FALSE(saved["settings"].contains("epochs"));  // a run may be extended
     const std::string ck = slurp(dir + "/resumed/checkpoint.safetensors");
     train::TrainConfig other = c;
     other.loss.mode = loss::LossMode::T;
@@ -272,12 +274,15 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
     other.loss.lambda_V = 0.5;
     other.loss.forward_warp.detach_flow = true;
     other.epochs = 5;
-    CHECK_THROWS_WITH(train::Trainer(other).run(),
-                      ("tsfm-train: --resume: the run in " + dir +
-                       "/resumed/run.json was started with --mode MS (now T), --epoch-size 2 "
-                       "(now 3), -r 1.0 (now 0.5), --detach-flow false (now true). Resume it with "
-                       "its own settings, or give a new --name to start another run.")
-                          .c_str());
+    CHECK_THROWS_WITH_AS(
+        train::Trainer(other).run(),
+        ("TrainConfig.resume: the run in " + dir +
+         "/resumed/run.json was started with TrainConfig.loss.mode MS (now T), "
+         "TrainConfig.epoch_size 2 (now 3), TrainConfig.loss.lambda_V 1.0 (now 0.5), "
+         "TrainConfig.loss.forward_warp.detach_flow false (now true). Resume it with its own "
+         "settings, or give a new TrainConfig.name to start another run.")
+            .c_str(),
+        train::ResumeRefused);
     CHECK(slurp(dir + "/resumed/checkpoint.safetensors") == ck);
     {  // a damaged file is named
       std::ofstream f(dir + "/resumed/run.json");
@@ -289,4 +294,28 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
     CHECK(train::Trainer(c).run() == 2);
   }
   fs::remove_all(dir);
+}
+
+TEST_CASE("trainer: an error in validation leaves each net in the mode it had") {
+  namespace fs = std::filesystem;
+  const std::string root = (fs::temp_directory_path() / "tsfm_test_val_error").string();
+  fs::remove_all(root);
+  fs::copy(test::data_path("sample"), root, fs::copy_options::recursive);
+  // The first validation frame cut after its header: opening the split reads only the headers,
+  // the first validation batch decodes it.
+  const std::string frame = root + "/indoor_dark_slow_00/Thermal/000000.png";
+  const std::string head = slurp(frame).substr(0, 40);
+  std::ofstream(frame, std::ios::binary | std::ios::trunc) << head;
+  train::TrainConfig c;
+  c.data = root;
+  c.save_dir = root + "/runs";
+  c.height = 96, c.width = 128;
+  c.batch = 1, c.val_batches = 1;
+  train::Trainer t(c);
+  t.model().pose.mode = Mode::Eval;
+  CHECK(t.model().disp.mode == Mode::Train);
+  CHECK_THROWS_WITH_AS(t.validation_loss(), doctest::Contains("truncated PNG"), Error);
+  CHECK(t.model().disp.mode == Mode::Train);
+  CHECK(t.model().pose.mode == Mode::Eval);
+  fs::remove_all(root);
 }

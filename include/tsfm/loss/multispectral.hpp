@@ -11,11 +11,13 @@
 // paper, visible_grad keeps the visible terms' gradient from the depths or from the poses.
 // Modes: T (thermal terms only; λV ignored), MS (both), RGB (the baseline of Bian et al.: RGB
 // input, the RGB images warped with their own depths and poses, λV = 1, K = K_RGB).
-// Presets [γT, γV, λT, λV]: indoor [0.15, 0.85, 0.25, 1.0], outdoor [0.85, 0.30, 1.0, 0.1].
+// Presets [γT, γV, λT, λV] by scene type (core/scene.hpp): indoor [0.15, 0.85, 0.25, 1.0],
+// outdoor [0.85, 0.30, 1.0, 0.1].
 #pragma once
 #include <string>
 #include <vector>
 
+#include "../core/scene.hpp"
 #include "../geometry/forward_warp.hpp"
 #include "../geometry/pose.hpp"
 #include "../ops/upsample.hpp"
@@ -55,8 +57,11 @@ inline VisibleGrad parse_visible_grad(const std::string& s) {
 struct LossConfig {
   LossMode mode = LossMode::MS;
   double alpha = 1, beta = 0.5, smooth = 0;  // L_rec, L_gc and smoothness weights
-  double lambda_T = 0.25, lambda_V = 1.0;    // thermal and visible term weights
-  double gamma_T = 0.15, gamma_V = 0.85;     // SSIM weights
+  // Thermal and visible term weights and SSIM weights: the indoor preset's.
+  double lambda_T = scene_defaults(Scene::Indoor).lambda_T;
+  double lambda_V = scene_defaults(Scene::Indoor).lambda_V;
+  double gamma_T = scene_defaults(Scene::Indoor).gamma_T;
+  double gamma_V = scene_defaults(Scene::Indoor).gamma_V;
   bool with_ssim = true;
   bool thr_mask = true, rgb_mask = true;  // M_gc in the thermal and the visible terms
   bool auto_mask = true;                  // M_ns
@@ -70,12 +75,12 @@ struct LossConfig {
   // (scene depth) / (the depth net's initial 0.2) spares the networks a scale they must first reach.
   double depth_unit = 1;
 
-  static LossConfig preset(bool outdoor, LossMode mode) {
+  // The scene type's [γT, γV, λT, λV] (core/scene.hpp); the RGB baseline's λ are [0, 1].
+  static LossConfig preset(Scene scene, LossMode mode) {
+    const SceneDefaults d = scene_defaults(scene);
     LossConfig c;
     c.mode = mode;
-    if (outdoor) {
-      c.gamma_T = 0.85, c.gamma_V = 0.30, c.lambda_T = 1.0, c.lambda_V = 0.1;
-    }
+    c.gamma_T = d.gamma_T, c.gamma_V = d.gamma_V, c.lambda_T = d.lambda_T, c.lambda_V = d.lambda_V;
     if (mode == LossMode::RGB) c.lambda_T = 0, c.lambda_V = 1;
     return c;
   }

@@ -32,7 +32,7 @@ inline Recompute parse_recompute(const std::string& s) {
   if (s == "none") return Recompute::None;
   if (s == "pose") return Recompute::Pose;
   if (s == "all") return Recompute::All;
-  throw Error("--recompute: expected none, pose or all, got '" + s + "'");
+  throw Error("recompute: expected none, pose or all, got '" + s + "'");
 }
 
 inline const char* recompute_name(Recompute r) {

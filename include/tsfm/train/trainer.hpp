@@ -13,8 +13,9 @@
 //                                 up to the resumed epoch), best.json: the best and its epoch
 //   progress_log_full.csv         a row per step
 //   progress_log_summary.csv      a row per epoch
-//   run.json                      the settings the run's numbers depend on, by flag, and its
-//                                 thread count; a resume with other settings is refused
+//   run.json                      the settings the run's numbers depend on, by TrainConfig field
+//                                 (TrainConfig::settings), and its thread count; a resume with
+//                                 other settings is refused (ResumeRefused)
 // All but the logs are written atomically. The logs are appended to and flushed; a resume cuts
 // them back to the checkpoint's step, so rows written after it (and a torn last line after a
 // kill) are dropped and written again, identically.
@@ -33,20 +34,24 @@
 #include <string>
 #include <vector>
 
+#include "../core/scene.hpp"
 #include "../data/loader.hpp"
 #include "../eval/evaluate.hpp"
 #include "../io/detail/file.hpp"
+#include "../nn/module.hpp"
 #include "../nn/weights.hpp"
 #include "checkpoint.hpp"
 #include "step.hpp"
 
 namespace tsfm::train {
 
+// Errors name a field as "TrainConfig.<field>" ("TrainConfig.loss.lambda_V"), the names that
+// settings() and run.json use.
 struct TrainConfig {
   std::string data;                 // dataset root (prepared ViViD layout)
   std::string name = "tsfm";        // run name: the folder under save_dir
   std::string save_dir = "checkpoints";
-  bool outdoor = false;             // --scene-type
+  Scene scene = Scene::Indoor;      // the splits, τ and the GT depth cap (loss: its own preset)
   loss::LossConfig loss;
   int epochs = 150;
   Index epoch_size = 400;           // steps an epoch; 0: one pass over the training split
@@ -72,10 +77,99 @@ struct TrainConfig {
   int max_bad_steps = 5;            // the NaN guard stops the run after this many in a row
   Recompute recompute = kDefaultRecompute;  // activations recomputed in backward: less memory
 
-  std::string split(const char* kind) const {
-    return std::string(kind) + (outdoor ? "_outdoor.txt" : "_indoor.txt");
-  }
+  std::string split(Split kind) const { return split_name(scene, kind); }
   std::string run_dir() const { return save_dir + "/" + name; }
+
+  // The settings a run's numbers depend on, by field. Left out: what may change between a run's
+  // parts without changing its numbers (epochs, max_steps, recompute, print_freq, max_bad_steps,
+  // data, save_dir, name, resume) and what matters only at its start (pretrained_*, init_depth).
+  nlohmann::ordered_json settings() const {
+    const loss::LossConfig& l = loss;
+    const ForwardWarpOptions& w = l.forward_warp;
+    return {{"loss.mode", loss::mode_name(l.mode)},
+            {"scene", scene_name(scene)},
+            {"batch", batch},
+            {"height", height},
+            {"width", width},
+            {"epoch_size", epoch_size},
+            {"seed", seed},
+            {"adam.lr", adam.lr},
+            {"adam.beta1", adam.beta1},
+            {"adam.beta2", adam.beta2},
+            {"adam.weight_decay", adam.weight_decay},
+            {"pose_lr_scale", pose_lr_scale},
+            {"pose_scale", pose_scale},
+            {"sequence_length", sequence_length},
+            {"interval", interval},
+            {"augment", augment},
+            {"loss.num_scales", l.num_scales},
+            {"loss.alpha", l.alpha},
+            {"loss.beta", l.beta},
+            {"loss.smooth", l.smooth},
+            {"loss.lambda_T", l.lambda_T},
+            {"loss.lambda_V", l.lambda_V},
+            {"loss.gamma_T", l.gamma_T},
+            {"loss.gamma_V", l.gamma_V},
+            {"loss.with_ssim", l.with_ssim},
+            {"loss.thr_mask", l.thr_mask},
+            {"loss.rgb_mask", l.rgb_mask},
+            {"loss.auto_mask", l.auto_mask},
+            {"loss.detach_weight_mask", l.detach_weight_mask},
+            {"loss.min_valid_fraction", l.min_valid_fraction},
+            {"loss.forward_warp.mask_holes", w.mask_holes},
+            {"loss.forward_warp.carried",
+             w.carried == CarriedDepth::Visible ? "visible" : "thermal"},
+            {"loss.forward_warp.depth_order", w.depth_order},
+            {"loss.forward_warp.depth_order_sigma", w.depth_order_sigma},
+            {"loss.forward_warp.detach_flow", w.detach_flow},
+            {"loss.visible_grad", loss::visible_grad_name(l.visible_grad)},
+            {"loss.depth_unit", l.depth_unit},
+            {"depth_warmup", depth_warmup},
+            {"visible_warmup", visible_warmup},
+            {"visible_ramp", visible_ramp},
+            {"with_gt", with_gt},
+            {"val_frame_step", val_frame_step},
+            {"val_batches", val_batches}};
+  }
+};
+
+// One setting whose value in a run's run.json differs from the resuming config's.
+struct SettingChange {
+  std::string field;  // as TrainConfig::settings() names it
+  nlohmann::ordered_json saved, now;
+};
+
+// A resume refused: the run was started with other settings. what() names each field with both
+// values; message(show) writes each change as `show` does (a tool: by its flag).
+class ResumeRefused : public Error {
+ public:
+  using Show = std::function<std::string(const SettingChange&)>;
+  ResumeRefused(std::string run_json, std::vector<SettingChange> changed)
+      : Error(text(run_json, changed, show_field)),
+        path(std::move(run_json)),
+        changes(std::move(changed)) {}
+  std::string message(const Show& show) const { return text(path, changes, show); }
+
+  static std::string show_value(const nlohmann::ordered_json& v) {
+    return v.is_string() ? v.get<std::string>() : v.dump();
+  }
+  static std::string show_field(const SettingChange& c) {
+    return "TrainConfig." + c.field + " " + show_value(c.saved) + " (now " + show_value(c.now) +
+           ")";
+  }
+
+  std::string path;  // the run's run.json
+  std::vector<SettingChange> changes;
+
+ private:
+  static std::string text(const std::string& path, const std::vector<SettingChange>& changes,
+                          const Show& show) {
+    std::string list;
+    for (const SettingChange& c : changes) list += (list.empty() ? "" : ", ") + show(c);
+    return "TrainConfig.resume: the run in " + path + " was started with " + list +
+           ". Resume it with its own settings, or give a new TrainConfig.name to start another "
+           "run.";
+  }
 };
 
 // What the run reports as it goes; the CLI prints, tests listen.
@@ -88,73 +182,20 @@ struct TrainEvents {
 };
 
 namespace detail {
-// The settings a run's numbers depend on, by the tsfm-train flag that sets each (after the scene
-// preset). Left out: what may change between a run's parts without changing its numbers
-// (--epochs, --max-steps, --recompute, --print-freq, --max-bad-steps, the data folder) and what
-// matters only at its start (--pretrained-*, --init-depth).
-inline nlohmann::ordered_json run_settings(const TrainConfig& c) {
-  const loss::LossConfig& l = c.loss;
-  const ForwardWarpOptions& w = l.forward_warp;
-  return {{"--mode", loss::mode_name(l.mode)},
-          {"--scene-type", c.outdoor ? "outdoor" : "indoor"},
-          {"-b", c.batch},
-          {"--height", c.height},
-          {"--width", c.width},
-          {"--epoch-size", c.epoch_size},
-          {"--seed", c.seed},
-          {"--lr", c.adam.lr},
-          {"--momentum", c.adam.beta1},
-          {"--beta", c.adam.beta2},
-          {"--weight-decay", c.adam.weight_decay},
-          {"--pose-lr-scale", c.pose_lr_scale},
-          {"--pose-scale", c.pose_scale},
-          {"--sequence-length", c.sequence_length},
-          {"--interval", c.interval},
-          {"--no-augment", !c.augment},
-          {"--num-scales", l.num_scales},
-          {"-p", l.alpha},
-          {"-c", l.beta},
-          {"-s", l.smooth},
-          {"-t", l.lambda_T},
-          {"-r", l.lambda_V},
-          {"--thr-ssim", l.gamma_T},
-          {"--rgb-ssim", l.gamma_V},
-          {"--with-ssim", l.with_ssim},
-          {"--with-thr-mask", l.thr_mask},
-          {"--with-rgb-mask", l.rgb_mask},
-          {"--with-auto-mask", l.auto_mask},
-          {"--detach-weight-mask", l.detach_weight_mask},
-          {"--min-valid-fraction", l.min_valid_fraction},
-          {"--mask-holes", w.mask_holes},
-          {"--visible-depth", w.carried == CarriedDepth::Visible},
-          {"--depth-order", w.depth_order},
-          {"--depth-order-sigma", w.depth_order_sigma},
-          {"--detach-flow", w.detach_flow},
-          {"--visible-grad", loss::visible_grad_name(l.visible_grad)},
-          {"--depth-unit", l.depth_unit},
-          {"--depth-warmup", c.depth_warmup},
-          {"--visible-warmup", c.visible_warmup},
-          {"--visible-ramp", c.visible_ramp},
-          {"--with-gt", c.with_gt},
-          {"--val-frame-step", c.val_frame_step},
-          {"--val-batches", c.val_batches}};
-}
-
-inline std::string show(const nlohmann::ordered_json& v) {
-  return v.is_string() ? v.get<std::string>() : v.dump();
-}
-
-// Throws, naming each flag whose value differs, when `now` is not the run's `saved` settings.
-// A flag the run's file lacks (written by a version without it) is not checked.
-inline void check_resume_settings(const std::string& path, const nlohmann::ordered_json& saved,
-                                  const nlohmann::ordered_json& now) {
-  std::string diff;
-  for (const auto& [flag, value] : saved.items()) {
-    if (!now.contains(flag) || now[flag] == value) continue;
-    diff += (diff.empty() ? "" : ", ") + flag + " " + show(value) + " (now " + show(now[flag]) + ")";
+// The changes from `saved` (a run's run.json) to `now`. A field the run's file lacks (written by a
+// version without it) is not checked; so is one this version does not know, which `unknown` gets.
+inline std::vector<SettingChange> setting_changes(const nlohmann::ordered_json& saved,
+                                                  const nlohmann::ordered_json& now,
+                                                  std::vector<std::string>& unknown) {
+  std::vector<SettingChange> changes;
+  for (const auto& [field, value] : saved.items()) {
+    if (!now.contains(field)) {
+      unknown.push_back(field);
+    } else if (now[field] != value) {
+      changes.push_back({field, value, now[field]});
+    }
   }
-  check(diff.empty(), "tsfm-train: --resume: the run in ", path, " was started with ", diff,
-        ". Resume it with its own settings, or give a new --name to start another run.");
+  return changes;
 }
 
 inline std::string fmt(double v) {
@@ -223,19 +264,20 @@ class Trainer {
  public:
   Trainer(TrainConfig cfg, TrainEvents ev = {}) : cfg_(std::move(cfg)), ev_(std::move(ev)) {
     cfg_.loss.validate();
-    check(cfg_.epochs >= 1, "tsfm-train: --epochs must be at least 1, got ", cfg_.epochs);
-    check(cfg_.batch >= 1, "tsfm-train: -b must be at least 1, got ", cfg_.batch);
+    check(cfg_.epochs >= 1, "TrainConfig.epochs must be at least 1, got ", cfg_.epochs);
+    check(cfg_.batch >= 1, "TrainConfig.batch must be at least 1, got ", cfg_.batch);
     check(cfg_.height % 32 == 0 && cfg_.width % 32 == 0 && cfg_.height > 0 && cfg_.width > 0,
-          "tsfm-train: --height and --width must be positive multiples of 32, got ", cfg_.height,
-          " x ", cfg_.width);
-    check(std::isfinite(cfg_.adam.lr) && cfg_.adam.lr > 0, "tsfm-train: --lr must be positive, got ",
-          cfg_.adam.lr);
+          "TrainConfig.height and TrainConfig.width must be positive multiples of 32, got ",
+          cfg_.height, " x ", cfg_.width);
+    check(std::isfinite(cfg_.adam.lr) && cfg_.adam.lr > 0,
+          "TrainConfig.adam.lr must be positive, got ", cfg_.adam.lr);
     check(std::isfinite(cfg_.pose_lr_scale) && cfg_.pose_lr_scale > 0,
-          "tsfm-train: --pose-lr-scale must be positive, got ", cfg_.pose_lr_scale);
+          "TrainConfig.pose_lr_scale must be positive, got ", cfg_.pose_lr_scale);
     check(std::isfinite(cfg_.pose_scale) && cfg_.pose_scale > 0,
-          "tsfm-train: --pose-scale must be positive, got ", cfg_.pose_scale);
+          "TrainConfig.pose_scale must be positive, got ", cfg_.pose_scale);
     check(cfg_.init_depth <= 0 || cfg_.pretrained_disp.empty(),
-          "tsfm-train: --init-depth and --pretrained-disp both set the depth net; give one");
+          "TrainConfig.init_depth and TrainConfig.pretrained_disp both set the depth net; give "
+          "one");
     const Index ch = cfg_.loss.mode == loss::LossMode::RGB ? 3 : 1;
     model_ = TrainModel(ch, cfg_.seed);
     model_.recompute = cfg_.recompute;
@@ -251,7 +293,8 @@ class Trainer {
     if (cfg_.pose_lr_scale != 1) opt_->scale_lr("pose.", cfg_.pose_lr_scale);
 
     data::DatasetOptions d;
-    d.split = cfg_.split("train");
+    d.split = cfg_.split(Split::Train);
+    d.range = thermal::ThermalRange::of(cfg_.scene);
     d.height = cfg_.height, d.width = cfg_.width;
     d.sequence_length = cfg_.sequence_length, d.interval = cfg_.interval;
     d.augment = cfg_.augment;
@@ -264,7 +307,7 @@ class Trainer {
     if (cfg_.epoch_size <= 0) cfg_.epoch_size = loader_->batches_per_epoch();
 
     val_opt_ = d;
-    val_opt_.split = cfg_.split("val");
+    val_opt_.split = cfg_.split(Split::Val);
     val_opt_.augment = false;
     val_opt_.load_depth = val_opt_.load_poses = cfg_.with_gt;
     check(std::filesystem::exists(cfg_.data + "/" + val_opt_.split), cfg_.data, "/",
@@ -292,14 +335,14 @@ class Trainer {
     const std::string settings = dir + "/run.json";
     if (cfg_.resume) {
       const std::string ck = dir + "/checkpoint.safetensors";
-      check(fs::exists(ck), "tsfm-train: --resume: no checkpoint at ", ck);
+      check(fs::exists(ck), "TrainConfig.resume: no checkpoint at ", ck);
       check_settings(settings);
       st = load_checkpoint(ck, model_, *opt_);
       read_history(dir + "/validation.json", st.epoch);
       say("resumed from " + ck + " at step " + std::to_string(st.step) + ", epoch " +
           std::to_string(st.epoch));
     } else {
-      const nlohmann::ordered_json j{{"settings", detail::run_settings(cfg_)},
+      const nlohmann::ordered_json j{{"settings", cfg_.settings()},
                                      {"threads", max_threads()}};
       io::detail::write_file_atomic(settings, j.dump(1) + "\n");
     }
@@ -339,9 +382,9 @@ class Trainer {
       if (ev_.on_step)
         ev_.on_step(st.step, st.epoch, iter + 1, cfg_.epoch_size, r,
                     std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
-      check(!guard.record(r.applied), "tsfm-train: ", guard.in_a_row,
+      check(!guard.record(r.applied), "training stopped: ", guard.in_a_row,
             " steps in a row had a non-finite loss or gradient (last: ", r.problem,
-            "); stopped. The last good checkpoint is ", dir, "/checkpoint.safetensors");
+            "). The last good checkpoint is ", dir, "/checkpoint.safetensors");
       if (st.step % cfg_.epoch_size == 0 || st.step == total) {
         ++st.epoch;
         end_epoch(st, summary, epoch_steps ? epoch_loss / double(epoch_steps) : 0, skipped_epoch);
@@ -352,7 +395,7 @@ class Trainer {
   }
 
   // Validation without GT: the mean loss over the first val_batches validation batches, nets in
-  // eval mode. Returns {loss, rec_T, rec_V}.
+  // eval mode (their modes given back after it, also on an error). Returns {loss, rec_T, rec_V}.
   std::array<double, 3> validation_loss() {
     data::Dataset ds = data::Dataset::open(cfg_.data, val_opt_);
     data::LoaderOptions lo;
@@ -363,7 +406,7 @@ class Trainer {
     const Index n = std::min<Index>(cfg_.val_batches, vl.batches_per_epoch());
     NoGradGuard ng;
     const FixedConvWeights<float> fixed(nn::parameter_data<float>(model_.disp, model_.pose));
-    model_.set_mode(Mode::Eval);
+    const nn::ModeGuard eval_mode(Mode::Eval, &model_.disp, &model_.pose);
     std::array<double, 3> s{0, 0, 0};
     for (Index j = 0; j < n; ++j) {
       const data::Batch b = vl.batch(std::uint64_t(j));
@@ -373,14 +416,13 @@ class Trainer {
       s[1] += t.rec_T / double(n);
       s[2] += t.rec_V / double(n);
     }
-    model_.set_mode(Mode::Train);
     return s;
   }
 
   eval::EvalResult validate_with_gt() {
     eval::EvalOptions eo;
     eo.data = val_opt_;
-    eo.depth_cap = cfg_.outdoor ? 80 : 10;
+    eo.depth_cap = scene_defaults(cfg_.scene).depth_cap;
     eo.frame_step = cfg_.val_frame_step;
     eo.rgb_input = cfg_.loss.mode == loss::LossMode::RGB;
     return eval::evaluate(model_.disp, &model_.pose, cfg_.data, eo);
@@ -403,8 +445,14 @@ class Trainer {
     check(!j.is_discarded() && j.is_object() && j.contains("settings") &&
               j["settings"].is_object() && j.contains("threads") &&
               j["threads"].is_number_integer(),
-          path, ": expected {\"settings\": {flag: value, ...}, \"threads\": integer}");
-    detail::check_resume_settings(path, j["settings"], detail::run_settings(cfg_));
+          path, ": expected {\"settings\": {field: value, ...}, \"threads\": integer}");
+    std::vector<std::string> unknown;
+    std::vector<SettingChange> changes =
+        detail::setting_changes(j["settings"], cfg_.settings(), unknown);
+    if (!changes.empty()) throw ResumeRefused(path, std::move(changes));
+    if (!unknown.empty())
+      say(path + ": " + std::to_string(unknown.size()) + " of the run's settings (" + unknown[0] +
+          (unknown.size() > 1 ? ", ..." : "") + ") are unknown to this version and not checked");
     const int threads = j["threads"].get<int>();
     if (threads != max_threads())
       say("the run used " + std::to_string(threads) + " thread" + (threads == 1 ? "" : "s") +
