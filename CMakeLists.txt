@@ -44,6 +44,18 @@ write_basic_package_version_file(${PROJECT_BINARY_DIR}/tsfmConfigVersion.cmake
 install(FILES ${PROJECT_BINARY_DIR}/tsfmConfig.cmake ${PROJECT_BINARY_DIR}/tsfmConfigVersion.cmake
         cmake/tsfmDependencies.cmake DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/tsfm)
 
+# ---- the compiled helper of the project's own tools, tests and benchmarks ----
+# Users include the headers and need none of this. The project's targets link tsfm_compiled,
+# which defines TSFM_COMPILED: the headers then declare the heavy float and double kernels
+# `extern template` and see stb's declarations only, and src/ compiles each of them once.
+if(TSFM_BUILD_TESTS OR TSFM_BUILD_EXAMPLES OR TSFM_BUILD_BENCH)
+  add_library(tsfm_compiled STATIC src/stb.cpp src/kernels_conv.cpp src/kernels_warp.cpp
+              src/kernels_loss.cpp)
+  target_link_libraries(tsfm_compiled PUBLIC tsfm::tsfm)
+  target_compile_definitions(tsfm_compiled PUBLIC TSFM_COMPILED)
+  target_compile_options(tsfm_compiled PRIVATE -Wno-maybe-uninitialized)
+endif()
+
 if(TSFM_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)

@@ -1,9 +1,9 @@
+# Google Benchmark programs. Not part of `all` (scripts/test does not build them): build them
+# with the `bench` target or scripts/bench.
 find_package(benchmark REQUIRED)
-add_executable(bench_conv bench_conv.cpp)
-target_link_libraries(bench_conv PRIVATE tsfm::tsfm benchmark::benchmark)
-add_executable(bench_warp bench_warp.cpp)
-target_link_libraries(bench_warp PRIVATE tsfm::tsfm benchmark::benchmark)
-add_executable(bench_nets bench_nets.cpp)
-target_link_libraries(bench_nets PRIVATE tsfm::tsfm benchmark::benchmark)
-add_executable(bench_step bench_step.cpp)
-target_link_libraries(bench_step PRIVATE tsfm::tsfm benchmark::benchmark)
+add_custom_target(bench)
+foreach(b conv warp nets step)
+  add_executable(bench_${b} EXCLUDE_FROM_ALL bench_${b}.cpp)
+  target_link_libraries(bench_${b} PRIVATE tsfm::tsfm tsfm_compiled benchmark::benchmark)
+  add_dependencies(bench bench_${b})
+endforeach()

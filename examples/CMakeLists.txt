@@ -1,13 +1,13 @@
 add_executable(tsfm-gradcheck gradcheck_demo.cpp)
-target_link_libraries(tsfm-gradcheck PRIVATE tsfm::tsfm)
+target_link_libraries(tsfm-gradcheck PRIVATE tsfm::tsfm tsfm_compiled)
 
 find_package(CLI11 REQUIRED)
 add_executable(tsfm-synth tsfm_synth.cpp)
-target_link_libraries(tsfm-synth PRIVATE tsfm::tsfm CLI11::CLI11)
+target_link_libraries(tsfm-synth PRIVATE tsfm::tsfm tsfm_compiled CLI11::CLI11)
 
 foreach(tool train eval infer)
   add_executable(tsfm-${tool} tsfm_${tool}.cpp)
-  target_link_libraries(tsfm-${tool} PRIVATE tsfm::tsfm CLI11::CLI11)
+  target_link_libraries(tsfm-${tool} PRIVATE tsfm::tsfm tsfm_compiled CLI11::CLI11)
 endforeach()
 
 # The four tools scripts/demo runs, as one target: building it compiles them side by side (the

@@ -1,39 +1,49 @@
 find_package(doctest REQUIRED)
 include(doctest)
 
-add_executable(tsfm_tests
-  test_main.cpp
-  test_tensor.cpp
-  test_tape.cpp
-  test_elementwise.cpp
-  test_layers.cpp
-  test_conv.cpp
-  test_basic_block.cpp
-  test_safetensors.cpp
-  test_sampler.cpp
-  test_pose.cpp
-  test_inverse_warp.cpp
-  test_flow_reversal.cpp
-  test_forward_warp.cpp
-  test_ssim.cpp
-  test_thermal.cpp
-  test_image_npy.cpp
-  test_dataset.cpp
-  test_synth.cpp
-  test_nets.cpp
-  test_weights.cpp
-  test_adam_checkpoint.cpp
-  test_loss.cpp
-  test_train.cpp
-  test_eval.cpp
-  test_infer.cpp
-  test_fused.cpp)
-target_link_libraries(tsfm_tests PRIVATE tsfm::tsfm doctest::doctest)
-# GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 intrinsics.
-target_compile_options(tsfm_tests PRIVATE -Wall -Wextra -Wno-maybe-uninitialized)
-target_compile_definitions(tsfm_tests PRIVATE TSFM_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
-                           TSFM_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/data/fixtures")
-doctest_discover_tests(tsfm_tests)
+# The tests, one binary a layer; `ctest -L <layer>` runs one layer.
+set(TSFM_TEST_LAYERS core_ops geometry nn_loss data_io train_eval)
+set(core_ops_tests test_tensor.cpp test_tape.cpp test_elementwise.cpp test_layers.cpp test_conv.cpp
+    test_sampler.cpp test_ssim.cpp)
+set(geometry_tests test_pose.cpp test_inverse_warp.cpp test_flow_reversal.cpp test_forward_warp.cpp)
+set(nn_loss_tests test_basic_block.cpp test_fused.cpp test_nets.cpp test_weights.cpp test_loss.cpp)
+set(data_io_tests test_safetensors.cpp test_image_npy.cpp test_thermal.cpp test_dataset.cpp
+    test_synth.cpp)
+set(train_eval_tests test_adam_checkpoint.cpp test_train.cpp test_eval.cpp test_infer.cpp)
+
+# Each layer's files compile as few translation units (CMake's unity build), so the headers are
+# parsed and the templates instantiated once a batch, not once a file. -DTSFM_UNITY_TESTS=OFF
+# compiles them one by one, which rebuilds less after an edit of one test file.
+option(TSFM_UNITY_TESTS "Compile each test layer's files together" ON)
+set(core_ops_batch 4)
+set(geometry_batch 4)
+set(nn_loss_batch 3)
+set(data_io_batch 3)
+set(train_eval_batch 2)
+
+# doctest's main, compiled once for every test binary.
+add_library(tsfm_test_main OBJECT test_main.cpp)
+target_link_libraries(tsfm_test_main PRIVATE doctest::doctest)
+
+# Threads: ctest runs two tests at a time on a 2-core machine, so each test process runs one
+# OpenMP thread unless it sets its own count (the tests of thread-count independence do):
+# oversubscribed OpenMP barriers would make the heavy tests several times slower.
+function(tsfm_test_common target)
+  target_link_libraries(${target} PRIVATE tsfm::tsfm tsfm_compiled doctest::doctest)
+  # GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 intrinsics.
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Wno-maybe-uninitialized)
+  target_compile_definitions(${target} PRIVATE TSFM_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
+                             TSFM_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/data/fixtures")
+endfunction()
+
+foreach(layer IN LISTS TSFM_TEST_LAYERS)
+  set(target tsfm_test_${layer})
+  add_executable(${target} ${${layer}_tests} $<TARGET_OBJECTS:tsfm_test_main>)
+  tsfm_test_common(${target})
+  set_target_properties(${target} PROPERTIES UNITY_BUILD ${TSFM_UNITY_TESTS}
+                        UNITY_BUILD_BATCH_SIZE ${${layer}_batch})
+  doctest_discover_tests(${target} PROPERTIES LABELS ${layer} ENVIRONMENT OMP_NUM_THREADS=1)
+endforeach()
 
 # The parsers of untrusted files (truncated, corrupted) again under AddressSanitizer and UBSan.
 add_executable(tsfm_io_asan test_main.cpp test_safetensors.cpp test_image_npy.cpp test_dataset.cpp)
@@ -43,16 +53,23 @@ target_compile_options(tsfm_io_asan PRIVATE -O1 -g -fno-omit-frame-pointer
 target_link_options(tsfm_io_asan PRIVATE -fsanitize=address,undefined)
 target_compile_definitions(tsfm_io_asan PRIVATE TSFM_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
                            TSFM_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/data/fixtures")
-doctest_discover_tests(tsfm_io_asan TEST_PREFIX "asan: ")
+set_target_properties(tsfm_io_asan PROPERTIES UNITY_BUILD ${TSFM_UNITY_TESTS} UNITY_BUILD_BATCH_SIZE 4)
+doctest_discover_tests(tsfm_io_asan TEST_PREFIX "asan: " PROPERTIES LABELS asan
+                       ENVIRONMENT OMP_NUM_THREADS=1)
 
 # A consumer project built against the installed package (find_package(tsfm CONFIG)).
 add_test(NAME consumer_find_package
   COMMAND ${CMAKE_COMMAND} -DSRC=${PROJECT_SOURCE_DIR} -DWORK=${CMAKE_CURRENT_BINARY_DIR}/consumer
           -DGENERATOR=${CMAKE_GENERATOR} -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.cmake)
+set_tests_properties(consumer_find_package PROPERTIES LABELS package COST 50)
 
 # kill -9 mid-epoch, then --resume: the same final weights and logs as an uninterrupted run.
 if(TSFM_BUILD_EXAMPLES)
   add_test(NAME resume_after_kill
     COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/resume_kill.sh $<TARGET_FILE:tsfm-train>
             ${PROJECT_SOURCE_DIR}/data/sample ${CMAKE_CURRENT_BINARY_DIR}/resume_kill)
+  set_tests_properties(resume_after_kill PROPERTIES LABELS train_eval PROCESSORS 2 COST 100)
 endif()
+
+# After the discovered tests: which to start first.
+set_property(DIRECTORY APPEND PROPERTY TEST_INCLUDE_FILES ${CMAKE_CURRENT_SOURCE_DIR}/cost.cmake)

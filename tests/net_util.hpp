@@ -5,6 +5,8 @@
 #include <cstdint>
 #include <string>
 #include <tsfm/nn/module.hpp>
+#include <tsfm/ops/conv.hpp>
+#include <vector>
 
 namespace tsfm::test {
 
@@ -38,6 +40,21 @@ void formula_init(Net& net, std::uint64_t seed) {
     }
     ++k;
   });
+}
+
+// The weights of `nets` other than `moving`, held fixed while a gradient check perturbs only the
+// `moving` leaves: inside the returned FixedConvWeights each conv layer transforms its weights
+// once, as in a training step, instead of at every one of the check's forward passes. The numbers
+// are the same (conv2d's FixedConvWeights test); a moving weight left in would fail the check.
+template <class... Nets>
+FixedConvWeights<double> fixed_except(const std::vector<Var<double>*>& moving, Nets&... nets) {
+  std::vector<const double*> fixed;
+  for (const double* w : nn::parameter_data<double>(nets...)) {
+    bool moves = false;
+    for (const Var<double>* m : moving) moves = moves || m->value().data() == w;
+    if (!moves) fixed.push_back(w);
+  }
+  return FixedConvWeights<double>(fixed);
 }
 
 }  // namespace tsfm::test

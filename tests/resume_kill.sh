@@ -7,8 +7,10 @@ set -euo pipefail
 train=$1 data=$2 work=$3
 rm -rf "$work"
 common=("$data" --save-dir "$work" --height 96 --width 128 -b 1 --epochs 3 --epoch-size 2
-        --val-batches 1 --threads 2 --quiet)
-"$train" "${common[@]}" --name whole
+        --val-batches 1 --threads 1 --quiet)
+# The uninterrupted run goes on beside the one that is killed (one thread each).
+"$train" "${common[@]}" --name whole &
+whole=$!
 
 "$train" "${common[@]}" --name cut &
 pid=$!
@@ -26,6 +28,7 @@ grep -q '^3,' "$work/cut/progress_log_full.csv" || { echo "not killed mid-epoch"
 if grep -q '^5,' "$work/cut/progress_log_full.csv"; then echo "killed too late (epoch 3)"; exit 1; fi
 echo "killed mid-epoch 2; resuming"
 "$train" "${common[@]}" --name cut --resume
+wait "$whole" || { echo "the uninterrupted run failed"; exit 1; }
 status=0
 for f in dispnet_checkpoint.safetensors exp_pose_checkpoint.safetensors checkpoint.safetensors \
          dispnet_model_best.safetensors progress_log_full.csv progress_log_summary.csv validation.json; do

@@ -4,6 +4,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_adam_checkpoint {
+
 using namespace tsfm;
 namespace fs = std::filesystem;
 
@@ -145,3 +148,5 @@ TEST_CASE("checkpoint: resume reproduces the next steps bit for bit") {
                        (path + ": checkpoint metadata 'step' is 'x1', expected a non-negative integer").c_str(), Error);
   fs::remove(path);
 }
+
+}  // namespace test_adam_checkpoint

@@ -4,6 +4,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_basic_block {
+
 using namespace tsfm;
 
 namespace {
@@ -55,3 +58,5 @@ TEST_CASE("basic block fixture through the encoder's own block type, loaded by n
     TSFM_CHECK_CLOSE(r.param->grad(), st.tensor<double>("d_param." + name), 1e-10);
   });
 }
+
+}  // namespace test_basic_block

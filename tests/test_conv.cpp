@@ -1,4 +1,10 @@
+#include <tsfm/ops/conv.hpp>
+#include <tsfm/ops/elementwise.hpp>
+#include <tsfm/ops/reduce.hpp>
 #include "test_util.hpp"
+
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_conv {
 
 using namespace tsfm;
 using test::check_fixture;
@@ -223,3 +229,5 @@ TEST_CASE("conv2d: errors name the op and the shapes") {
   CHECK_THROWS_WITH_AS(conv2d(V(Tensor<double>({3, 8, 8})), w3, {1, 1}),
                        "conv2d: input must be (N, C, H, W), got (3, 8, 8)", Error);
 }
+
+}  // namespace test_conv

@@ -14,6 +14,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_dataset {
+
 using namespace tsfm;
 using namespace tsfm::data;
 namespace fs = std::filesystem;
@@ -590,3 +593,5 @@ TEST_CASE("dataset: the shipped sample (data/sample) reads back through the load
     CHECK(baseline < 0.1);
   }
 }
+
+}  // namespace test_dataset

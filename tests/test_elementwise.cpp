@@ -1,4 +1,10 @@
+#include <tsfm/ops/activation.hpp>
+#include <tsfm/ops/elementwise.hpp>
+#include <tsfm/ops/reduce.hpp>
 #include "test_util.hpp"
+
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_elementwise {
 
 using namespace tsfm;
 using test::check_fixture;
@@ -175,3 +181,5 @@ TEST_CASE("elementwise and reduction errors name the op and the shapes") {
   CHECK_THROWS_WITH_AS(mean_channels(V(Tensor<double>({6}))),
                        "mean_channels: x must be (N, C, H, W), got (6)", Error);
 }
+
+}  // namespace test_elementwise

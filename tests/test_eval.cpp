@@ -16,6 +16,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_eval {
+
 using namespace tsfm;
 using namespace tsfm::eval;
 namespace fs = std::filesystem;
@@ -381,3 +384,5 @@ TEST_CASE("evaluate: frame step, frame cap, sequences without GT, bad options") 
     CHECK(disp.mode == Mode::Train);
   }
 }
+
+}  // namespace test_eval

@@ -6,6 +6,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_flow_reversal {
+
 using namespace tsfm;
 using test::check_fixture;
 using V = Var<double>;
@@ -243,3 +246,5 @@ TEST_CASE("flow_reversal errors name the op and the shapes") {
   CHECK_THROWS_WITH_AS(flow_reversal(V(Tensor<double>({3, 4, 5})), V(Tensor<double>({3, 2, 4, 5}))),
                        "flow_reversal: values must be (N, C, H, W), got (3, 4, 5)", Error);
 }
+
+}  // namespace test_flow_reversal

@@ -1,9 +1,13 @@
 #include <tsfm/geometry/forward_warp.hpp>
+#include <tsfm/ops/elementwise.hpp>
 
 #include <cmath>
 #include <limits>
 
 #include "test_util.hpp"
+
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_forward_warp {
 
 using namespace tsfm;
 using test::check_fixture;
@@ -267,3 +271,5 @@ TEST_CASE("forward_depth_warp errors name the op, the argument and what was wron
   CHECK_THROWS_WITH_AS(forward_depth_warp(depth, T, K, K, o),
                        "forward_depth_warp: depth_order_sigma must be positive, got 0", Error);
 }
+
+}  // namespace test_forward_warp

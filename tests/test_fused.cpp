@@ -2,10 +2,17 @@
 // gradient and the running statistics bit for bit (float and double), gradient checks, what each
 // keeps alive, their errors; and the networks built from them against the networks composed of
 // the unfused ops.
+#include <tsfm/nn/disp_resnet.hpp>
+#include <tsfm/nn/pose_resnet.hpp>
+#include <tsfm/ops/activation.hpp>
+#include <tsfm/ops/elementwise.hpp>
 #include <tsfm/ops/fused.hpp>
 
 #include "net_util.hpp"
 #include "test_util.hpp"
+
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_fused {
 
 using namespace tsfm;
 
@@ -529,3 +536,5 @@ TEST_CASE("networks built from the fused ops equal the unfused compositions bit 
   SUBCASE("double") { check_nets<double>(); }
   SUBCASE("float") { check_nets<float>(); }
 }
+
+}  // namespace test_fused

@@ -11,6 +11,9 @@
 #include <tsfm/io/npy.hpp>
 #include <vector>
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_image_npy {
+
 using namespace tsfm;
 namespace fs = std::filesystem;
 
@@ -250,3 +253,5 @@ TEST_CASE("npy: malformed, truncated and unsupported files are refused with a cl
   CHECK_THROWS_WITH(io::read_npy<float>(scratch("absent.npy")),
                     doctest::Contains("absent.npy: cannot open for reading"));
 }
+
+}  // namespace test_image_npy

@@ -18,6 +18,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_infer {
+
 using namespace tsfm;
 namespace fs = std::filesystem;
 
@@ -520,3 +523,5 @@ TEST_CASE("infer: bad input fails with the file or flag named") {
   }
   CHECK_FALSE(fs::exists(out));  // every failure comes before anything is written
 }
+
+}  // namespace test_infer

@@ -4,6 +4,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_inverse_warp {
+
 using namespace tsfm;
 using test::check_fixture;
 using V = Var<double>;
@@ -363,3 +366,5 @@ TEST_CASE("inverse_warp errors name the op, the expected and the actual") {
   CHECK_THROWS_WITH_AS(project_pixels(depth, pose, s.K),
                        "project_pixels: P must be (2, 3, 4), got (2, 6)", Error);
 }
+
+}  // namespace test_inverse_warp

@@ -1,4 +1,13 @@
+#include <tsfm/ops/batchnorm.hpp>
+#include <tsfm/ops/pad.hpp>
+#include <tsfm/ops/pool.hpp>
+#include <tsfm/ops/reduce.hpp>
+#include <tsfm/ops/shape.hpp>
+#include <tsfm/ops/upsample.hpp>
 #include "test_util.hpp"
+
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_layers {
 
 using namespace tsfm;
 using test::check_fixture;
@@ -151,3 +160,5 @@ TEST_CASE("layer op errors name the op and the shapes") {
   CHECK_THROWS_WITH_AS(upsample_nearest2(V(Tensor<double>({3, 4}))),
                        "upsample_nearest2: x must be (N, C, H, W), got (3, 4)", Error);
 }
+
+}  // namespace test_layers

@@ -5,8 +5,12 @@
 #include <tsfm/loss/multispectral.hpp>
 #include <tsfm/nn/disp_resnet.hpp>
 #include <tsfm/nn/pose_resnet.hpp>
+#include "net_util.hpp"
 
 #include "test_util.hpp"
+
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_loss {
 
 using namespace tsfm;
 using namespace tsfm::loss;
@@ -237,13 +241,14 @@ struct LossRig {
 };
 }  // namespace
 
-TEST_CASE("multispectral_loss: gradient check through both networks (MS, T, RGB)") {
+// One test case a mode, so that ctest runs them side by side.
+void check_loss_gradients(LossMode mode) {
   GradcheckOptions g;
   g.max_elements = 3;
   g.step = 1e-6;
   g.rtol = 1e-4;
   g.atol = 1e-7;
-  for (LossMode mode : {LossMode::MS, LossMode::T, LossMode::RGB}) {
+  {
     CAPTURE(mode_name(mode));
     LossRig rig(mode == LossMode::RGB ? 3 : 1);
     LossConfig cfg = LossConfig::preset(Scene::Indoor, mode);
@@ -257,8 +262,19 @@ TEST_CASE("multispectral_loss: gradient check through both networks (MS, T, RGB)
     auto f = [&] {
       return std::vector<Var<double>>{multispectral_loss(rig.predict(2), rig.in, cfg).total};
     };
+    const auto fixed = test::fixed_except(leaves, rig.disp, rig.pose);
     TSFM_CHECK_GRADCHECK(gradcheck_leaves(f, leaves, g));
   }
+}
+
+TEST_CASE("multispectral_loss: gradient check through both networks (MS)") {
+  check_loss_gradients(LossMode::MS);
+}
+TEST_CASE("multispectral_loss: gradient check through both networks (T)") {
+  check_loss_gradients(LossMode::T);
+}
+TEST_CASE("multispectral_loss: gradient check through both networks (RGB)") {
+  check_loss_gradients(LossMode::RGB);
 }
 
 TEST_CASE("multispectral_loss: visible_grad keeps the visible terms' gradient from the depths or poses") {
@@ -404,3 +420,5 @@ TEST_CASE("multispectral_loss: the terms, weights and modes") {
                     "multispectral_loss: num_scales 2 but the disparity net gave 1 scales");
   CHECK_THROWS_WITH(parse_mode("X"), "loss mode must be T, MS or RGB, got 'X'");
 }
+
+}  // namespace test_loss

@@ -6,6 +6,9 @@
 #include "net_util.hpp"
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_nets {
+
 using namespace tsfm;
 using nn::DispResNet;
 using nn::PoseResNet;
@@ -191,6 +194,7 @@ TEST_CASE("networks: gradient checks through both whole networks on random param
                                        &net.encoder.layers[3][1].bn2.weight,
                                        &net.decoder[3].conv.weight, &net.decoder[7].conv.bias,
                                        &net.decoder[10].conv.weight, &net.decoder[13].conv.bias};
+      const auto fixed = test::fixed_except(leaves, net);
       TSFM_CHECK_GRADCHECK(gradcheck_leaves([&] { return net(x); }, leaves, opt));
     }
     SUBCASE("PoseResNet") {
@@ -202,6 +206,7 @@ TEST_CASE("networks: gradient checks through both whole networks on random param
                                        &net.encoder.layers[2][0].bn1.weight,
                                        &net.encoder.layers[3][0].conv2.weight, &net.net[0].weight,
                                        &net.net[2].bias, &net.net[3].weight};
+      const auto fixed = test::fixed_except(leaves, net);
       TSFM_CHECK_GRADCHECK(gradcheck_leaves([&] { return std::vector{net(a, b)}; }, leaves, opt));
     }
   }
@@ -279,3 +284,5 @@ TEST_CASE("whole networks match the PyTorch formula-weight fixtures") {
     SUBCASE(("PoseResNet " + m + " float").c_str()) { check_net_fixture<float>("poseresnet_formula_" + m, true, 1e-4, pose_grad_tol); }
   }
 }
+
+}  // namespace test_nets

@@ -4,6 +4,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_pose {
+
 using namespace tsfm;
 using test::check_fixture;
 using V = Var<double>;
@@ -168,3 +171,5 @@ TEST_CASE("pose errors name the op, the expected and the actual") {
   CHECK_THROWS_WITH_AS(se3_at(Tensor<double>({2, 3, 3}), 0),
                        "se3_at: expected (N, 3, 4) or (N, 4, 4), got (2, 3, 3)", Error);
 }
+
+}  // namespace test_pose

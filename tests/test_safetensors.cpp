@@ -16,6 +16,9 @@
 #include <tsfm/io/safetensors.hpp>
 #include <vector>
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_safetensors {
+
 namespace fs = std::filesystem;
 using tsfm::Shape;
 using tsfm::Tensor;
@@ -386,3 +389,5 @@ TEST_CASE("safetensors: corrupted header bytes throw tsfm::Error or parse") {
   CHECK(parsed > 0);
   CHECK(rejected > 0);
 }
+
+}  // namespace test_safetensors

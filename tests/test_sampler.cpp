@@ -4,6 +4,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_sampler {
+
 using namespace tsfm;
 using test::check_fixture;
 using V = Var<double>;
@@ -269,3 +272,5 @@ TEST_CASE("grid_sample errors name the op and the shapes") {
                        "grid_sample: grid (1, 3, 3, 2) has 1 images but img (2, 3, 4, 5) has 2",
                        Error);
 }
+
+}  // namespace test_sampler

@@ -2,6 +2,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_ssim {
+
 using namespace tsfm;
 using test::check_fixture;
 using V = Var<double>;
@@ -104,3 +107,5 @@ TEST_CASE("ssim_loss errors name the op and the shapes") {
                        "ssim_loss: H and W must be at least 2 for the reflection, got (1, 1, 1, 5)",
                        Error);
 }
+
+}  // namespace test_ssim

@@ -22,6 +22,9 @@
 #include <tsfm/geometry/inverse_warp.hpp>
 #include <vector>
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_synth {
+
 using namespace tsfm;
 namespace fs = std::filesystem;
 
@@ -582,3 +585,5 @@ TEST_CASE("synth: a ray grazing a box edge hits in float and misses in double: a
   CHECK(h.t == doctest::Approx(1.0).epsilon(1e-12));
   CHECK(h.n.x() == -1.0);
 }
+
+}  // namespace test_synth

@@ -1,4 +1,14 @@
+#include <tsfm/core/recompute.hpp>
+#include <tsfm/ops/activation.hpp>
+#include <tsfm/ops/batchnorm.hpp>
+#include <tsfm/ops/conv.hpp>
+#include <tsfm/ops/elementwise.hpp>
+#include <tsfm/ops/pool.hpp>
+#include <tsfm/ops/reduce.hpp>
 #include "test_util.hpp"
+
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_tape {
 
 using namespace tsfm;
 
@@ -128,3 +138,5 @@ TEST_CASE("tape: recompute gives the direct gradients, with several outputs and 
     CHECK(!recompute<double>("f", {x, c}, f)[0].requires_grad());
   }
 }
+
+}  // namespace test_tape

@@ -1,4 +1,8 @@
+#include <tsfm/core/tensor.hpp>
 #include "test_util.hpp"
+
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_tensor {
 
 using namespace tsfm;
 
@@ -67,3 +71,5 @@ TEST_CASE("tensor: freed large blocks are reused, and can be released") {
   CHECK(cached_tensor_bytes() == 0);
   release_cached_tensor_memory();
 }
+
+}  // namespace test_tensor

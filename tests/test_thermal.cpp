@@ -8,6 +8,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_thermal {
+
 using namespace tsfm;
 using namespace tsfm::thermal;
 
@@ -106,3 +109,5 @@ TEST_CASE("representations: N_whole, N_MM, N_WC, N_NC and N_CC") {
   CHECK_THROWS_WITH(rep(Representation::NarrowClip, {30, 20}),
                     "thermal_representation: range must have min < max, got [30, 20] °C");
 }
+
+}  // namespace test_thermal

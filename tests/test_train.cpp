@@ -11,6 +11,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_train {
+
 using namespace tsfm;
 
 namespace {
@@ -319,3 +322,5 @@ TEST_CASE("trainer: an error in validation leaves each net in the mode it had") 
   CHECK(t.model().pose.mode == Mode::Eval);
   fs::remove_all(root);
 }
+
+}  // namespace test_train

@@ -1,5 +1,5 @@
 // Shared test helpers: fixture loading, closeness checks with a message naming the worst element,
-// and scratch folders.
+// and scratch folders. It includes only core and io/safetensors: each test includes what it tests.
 #pragma once
 #include <doctest/doctest.h>
 #include <unistd.h>
@@ -7,8 +7,9 @@
 #include <cmath>
 #include <filesystem>
 #include <string>
+#include <tsfm/core/gradcheck.hpp>
+#include <tsfm/core/tape.hpp>
 #include <tsfm/io/safetensors.hpp>
-#include <tsfm/tsfm.hpp>
 
 namespace tsfm::test {
 

@@ -8,6 +8,9 @@
 
 #include "test_util.hpp"
 
+// Its own namespace: the tests of a layer compile as one translation unit.
+namespace test_weights {
+
 using namespace tsfm;
 namespace fs = std::filesystem;
 
@@ -148,3 +151,5 @@ TEST_CASE("a pose net trained at another output scale computes the same and save
   CHECK_THROWS_WITH_AS(scaled.set_output_scale(0), doctest::Contains("output scale must be positive"),
                        Error);
 }
+
+}  // namespace test_weights

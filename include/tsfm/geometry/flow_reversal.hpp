@@ -512,4 +512,27 @@ SplatResult<T> flow_reversal(const Var<T>& values, const Var<T>& flow,
   return r;
 }
 
+// ---- explicit instantiations -----------------------------------------------------------------
+// The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
+// src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
+#define TSFM_SPLAT_KERNELS(EXTERN, T)                                                             \
+  EXTERN template void detail::splat_forward<T>(Tensor<T>&, Tensor<T>&, detail::SplatSaved<T>&,    \
+                                                const Tensor<T>&, const Tensor<T>&,                \
+                                                const Tensor<T>*, T);                              \
+  EXTERN template void detail::splat_backward<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,               \
+                                                 const Tensor<T>*, const Tensor<T>*,               \
+                                                 const Tensor<T>&, const Tensor<T>&,               \
+                                                 const Tensor<T>*, T,                              \
+                                                 const detail::SplatSaved<T>&);                    \
+  EXTERN template void detail::splat_forward_naive<T>(Tensor<T>&, Tensor<T>&, const Tensor<T>&,    \
+                                                      const Tensor<T>&, const Tensor<T>*, T);      \
+  EXTERN template void detail::splat_backward_naive<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,         \
+                                                       const Tensor<T>*, const Tensor<T>*,         \
+                                                       const Tensor<T>&, const Tensor<T>&,         \
+                                                       const Tensor<T>*, T);
+#if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_SPLAT)
+TSFM_SPLAT_KERNELS(extern, float)
+TSFM_SPLAT_KERNELS(extern, double)
+#endif
+
 }  // namespace tsfm

@@ -445,4 +445,22 @@ WarpResult<T> inverse_warp(const Var<T>& img, const Var<T>& depth, const Var<T>&
   return {w, std::move(valid), p, c};
 }
 
+// ---- explicit instantiations -----------------------------------------------------------------
+// The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
+// src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
+#define TSFM_INVERSE_WARP_KERNELS(EXTERN, T)                                                      \
+  EXTERN template void inverse_warp_forward<T>(Tensor<T>&, Tensor<T>&, Tensor<T>&, Tensor<T>&,     \
+                                               const Tensor<T>&, const Tensor<T>&,                 \
+                                               const Tensor<T>&, const Tensor<T>&,                 \
+                                               const Tensor<T>&);                                  \
+  EXTERN template void inverse_warp_backward<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*, Tensor<T>*,    \
+                                                const Tensor<T>&, const Tensor<T>*,                \
+                                                const Tensor<T>*, const Tensor<T>&,                \
+                                                const Tensor<T>&, const Tensor<T>&,                \
+                                                const Tensor<T>&, const Tensor<T>&);
+#if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_INVERSE_WARP)
+TSFM_INVERSE_WARP_KERNELS(extern, float)
+TSFM_INVERSE_WARP_KERNELS(extern, double)
+#endif
+
 }  // namespace tsfm

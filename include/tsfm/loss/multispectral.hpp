@@ -254,4 +254,15 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
   return out;
 }
 
+// ---- explicit instantiations -----------------------------------------------------------------
+// The loss in float and double; the project's own targets (TSFM_COMPILED) take it from
+// src/kernels_loss.cpp, compiled once (ops/conv.hpp says more).
+#define TSFM_LOSS_KERNELS(EXTERN, T)                                                              \
+  EXTERN template LossTerms<T> multispectral_loss<T>(const Predictions<T>&, const LossInputs<T>&, \
+                                                     const LossConfig&);
+#if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_LOSS)
+TSFM_LOSS_KERNELS(extern, float)
+TSFM_LOSS_KERNELS(extern, double)
+#endif
+
 }  // namespace tsfm::loss

@@ -132,4 +132,19 @@ Var<T> batch_norm2d(const Var<T>& x, const Var<T>& gamma, const Var<T>& beta,
   });
 }
 
+// ---- explicit instantiations -----------------------------------------------------------------
+// The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
+// src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
+#define TSFM_BATCHNORM_KERNELS(EXTERN, T)                                                         \
+  EXTERN template void batch_norm_forward<T>(Tensor<T>&, BatchNormSaved<T>&, const Tensor<T>&,     \
+                                             const Tensor<T>&, const Tensor<T>&, Tensor<T>&,       \
+                                             Tensor<T>&, Mode, double, double);                    \
+  EXTERN template void batch_norm_backward<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,                  \
+                                              const Tensor<T>&, const BatchNormSaved<T>&,          \
+                                              const Tensor<T>&, const Tensor<T>&, Mode);
+#if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_BATCHNORM)
+TSFM_BATCHNORM_KERNELS(extern, float)
+TSFM_BATCHNORM_KERNELS(extern, double)
+#endif
+
 }  // namespace tsfm

@@ -368,4 +368,28 @@ Var<T> conv2d(const Var<T>& x, const Var<T>& w, Conv2dArgs a, ConvImpl impl = Co
   return conv2d(x, w, Var<T>(), a, impl);
 }
 
+// ---- explicit instantiations -----------------------------------------------------------------
+// The kernels in float and double. The project's own targets (TSFM_COMPILED) take them from
+// src/kernels_*.cpp, compiled once, instead of instantiating them in every translation unit.
+#define TSFM_CONV_KERNELS(EXTERN, T)                                                              \
+  EXTERN template void conv2d_forward_naive<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&,  \
+                                               const Tensor<T>*, Index, Index);                  \
+  EXTERN template void conv2d_backward_naive<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,             \
+                                                const Tensor<T>&, const Tensor<T>&,              \
+                                                const Tensor<T>&, Index, Index);                 \
+  EXTERN template void conv2d_forward_gemm<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&,   \
+                                              const Tensor<T>*, Index, Index);                   \
+  EXTERN template void conv2d_backward_gemm<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,              \
+                                               const Tensor<T>&, const Tensor<T>&,               \
+                                               const Tensor<T>&, Index, Index);                  \
+  EXTERN template void conv2d_forward_fast<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&,   \
+                                              const Tensor<T>*, Index, Index);                   \
+  EXTERN template void conv2d_backward_fast<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,              \
+                                               const Tensor<T>&, const Tensor<T>&,               \
+                                               const Tensor<T>&, Index, Index);
+#if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_CONV)
+TSFM_CONV_KERNELS(extern, float)
+TSFM_CONV_KERNELS(extern, double)
+#endif
+
 }  // namespace tsfm

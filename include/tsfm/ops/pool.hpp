@@ -142,4 +142,17 @@ Var<T> max_pool2d(const Var<T>& x, Index k = 3, Index s = 2, Index p = 1) {
   });
 }
 
+// ---- explicit instantiations -----------------------------------------------------------------
+// The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
+// src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
+#define TSFM_POOL_KERNELS(EXTERN, T)                                                              \
+  EXTERN template void max_pool_forward<T>(Tensor<T>&, std::vector<std::int32_t>&,                 \
+                                           const Tensor<T>&, Index, Index, Index);                 \
+  EXTERN template void max_pool_backward<T>(Tensor<T>&, const Tensor<T>&,                          \
+                                            const std::vector<std::int32_t>&);
+#if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_POOL)
+TSFM_POOL_KERNELS(extern, float)
+TSFM_POOL_KERNELS(extern, double)
+#endif
+
 }  // namespace tsfm

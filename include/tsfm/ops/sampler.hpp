@@ -447,4 +447,21 @@ Var<T> grid_sample(const Var<T>& img, const Var<T>& grid, Padding padding = Padd
       });
 }
 
+// ---- explicit instantiations -----------------------------------------------------------------
+// The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
+// src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
+#define TSFM_SAMPLER_KERNELS(EXTERN, T)                                                           \
+  EXTERN template void grid_sample_forward_naive<T>(Tensor<T>&, const Tensor<T>&,                  \
+                                                    const Tensor<T>&, Padding);                    \
+  EXTERN template void grid_sample_backward_naive<T>(Tensor<T>*, Tensor<T>*, const Tensor<T>&,     \
+                                                     const Tensor<T>&, const Tensor<T>&, Padding); \
+  EXTERN template void grid_sample_forward<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&,      \
+                                              Padding);                                            \
+  EXTERN template void grid_sample_backward<T>(Tensor<T>*, Tensor<T>*, const Tensor<T>&,           \
+                                               const Tensor<T>&, const Tensor<T>&, Padding);
+#if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_SAMPLER)
+TSFM_SAMPLER_KERNELS(extern, float)
+TSFM_SAMPLER_KERNELS(extern, double)
+#endif
+
 }  // namespace tsfm

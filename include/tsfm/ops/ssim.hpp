@@ -270,4 +270,16 @@ Var<T> ssim_loss(const Var<T>& x, const Var<T>& y, SsimImpl impl = SsimImpl::Fus
   });
 }
 
+// ---- explicit instantiations -----------------------------------------------------------------
+// The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
+// src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
+#define TSFM_SSIM_KERNELS(EXTERN, T)                                                              \
+  EXTERN template void detail::ssim_forward<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&);    \
+  EXTERN template void detail::ssim_backward<T>(Tensor<T>*, Tensor<T>*, const Tensor<T>&,          \
+                                                const Tensor<T>&, const Tensor<T>&);
+#if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_SSIM)
+TSFM_SSIM_KERNELS(extern, float)
+TSFM_SSIM_KERNELS(extern, double)
+#endif
+
 }  // namespace tsfm
