@@ -132,11 +132,15 @@ inline std::vector<Flag> train_flags() {
   const auto mode = [](const std::string& s) { return loss::parse_mode(s); };
   const auto mode_name = [](loss::LossMode m) { return std::string(loss::mode_name(m)); };
   const auto grad = [](const std::string& s) { return loss::parse_visible_grad(s); };
-  const auto grad_name = [](loss::VisibleGrad g) { return std::string(loss::visible_grad_name(g)); };
+  const auto grad_name = [](loss::VisibleGrad g) {
+    return std::string(loss::visible_grad_name(g));
+  };
   const auto scene = [](const std::string& s) { return parse_scene(s); };
   const auto scene_str = [](Scene s) { return std::string(scene_name(s)); };
   const auto recompute = [](const std::string& s) { return train::parse_recompute(s); };
-  const auto recompute_str = [](train::Recompute r) { return std::string(train::recompute_name(r)); };
+  const auto recompute_str = [](train::Recompute r) {
+    return std::string(train::recompute_name(r));
+  };
   const Index max_epoch_size = Index(1) << 40;
   return {
       option("data", TSFM_FIELD(data), "Dataset root (prepared ViViD layout)").required(),
@@ -329,7 +333,9 @@ inline void apply_preset(Command& cmd, const std::vector<Flag>& table,
 // `text` with each "TrainConfig.<field>" that has a flag written as the flag.
 inline std::string with_flags(const std::string& text, const std::vector<Flag>& table) {
   static const std::string kPrefix = "TrainConfig.";
-  const auto in_name = [](char c) { return std::isalnum(static_cast<unsigned char>(c)) || c == '_'; };
+  const auto in_name = [](char c) {
+    return std::isalnum(static_cast<unsigned char>(c)) || c == '_';
+  };
   std::string out;
   std::size_t at = 0;
   for (std::size_t p; (p = text.find(kPrefix, at)) != std::string::npos;) {

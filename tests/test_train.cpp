@@ -254,8 +254,8 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
   train::TrainConfig bad = c;
   bad.height = 100;
   CHECK_THROWS_WITH(train::Trainer{bad},
-                    "TrainConfig.height and TrainConfig.width must be positive multiples of 32, got "
-                    "100 x 128");
+                    "TrainConfig.height and TrainConfig.width must be positive multiples of 32, "
+                    "got 100 x 128");
   bad = c;
   bad.name = "nothing_here";
   CHECK_THROWS_WITH(train::Trainer(bad).run(),
