@@ -45,10 +45,12 @@ foreach(layer IN LISTS TSFM_TEST_LAYERS)
   doctest_discover_tests(${target} PROPERTIES LABELS ${layer} ENVIRONMENT OMP_NUM_THREADS=1)
 endforeach()
 
-# The parsers of untrusted files (truncated, corrupted) again under AddressSanitizer and UBSan.
-add_executable(tsfm_io_asan test_main.cpp test_safetensors.cpp test_image_npy.cpp test_dataset.cpp)
+# The parsers of untrusted files (truncated, corrupted) again under AddressSanitizer and UBSan,
+# unoptimised: it compiles in a third of the time of -O1, and these tests run in seconds either way.
+add_executable(tsfm_io_asan test_safetensors.cpp test_image_npy.cpp test_dataset.cpp
+               $<TARGET_OBJECTS:tsfm_test_main>)
 target_link_libraries(tsfm_io_asan PRIVATE tsfm::tsfm doctest::doctest)
-target_compile_options(tsfm_io_asan PRIVATE -O1 -g -fno-omit-frame-pointer
+target_compile_options(tsfm_io_asan PRIVATE -O0 -g -fno-omit-frame-pointer
                        -fsanitize=address,undefined -fno-sanitize-recover=all -Wno-maybe-uninitialized)
 target_link_options(tsfm_io_asan PRIVATE -fsanitize=address,undefined)
 target_compile_definitions(tsfm_io_asan PRIVATE TSFM_DATA_DIR="${PROJECT_SOURCE_DIR}/data"

@@ -76,7 +76,7 @@ TEST_CASE("loss: ground-truth depth and poses cost less than a constant depth or
   // A well-lit room (RGB is informative) and aggressive motion, references t ± 2: pixels move
   // several pixels, so depth matters.
   namespace fs = std::filesystem;
-  const std::string root = (fs::temp_directory_path() / "tsfm_test_loss_truth").string();
+  const std::string root = test::fresh_dir("loss_truth");
   fs::remove_all(root);
   synth::SynthOptions so;
   so.width = 128, so.height = 96, so.frames = 7;
@@ -176,7 +176,7 @@ TEST_CASE("train_step: recomputing the networks' activations gives the same step
 
 TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats the run exactly") {
   namespace fs = std::filesystem;
-  const std::string dir = (fs::temp_directory_path() / "tsfm_test_train").string();
+  const std::string dir = test::fresh_dir("train");
   fs::remove_all(dir);
   train::TrainConfig c;
   c.data = test::data_path("sample");
@@ -301,7 +301,7 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
 
 TEST_CASE("trainer: an error in validation leaves each net in the mode it had") {
   namespace fs = std::filesystem;
-  const std::string root = (fs::temp_directory_path() / "tsfm_test_val_error").string();
+  const std::string root = test::fresh_dir("val_error");
   fs::remove_all(root);
   fs::copy(test::data_path("sample"), root, fs::copy_options::recursive);
   // The first validation frame cut after its header: opening the split reads only the headers,
