@@ -7,6 +7,7 @@
 
 #include <CLI/CLI.hpp>
 #include <cstdio>
+#include <cstring>
 #include <optional>
 #include <string>
 #include <tsfm/core/parallel.hpp>
@@ -126,11 +127,24 @@ int run(int argc, char** argv) {
 
 }  // namespace
 
+// The library's messages name InferOptions fields; the user gave flags.
+std::string with_flags(std::string s) {
+  static const std::pair<const char*, const char*> fields[] = {
+      {"InferOptions.height", "--height"},
+      {"InferOptions.width", "--width"},
+      {"InferOptions.range", "--scene-type, --t-min, --t-max"},
+      {"InferOptions.every", "--every"}};
+  for (const auto& [field, flag] : fields)
+    for (std::size_t at = s.find(field); at != std::string::npos; at = s.find(field, at))
+      s.replace(at, std::strlen(field), flag);
+  return s;
+}
+
 int main(int argc, char** argv) {
   try {
     return run(argc, argv);
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "tsfm-infer: %s\n", e.what());
+    std::fprintf(stderr, "tsfm-infer: %s\n", with_flags(e.what()).c_str());
     return 1;
   } catch (...) {
     std::fprintf(stderr, "tsfm-infer: unexpected error\n");

@@ -481,11 +481,11 @@ TEST_CASE("infer: bad input fails with the file or flag named") {
     CHECK_THROWS_WITH_AS(
         run(sample_thermal(), o),
         doctest::Contains(
-            "network width (--width) must be a positive multiple of 32, got 100 (try 96 or 128)"),
+            "network width (InferOptions.width) must be a positive multiple of 32, got 100 (try 96 or 128)"),
         Error);
     o = opt;
     o.height = 0;
-    CHECK_THROWS_WITH_AS(run(sample_thermal(), o), doctest::Contains("(--height)"), Error);
+    CHECK_THROWS_WITH_AS(run(sample_thermal(), o), doctest::Contains("(InferOptions.height)"), Error);
   }
   SUBCASE("bad intrinsics") {
     const std::string dir = fresh_dir("intr");
@@ -515,11 +515,11 @@ TEST_CASE("infer: bad input fails with the file or flag named") {
     eval::InferOptions o = opt;
     o.every = 0;
     CHECK_THROWS_WITH_AS(run(sample_thermal(), o),
-                         doctest::Contains("--every must be at least 1, got 0"), Error);
+                         doctest::Contains("InferOptions.every must be at least 1, got 0"), Error);
     o = opt;
     o.range = {30, 20};
     CHECK_THROWS_WITH_AS(run(sample_thermal(), o),
-                         doctest::Contains("(--t-min, --t-max) must have min < max"), Error);
+                         doctest::Contains("(InferOptions.range) must have min < max"), Error);
   }
   CHECK_FALSE(fs::exists(out));  // every failure comes before anything is written
 }

@@ -112,13 +112,13 @@ inline ThermalFolder open_thermal_folder(const std::string& dir, bool allow_8bit
 
 // The encoder halves the resolution five times: both sides must be positive multiples of 32.
 inline void check_network_size(int height, int width) {
-  const auto one = [](const char* flag, int v) {
+  const auto one = [](const char* field, int v) {
     const int lo = std::max(32, v / 32 * 32);
-    check(v >= 32 && v % 32 == 0, "network ", flag + 2, " (", flag, ") must be a positive ",
+    check(v >= 32 && v % 32 == 0, "network ", field + 13, " (", field, ") must be a positive ",
           "multiple of 32, got ", v, " (try ", lo, " or ", lo + 32, ")");
   };
-  one("--height", height);
-  one("--width", width);
+  one("InferOptions.height", height);
+  one("InferOptions.width", width);
 }
 
 // A frame's clipped thermal image (N_NC, before normalisation) at the network resolution,
@@ -348,9 +348,10 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
   const auto t0 = std::chrono::steady_clock::now();
   const int H = opt.height, W = opt.width;
   check_network_size(H, W);
-  check(opt.range.max_c > opt.range.min_c, "thermal range (--t-min, --t-max) must have min < max, ",
-        "got [", opt.range.min_c, ", ", opt.range.max_c, "] °C");
-  check(opt.every >= 1, "--every must be at least 1, got ", opt.every);
+  check(opt.range.max_c > opt.range.min_c,
+        "thermal range (InferOptions.range) must have min < max, got [", opt.range.min_c, ", ",
+        opt.range.max_c, "] °C");
+  check(opt.every >= 1, "InferOptions.every must be at least 1, got ", opt.every);
   check(opt.batch >= 1, "infer: batch must be at least 1, got ", opt.batch);
   check(disp.encoder.in_channels == 1, "the depth network takes ", disp.encoder.in_channels,
         " input channels; inference takes one-channel thermal input (an RGB network cannot "
