@@ -88,7 +88,8 @@ void bench(benchmark::State& state, ConvShape s, Pass pass, ConvImpl impl) {
       else if (impl == ConvImpl::Gemm)
         conv2d_backward_gemm<float>(&dx, &dw, nullptr, gout, x.value(), w.value(), a.stride, a.pad);
       else
-        conv2d_backward_naive<float>(&dx, &dw, nullptr, gout, x.value(), w.value(), a.stride, a.pad);
+        conv2d_backward_naive<float>(&dx, &dw, nullptr, gout, x.value(), w.value(), a.stride,
+                                     a.pad);
     }
     benchmark::DoNotOptimize(out.data());
     benchmark::DoNotOptimize(dx.data());
@@ -103,24 +104,37 @@ int register_all() {
   for (const ConvShape& s : kShapes) {
     const std::string n = s.name;
     benchmark::RegisterBenchmark(("conv_fwd/" + n).c_str(), bench, s, Pass::Forward, ConvImpl::Fast)
-        ->Unit(benchmark::kMillisecond)->UseRealTime();
-    benchmark::RegisterBenchmark(("conv_bwd/" + n).c_str(), bench, s, Pass::Backward, ConvImpl::Fast)
-        ->Unit(benchmark::kMillisecond)->UseRealTime();
-    benchmark::RegisterBenchmark(("conv_fwd_bwd/" + n).c_str(), bench, s, Pass::Both, ConvImpl::Fast)
-        ->Unit(benchmark::kMillisecond)->UseRealTime();
-    const detail::ConvGeom g = detail::conv_geom({kBatch, s.cin, s.h, s.w}, {s.cout, s.cin, s.k, s.k},
-                                                 s.stride, s.k / 2);
+        ->Unit(benchmark::kMillisecond)
+        ->UseRealTime();
+    benchmark::RegisterBenchmark(("conv_bwd/" + n).c_str(), bench, s, Pass::Backward,
+                                 ConvImpl::Fast)
+        ->Unit(benchmark::kMillisecond)
+        ->UseRealTime();
+    benchmark::RegisterBenchmark(("conv_fwd_bwd/" + n).c_str(), bench, s, Pass::Both,
+                                 ConvImpl::Fast)
+        ->Unit(benchmark::kMillisecond)
+        ->UseRealTime();
+    const detail::ConvGeom g =
+        detail::conv_geom({kBatch, s.cin, s.h, s.w}, {s.cout, s.cin, s.k, s.k}, s.stride, s.k / 2);
     if (!detail::winograd_applies(g)) continue;  // Fast is Gemm there
-    benchmark::RegisterBenchmark(("conv_fwd_gemm/" + n).c_str(), bench, s, Pass::Forward, ConvImpl::Gemm)
-        ->Unit(benchmark::kMillisecond)->UseRealTime();
-    benchmark::RegisterBenchmark(("conv_bwd_gemm/" + n).c_str(), bench, s, Pass::Backward, ConvImpl::Gemm)
-        ->Unit(benchmark::kMillisecond)->UseRealTime();
-    benchmark::RegisterBenchmark(("conv_fwd_bwd_gemm/" + n).c_str(), bench, s, Pass::Both, ConvImpl::Gemm)
-        ->Unit(benchmark::kMillisecond)->UseRealTime();
+    benchmark::RegisterBenchmark(("conv_fwd_gemm/" + n).c_str(), bench, s, Pass::Forward,
+                                 ConvImpl::Gemm)
+        ->Unit(benchmark::kMillisecond)
+        ->UseRealTime();
+    benchmark::RegisterBenchmark(("conv_bwd_gemm/" + n).c_str(), bench, s, Pass::Backward,
+                                 ConvImpl::Gemm)
+        ->Unit(benchmark::kMillisecond)
+        ->UseRealTime();
+    benchmark::RegisterBenchmark(("conv_fwd_bwd_gemm/" + n).c_str(), bench, s, Pass::Both,
+                                 ConvImpl::Gemm)
+        ->Unit(benchmark::kMillisecond)
+        ->UseRealTime();
   }
   const ConvShape& head = kShapes[1];
   benchmark::RegisterBenchmark("conv_fwd_naive_b1/enc.layer1 3x3 64->64 64x80", bench, head,
-                               Pass::Forward, ConvImpl::Naive)->Unit(benchmark::kMillisecond)->UseRealTime();
+                               Pass::Forward, ConvImpl::Naive)
+      ->Unit(benchmark::kMillisecond)
+      ->UseRealTime();
   return 0;
 }
 const int registered = register_all();

@@ -6,7 +6,6 @@
 #include <sys/resource.h>
 
 #include <optional>
-
 #include <tsfm/nn/disp_resnet.hpp>
 #include <tsfm/nn/pose_resnet.hpp>
 
@@ -72,7 +71,10 @@ void pose_fwd_bwd(benchmark::State& state) {
 }  // namespace
 
 BENCHMARK_CAPTURE(disp_fwd, tape, true)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(3);
-BENCHMARK_CAPTURE(disp_fwd, inference, false)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(3);
+BENCHMARK_CAPTURE(disp_fwd, inference, false)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->MinTime(3);
 BENCHMARK(disp_fwd_bwd)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(3);
 BENCHMARK(pose_fwd_bwd)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(3);
 BENCHMARK_MAIN();

@@ -11,7 +11,6 @@
 #include <unistd.h>
 
 #include <filesystem>
-
 #include <tsfm/synth/world.hpp>
 #include <tsfm/train/checkpoint.hpp>
 #include <tsfm/train/step.hpp>
@@ -30,8 +29,9 @@ double rss_mb() {
 
 const data::Batch& batch() {
   static const data::Batch b = [] {
-    const std::string root = (std::filesystem::temp_directory_path() /
-                              ("tsfm_bench_step_" + std::to_string(getpid()))).string();
+    const std::string root =
+        (std::filesystem::temp_directory_path() / ("tsfm_bench_step_" + std::to_string(getpid())))
+            .string();
     synth::SynthOptions o;
     o.width = kW, o.height = kH, o.frames = 7;
     o.indoor_train = 1, o.indoor_test = 0, o.outdoor_train = 0, o.outdoor_test = 0;

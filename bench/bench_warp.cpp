@@ -81,28 +81,33 @@ struct Kernel {
 
 const std::vector<Kernel>& kernels() {
   static const std::vector<Kernel> ks = {
-      {"grid_sample", {&Inputs::img, &Inputs::grid},
+      {"grid_sample",
+       {&Inputs::img, &Inputs::grid},
        [](const Inputs&, const Vfs& v, bool fast) {
          return Vfs{grid_sample(v[0], v[1], Padding::Zeros,
                                 fast ? SamplerImpl::Fast : SamplerImpl::Naive)};
        }},
-      {"inverse_warp", {&Inputs::img, &Inputs::depth, &Inputs::ref_depth, &Inputs::pose},
+      {"inverse_warp",
+       {&Inputs::img, &Inputs::depth, &Inputs::ref_depth, &Inputs::pose},
        [](const Inputs& in, const Vfs& v, bool fast) {
          const WarpResult<F> r = inverse_warp(v[0], v[1], v[2], v[3], in.K_t,
                                               fast ? WarpImpl::Fused : WarpImpl::Composite);
          return Vfs{r.warped, r.projected_depth, r.computed_depth};
        }},
-      {"ssim", {&Inputs::img, &Inputs::y},
+      {"ssim",
+       {&Inputs::img, &Inputs::y},
        [](const Inputs&, const Vfs& v, bool fast) {
          return Vfs{ssim_loss(v[0], v[1], fast ? SsimImpl::Fused : SsimImpl::Composite)};
        }},
-      {"flow_reversal", {&Inputs::flow},
+      {"flow_reversal",
+       {&Inputs::flow},
        [](const Inputs&, const Vfs& v, bool fast) {
          const SplatResult<F> r =
              flow_reversal(v[0], v[0], fast ? SplatImpl::Fast : SplatImpl::Naive);
          return Vfs{r.splat, r.weight};
        }},
-      {"forward_depth_warp", {&Inputs::depth},
+      {"forward_depth_warp",
+       {&Inputs::depth},
        [](const Inputs& in, const Vfs& v, bool fast) {
          return Vfs{forward_depth_warp(v[0], in.T_t2v, in.K_v, in.K_t, {},
                                        fast ? ForwardWarpImpl::Fast : ForwardWarpImpl::Naive)
@@ -187,9 +192,9 @@ int main(int argc, char** argv) {
             ->Unit(benchmark::kMillisecond)
             ->MinTime(0.3)
             ->Repetitions(5)
-            ->ComputeStatistics("min", [](const std::vector<double>& v) {
-              return *std::min_element(v.begin(), v.end());
-            })
+            ->ComputeStatistics(
+                "min",
+                [](const std::vector<double>& v) { return *std::min_element(v.begin(), v.end()); })
             ->MeasureProcessCPUTime()
             ->UseRealTime();
       }

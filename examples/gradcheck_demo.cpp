@@ -16,9 +16,16 @@ int main() {
   const Tensor<double> g = Tensor<double>::uniform({3}, rng, 0.5, 1.5);
   const Tensor<double> b = Tensor<double>::normal({3}, rng);
   const std::pair<const char*, std::function<Vs(const Vs&)>> ops[] = {
-      {"conv2d 3x3/1", [](const Vs& v) { return Vs{conv2d(v[0], v[2], {1, 1})}; }},
-      {"conv2d 3x3/2", [](const Vs& v) { return Vs{conv2d(v[0], v[2], {2, 1})}; }},
-      {"batch_norm2d", [](const Vs& v) {
+      {"conv2d 3x3/1",
+       [](const Vs& v) {
+         return Vs{conv2d(v[0], v[2], {1, 1})};
+       }},
+      {"conv2d 3x3/2",
+       [](const Vs& v) {
+         return Vs{conv2d(v[0], v[2], {2, 1})};
+       }},
+      {"batch_norm2d",
+       [](const Vs& v) {
          Tensor<double> rm({3}), rv({3}, 1.0);
          return Vs{batch_norm2d(v[0], v[3], v[4], rm, rv, Mode::Train)};
        }},

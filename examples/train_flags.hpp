@@ -31,7 +31,7 @@ struct Flag {
   std::string names;  // CLI11's spelling ("-b,--batch-size"), or a positional's name
   std::string field;  // the TrainConfig field as the library names it; empty: the tool's own
   std::string help;
-  Bind bind;          // declares the option, bound to the field
+  Bind bind;  // declares the option, bound to the field
   std::vector<CLI::Validator> checks;
   bool show_default = true;
   bool is_required = false;
@@ -72,8 +72,10 @@ inline Flag named(const char* names, const char* field, const char* help) {
 }
 
 // A field, named as the library names it and bound by the same spelling.
-#define TSFM_FIELD(path) #path, [](Command& c) -> auto& { return c.train.path; }
-#define TSFM_TOOL(member) "", [](Command& c) -> auto& { return c.member; }
+#define TSFM_FIELD(path) \
+#path, [](Command & c) -> auto& { return c.train.path; }
+#define TSFM_TOOL(member) \
+  "", [](Command & c) -> auto& { return c.member; }
 
 // An option whose value CLI11 parses as P (by default the field's own type) into the field.
 template <class P = void, class Get>
@@ -114,7 +116,8 @@ template <class Get, class V>
 Flag flag(const char* names, const char* field, Get get, V value, const char* help) {
   Flag f = named(names, field, help);
   f.bind = [get, value](CLI::App& app, Command& c, const Flag& row) -> CLI::Option* {
-    return app.add_flag_callback(row.names, [&c, get, value] { get(c) = value; }, row.help);
+    return app.add_flag_callback(
+        row.names, [&c, get, value] { get(c) = value; }, row.help);
   };
   f.show_default = false;
   f.copy = [get](Command& to, Command& from) { get(to) = get(from); };
@@ -364,13 +367,13 @@ inline std::string with_flags(const std::string& text, const std::vector<Flag>& 
 // A refused resume, each change named by its flag with the values as the flag gives them.
 inline std::string with_flags(const train::ResumeRefused& e, const std::vector<Flag>& table) {
   return with_flags(e.message([&](const train::SettingChange& c) {
-                      const Flag* f = find_flag(table, c.field);
-                      if (!f) return train::ResumeRefused::show_field(c);
-                      const auto as = [&](const nlohmann::ordered_json& v) {
-                        return train::ResumeRefused::show_value(f->as_flag ? f->as_flag(v) : v);
-                      };
-                      return f->display() + " " + as(c.saved) + " (now " + as(c.now) + ")";
-                    }),
+    const Flag* f = find_flag(table, c.field);
+    if (!f) return train::ResumeRefused::show_field(c);
+    const auto as = [&](const nlohmann::ordered_json& v) {
+      return train::ResumeRefused::show_value(f->as_flag ? f->as_flag(v) : v);
+    };
+    return f->display() + " " + as(c.saved) + " (now " + as(c.now) + ")";
+  }),
                     table);
 }
 

@@ -30,9 +30,7 @@ template <class F>
 auto with_flag(const char* flag, F&& f) {
   try {
     return f();
-  } catch (const tsfm::Error& e) {
-    throw tsfm::Error(std::string(flag) + ": " + e.what());
-  }
+  } catch (const tsfm::Error& e) { throw tsfm::Error(std::string(flag) + ": " + e.what()); }
 }
 
 int run(int argc, char** argv) {
@@ -67,9 +65,7 @@ int run(int argc, char** argv) {
   app.add_flag("--quiet", quiet, "Print nothing but errors");
   try {
     app.parse(argc, argv);
-  } catch (const CLI::CallForHelp& e) {
-    return app.exit(e);
-  } catch (const CLI::CallForAllHelp& e) {
+  } catch (const CLI::CallForHelp& e) { return app.exit(e); } catch (const CLI::CallForAllHelp& e) {
     return app.exit(e);
   } catch (const CLI::ParseError& e) {
     std::fprintf(stderr, "tsfm-infer: %s (see --help)\n", e.what());

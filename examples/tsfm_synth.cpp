@@ -44,7 +44,8 @@ int main(int argc, char** argv) {
   app.add_option("--netd", o.sensor.netd, "Thermal noise (NETD), °C")->capture_default_str();
   app.add_option("--blur", o.sensor.blur_sigma, "Thermal optics blur sigma, px")
       ->capture_default_str();
-  app.add_option("--thermal-detail", o.thermal_detail, "Fine thermal surface heterogeneity, °C (0: smooth fields only)")
+  app.add_option("--thermal-detail", o.thermal_detail,
+                 "Fine thermal surface heterogeneity, °C (0: smooth fields only)")
       ->check(CLI::Range(0.0, 20.0))
       ->capture_default_str();
   app.add_option("--speed-scale", o.speed_scale,

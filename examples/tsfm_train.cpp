@@ -59,12 +59,12 @@ int main(int argc, char** argv) {
       const int width = 24, fill = int(width * iter / std::max<Index>(1, epoch_size));
       std::string bar(std::size_t(fill), '=');
       bar.resize(std::size_t(width), ' ');
-      std::printf("%sepoch %lld/%d [%s] %lld/%lld  %.2f s/step  ETA %s  loss %.4f  T %.4f/%.4f  "
-                  "V %.4f/%.4f%s",
-                  tty ? "\r\033[K" : "", (long long)epoch + 1, cfg.epochs, bar.c_str(),
-                  (long long)iter, (long long)epoch_size, per,
-                  clock_text(per * double(total - step)).c_str(), r.loss, r.rec_T, r.gc_T, r.rec_V,
-                  r.gc_V, tty ? "" : "\n");
+      std::printf(
+          "%sepoch %lld/%d [%s] %lld/%lld  %.2f s/step  ETA %s  loss %.4f  T %.4f/%.4f  "
+          "V %.4f/%.4f%s",
+          tty ? "\r\033[K" : "", (long long)epoch + 1, cfg.epochs, bar.c_str(), (long long)iter,
+          (long long)epoch_size, per, clock_text(per * double(total - step)).c_str(), r.loss,
+          r.rec_T, r.gc_T, r.rec_V, r.gc_V, tty ? "" : "\n");
       std::fflush(stdout);
     };
     ev.on_epoch = [&](Index epoch, const std::string& s) {
@@ -74,17 +74,18 @@ int main(int argc, char** argv) {
     train::Trainer t(cfg, ev);
     const auto& c = t.config();
     if (!quiet)
-      std::printf("tsfm-train: %s, mode %s, %s preset [γT %.2f, γV %.2f, λT %.2f, λV %.2f], "
-                  "%d x %d, batch %lld, %d epoch%s x %lld steps, %d thread%s -> %s\n",
-                  cfg.data.c_str(), loss::mode_name(c.loss.mode), scene_name(c.scene),
-                  c.loss.gamma_T, c.loss.gamma_V,
-                  c.loss.lambda_T, c.loss.lambda_V, c.height, c.width, (long long)c.batch,
-                  c.epochs, c.epochs == 1 ? "" : "s", (long long)c.epoch_size, max_threads(),
-                  max_threads() == 1 ? "" : "s", c.run_dir().c_str());
+      std::printf(
+          "tsfm-train: %s, mode %s, %s preset [γT %.2f, γV %.2f, λT %.2f, λV %.2f], "
+          "%d x %d, batch %lld, %d epoch%s x %lld steps, %d thread%s -> %s\n",
+          cfg.data.c_str(), loss::mode_name(c.loss.mode), scene_name(c.scene), c.loss.gamma_T,
+          c.loss.gamma_V, c.loss.lambda_T, c.loss.lambda_V, c.height, c.width, (long long)c.batch,
+          c.epochs, c.epochs == 1 ? "" : "s", (long long)c.epoch_size, max_threads(),
+          max_threads() == 1 ? "" : "s", c.run_dir().c_str());
     if (!quiet && (c.pose_scale != nn::PoseResNet<float>::kReferenceScale || c.pose_lr_scale != 1))
-      std::printf("tsfm-train: beyond the paper: pose output scale %g (paper 0.01), pose lr %g x "
-                  "--lr (paper 1)\n",
-                  c.pose_scale, c.pose_lr_scale);
+      std::printf(
+          "tsfm-train: beyond the paper: pose output scale %g (paper 0.01), pose lr %g x "
+          "--lr (paper 1)\n",
+          c.pose_scale, c.pose_lr_scale);
     std::fflush(stdout);  // the header shows in a log before the first step's line
     t.run();
     std::printf("%sdone: %s\n", tty ? "\r\033[K" : "", c.run_dir().c_str());

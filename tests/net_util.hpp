@@ -20,7 +20,8 @@ inline double formula_uniform(std::uint64_t seed, std::uint64_t k, std::uint64_t
 }
 
 inline bool ends_with(const std::string& s, const std::string& suffix) {
-  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+  return s.size() >= suffix.size() &&
+         s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
 }
 
 template <class T, class Net>
@@ -31,11 +32,16 @@ void formula_init(Net& net, std::uint64_t seed) {
     for (Index i = 0; i < t.numel(); ++i) {
       const double u = formula_uniform(seed, k, std::uint64_t(i));
       double v;
-      if (ends_with(name, "running_var")) v = 1 + 0.25 * (1 + u);
-      else if (ends_with(name, "running_mean")) v = 0.1 * u;
-      else if (t.rank() == 4) v = u * std::sqrt(6.0 / double(t.dim(1) * t.dim(2) * t.dim(3)));
-      else if (ends_with(name, "weight")) v = 1 + 0.1 * u;
-      else v = 0.1 * u;
+      if (ends_with(name, "running_var"))
+        v = 1 + 0.25 * (1 + u);
+      else if (ends_with(name, "running_mean"))
+        v = 0.1 * u;
+      else if (t.rank() == 4)
+        v = u * std::sqrt(6.0 / double(t.dim(1) * t.dim(2) * t.dim(3)));
+      else if (ends_with(name, "weight"))
+        v = 1 + 0.1 * u;
+      else
+        v = 0.1 * u;
       t[i] = T(v);
     }
     ++k;

@@ -26,7 +26,8 @@ TEST_CASE("Adam makes torch.optim.Adam's update") {
     opt.zero_grad();
     sum(Var<double>(a) * square(p) * 0.5).backward();
     opt.step();
-    for (int i = 0; i < 3; ++i) CHECK(p.value()[i] == doctest::Approx(want[step][i]).epsilon(1e-12));
+    for (int i = 0; i < 3; ++i)
+      CHECK(p.value()[i] == doctest::Approx(want[step][i]).epsilon(1e-12));
   }
   CHECK(opt.steps() == 4);
 }
@@ -35,7 +36,9 @@ TEST_CASE("Adam: a parameter group's lr scale is an lr of its own") {
   // Two parameters under one Adam, one at 3·lr, step like two Adams with lr and 3·lr: the update
   // of PyTorch's param_groups with lrs 0.1 and 0.3.
   const Tensor<double> a({3}, std::vector<double>{1, 2, 3});
-  const auto start = [] { return parameter(Tensor<double>({3}, std::vector<double>{1.0, -2.0, 0.5})); };
+  const auto start = [] {
+    return parameter(Tensor<double>({3}, std::vector<double>{1.0, -2.0, 0.5}));
+  };
   auto d = start(), q = start(), d1 = start(), q1 = start();
   Adam<double> both({{"disp.w", &d}, {"pose.w", &q}}, {0.1, 0.9, 0.999, 1e-8, 0.01});
   CHECK(both.scale_lr("pose.", 3) == 1);
@@ -59,7 +62,9 @@ TEST_CASE("Adam: a frozen parameter and its moments stay as they are, and thaw w
   // Frozen for steps 1-2, then thawed: d steps like a fresh Adam started at step 3 would, except
   // that the bias corrections count all steps (as PyTorch's would with requires_grad off).
   const Tensor<double> a({3}, std::vector<double>{1, 2, 3});
-  const auto start = [] { return parameter(Tensor<double>({3}, std::vector<double>{1.0, -2.0, 0.5})); };
+  const auto start = [] {
+    return parameter(Tensor<double>({3}, std::vector<double>{1.0, -2.0, 0.5}));
+  };
   auto d = start(), q = start(), q1 = start();
   Adam<double> both({{"disp.w", &d}, {"pose.w", &q}}, {0.1, 0.9, 0.999, 1e-8, 0.01});
   Adam<double> alone({{"w", &q1}}, {0.1, 0.9, 0.999, 1e-8, 0.01});
@@ -84,7 +89,8 @@ TEST_CASE("Adam: a frozen parameter and its moments stay as they are, and thaw w
     for (int t = 3; t <= 4; ++t) {
       const double g = a[i] * p + 0.01 * p;
       m = 0.9 * m + 0.1 * g, v = 0.999 * v + 0.001 * g * g;
-      p -= 0.1 / (1 - std::pow(0.9, t)) * m / (std::sqrt(v) / std::sqrt(1 - std::pow(0.999, t)) + 1e-8);
+      p -= 0.1 / (1 - std::pow(0.9, t)) * m /
+           (std::sqrt(v) / std::sqrt(1 - std::pow(0.999, t)) + 1e-8);
     }
     CHECK(d.value()[i] == doctest::Approx(p).epsilon(1e-12));
     CHECK(std::abs(d.value()[i] - p0) > 0.05);
@@ -96,7 +102,9 @@ namespace {
 struct Model {
   nn::BasicBlock<float> block;
   template <class F>
-  void visit(const std::string& p, F&& f) { block.visit(p + "block.", f); }
+  void visit(const std::string& p, F&& f) {
+    block.visit(p + "block.", f);
+  }
 };
 
 // One training step on data drawn from the trainer's Rng; returns the loss.
@@ -111,7 +119,9 @@ float train_step(Model& m, Adam<float>& opt, Rng& rng) {
 }  // namespace
 
 TEST_CASE("checkpoint: resume reproduces the next steps bit for bit") {
-  const std::string path = (fs::temp_directory_path() / ("tsfm_ckpt_" + std::to_string(::getpid()) + ".safetensors")).string();
+  const std::string path =
+      (fs::temp_directory_path() / ("tsfm_ckpt_" + std::to_string(::getpid()) + ".safetensors"))
+          .string();
   Rng init(9);
   Model a{nn::BasicBlock<float>(4, 8, 2, init)};
   Adam<float> opt_a(named_parameters<float>(a), {1e-2, 0.9, 0.999, 1e-8, 1e-4});
@@ -134,18 +144,24 @@ TEST_CASE("checkpoint: resume reproduces the next steps bit for bit") {
   CHECK(opt_b.steps() == 3);
   Rng resumed(0);
   resumed.set_state(s.rng);
-  for (int i = 0; i < 4; ++i) CHECK(train_step(b, opt_b, resumed) == losses[static_cast<std::size_t>(i)]);
+  for (int i = 0; i < 4; ++i)
+    CHECK(train_step(b, opt_b, resumed) == losses[static_cast<std::size_t>(i)]);
   CHECK((a.block.conv2.weight.value().vec() == b.block.conv2.weight.value().vec()).all());
   CHECK((a.block.bn2.running_mean.vec() == b.block.bn2.running_mean.vec()).all());
   CHECK((opt_a.slots()[3].exp_avg_sq.vec() == opt_b.slots()[3].exp_avg_sq.vec()).all());
 
   // A file without the optimiser state is refused, naming what is missing.
-  io::write_safetensors(path, nn::state_entries<float>(a), {{"step", "1"}, {"epoch", "0"}, {"rng", "5"}, {"adam_step", "1"}});
-  CHECK_THROWS_WITH_AS(load_checkpoint(path, b, opt_b),
-                       (path + ": checkpoint has no optimiser state 'adam.exp_avg.block.conv1.weight'").c_str(), Error);
+  io::write_safetensors(path, nn::state_entries<float>(a),
+                        {{"step", "1"}, {"epoch", "0"}, {"rng", "5"}, {"adam_step", "1"}});
+  CHECK_THROWS_WITH_AS(
+      load_checkpoint(path, b, opt_b),
+      (path + ": checkpoint has no optimiser state 'adam.exp_avg.block.conv1.weight'").c_str(),
+      Error);
   io::write_safetensors(path, nn::state_entries<float>(a), {{"step", "x1"}});
-  CHECK_THROWS_WITH_AS(load_checkpoint(path, b, opt_b),
-                       (path + ": checkpoint metadata 'step' is 'x1', expected a non-negative integer").c_str(), Error);
+  CHECK_THROWS_WITH_AS(
+      load_checkpoint(path, b, opt_b),
+      (path + ": checkpoint metadata 'step' is 'x1', expected a non-negative integer").c_str(),
+      Error);
   fs::remove(path);
 }
 

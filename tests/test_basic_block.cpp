@@ -13,9 +13,9 @@ namespace {
 template <class T>
 void check_block(double tol) {
   const io::SafeTensors st = test::fixture("basic_block_s2");
-  const char* names[] = {"conv1.weight", "bn1.weight", "bn1.bias", "conv2.weight", "bn2.weight",
-                         "bn2.bias", "downsample.0.weight", "downsample.1.weight",
-                         "downsample.1.bias"};
+  const char* names[] = {"conv1.weight",        "bn1.weight",          "bn1.bias",
+                         "conv2.weight",        "bn2.weight",          "bn2.bias",
+                         "downsample.0.weight", "downsample.1.weight", "downsample.1.bias"};
   std::vector<Var<T>> p;
   for (const char* n : names) p.push_back(parameter(st.tensor<T>(std::string("param.") + n)));
   auto x = parameter(st.tensor<T>("x"));

@@ -1,6 +1,7 @@
 #include <tsfm/ops/conv.hpp>
 #include <tsfm/ops/elementwise.hpp>
 #include <tsfm/ops/reduce.hpp>
+
 #include "test_util.hpp"
 
 // Its own namespace: the tests of a layer compile as one translation unit.
@@ -17,8 +18,10 @@ TEST_CASE("conv2d matches the PyTorch fixtures, fast and naive, double and float
     Index stride, pad;
     bool bias;
   };
-  const Fx fixtures[] = {{"conv_k7s2p3", 2, 3, false}, {"conv_k3s1p1", 1, 1, true},
-                         {"conv_k3s2p1", 2, 1, false}, {"conv_k1s2p0", 2, 0, false},
+  const Fx fixtures[] = {{"conv_k7s2p3", 2, 3, false},
+                         {"conv_k3s1p1", 1, 1, true},
+                         {"conv_k3s2p1", 2, 1, false},
+                         {"conv_k1s2p0", 2, 0, false},
                          {"conv_k1s1p0", 1, 0, true}};
   for (const Fx& fx : fixtures)
     for (ConvImpl impl : {ConvImpl::Fast, ConvImpl::Gemm, ConvImpl::Naive}) {
@@ -41,14 +44,21 @@ TEST_CASE("conv2d: fast equals naive over a table of shapes") {
     Index N, Cin, H, W, Cout, kh, kw, stride, pad;
   };
   const Case cases[] = {
-      {1, 1, 9, 11, 3, 7, 7, 2, 3}, {2, 3, 10, 12, 4, 3, 3, 1, 1}, {3, 4, 9, 7, 5, 3, 3, 2, 1},
-      {2, 5, 8, 8, 6, 1, 1, 1, 0},  {2, 5, 9, 9, 6, 1, 1, 2, 0},  {1, 2, 6, 13, 3, 3, 5, 1, 2},
+      {1, 1, 9, 11, 3, 7, 7, 2, 3},  {2, 3, 10, 12, 4, 3, 3, 1, 1},  {3, 4, 9, 7, 5, 3, 3, 2, 1},
+      {2, 5, 8, 8, 6, 1, 1, 1, 0},   {2, 5, 9, 9, 6, 1, 1, 2, 0},    {1, 2, 6, 13, 3, 3, 5, 1, 2},
       {4, 3, 33, 40, 8, 3, 3, 1, 1}, {2, 16, 40, 50, 8, 3, 3, 2, 1}, {5, 2, 7, 7, 2, 2, 2, 3, 0},
   };
   Rng rng(31);
   for (const Case& c : cases) {
-    CAPTURE(c.N); CAPTURE(c.Cin); CAPTURE(c.H); CAPTURE(c.W); CAPTURE(c.Cout);
-    CAPTURE(c.kh); CAPTURE(c.kw); CAPTURE(c.stride); CAPTURE(c.pad);
+    CAPTURE(c.N);
+    CAPTURE(c.Cin);
+    CAPTURE(c.H);
+    CAPTURE(c.W);
+    CAPTURE(c.Cout);
+    CAPTURE(c.kh);
+    CAPTURE(c.kw);
+    CAPTURE(c.stride);
+    CAPTURE(c.pad);
     const Tensor<float> x = Tensor<float>::normal({c.N, c.Cin, c.H, c.W}, rng);
     const Tensor<float> w = Tensor<float>::normal({c.Cout, c.Cin, c.kh, c.kw}, rng);
     const Tensor<float> b = Tensor<float>::normal({c.Cout}, rng);
@@ -56,7 +66,8 @@ TEST_CASE("conv2d: fast equals naive over a table of shapes") {
     Tensor<float> grads[2][3], outs[2];
     for (int k = 0; k < 2; ++k) {
       auto xv = parameter(x), wv = parameter(w), bv = parameter(b);
-      Var<float> y = conv2d(xv, wv, bv, {c.stride, c.pad}, k == 0 ? ConvImpl::Fast : ConvImpl::Naive);
+      Var<float> y =
+          conv2d(xv, wv, bv, {c.stride, c.pad}, k == 0 ? ConvImpl::Fast : ConvImpl::Naive);
       if (k == 0) seed = Tensor<float>::normal(y.shape(), rng);
       outs[k] = y.value();
       backward<float>({y}, {seed});
@@ -76,13 +87,19 @@ TEST_CASE("conv2d: Winograd equals naive and GEMM, double and float") {
   struct Case {
     Index N, Cin, H, W, Cout, pad;
   };
-  const Case cases[] = {{1, 8, 6, 6, 8, 1},    {2, 8, 7, 9, 12, 1},  {3, 16, 5, 11, 8, 0},
-                        {2, 9, 8, 7, 10, 2},   {5, 32, 4, 5, 24, 1}, {1, 8, 3, 3, 8, 0},
+  const Case cases[] = {{1, 8, 6, 6, 8, 1},     {2, 8, 7, 9, 12, 1},   {3, 16, 5, 11, 8, 0},
+                        {2, 9, 8, 7, 10, 2},    {5, 32, 4, 5, 24, 1},  {1, 8, 3, 3, 8, 0},
                         {4, 12, 33, 41, 16, 1}, {1, 64, 20, 24, 8, 1}, {7, 8, 2, 2, 8, 2}};
   Rng rng(34);
   for (const Case& c : cases) {
-    CAPTURE(c.N); CAPTURE(c.Cin); CAPTURE(c.H); CAPTURE(c.W); CAPTURE(c.Cout); CAPTURE(c.pad);
-    const detail::ConvGeom g = detail::conv_geom({c.N, c.Cin, c.H, c.W}, {c.Cout, c.Cin, 3, 3}, 1, c.pad);
+    CAPTURE(c.N);
+    CAPTURE(c.Cin);
+    CAPTURE(c.H);
+    CAPTURE(c.W);
+    CAPTURE(c.Cout);
+    CAPTURE(c.pad);
+    const detail::ConvGeom g =
+        detail::conv_geom({c.N, c.Cin, c.H, c.W}, {c.Cout, c.Cin, 3, 3}, 1, c.pad);
     REQUIRE(detail::winograd_applies(g));
     auto run = [&](auto zero, ConvImpl impl, const auto& x, const auto& w, const auto& b,
                    const auto& seed) {
@@ -120,7 +137,10 @@ TEST_CASE("conv2d: gradient checks") {
   Rng rng(32);
   for (const Case& c : cases)
     for (ConvImpl impl : {ConvImpl::Fast, ConvImpl::Gemm, ConvImpl::Naive}) {
-      CAPTURE(c.kh); CAPTURE(c.kw); CAPTURE(c.stride); CAPTURE(c.pad);
+      CAPTURE(c.kh);
+      CAPTURE(c.kw);
+      CAPTURE(c.stride);
+      CAPTURE(c.pad);
       const Tensor<double> x = Tensor<double>::normal({2, 3, 9, 8}, rng);
       const Tensor<double> w = Tensor<double>::normal({4, 3, c.kh, c.kw}, rng);
       const Tensor<double> b = Tensor<double>::normal({4}, rng);
@@ -216,16 +236,18 @@ TEST_CASE("conv2d: results do not depend on the run") {
 
 TEST_CASE("conv2d: errors name the op and the shapes") {
   V x(Tensor<double>({2, 3, 8, 8})), w(Tensor<double>({4, 5, 3, 3}));
-  CHECK_THROWS_WITH_AS(conv2d(x, w, {1, 1}),
-                       "conv2d: input (2, 3, 8, 8) has 3 channels but weight (4, 5, 3, 3) expects 5",
-                       Error);
+  CHECK_THROWS_WITH_AS(
+      conv2d(x, w, {1, 1}),
+      "conv2d: input (2, 3, 8, 8) has 3 channels but weight (4, 5, 3, 3) expects 5", Error);
   V w3(Tensor<double>({4, 3, 3, 3}));
   CHECK_THROWS_WITH_AS(conv2d(x, w3, V(Tensor<double>({5})), {1, 1}),
                        "conv2d: bias (5) must be (4) for weight (4, 3, 3, 3)", Error);
-  CHECK_THROWS_WITH_AS(conv2d(x, w3, {0, 1}), "conv2d: stride 0 must be >= 1 and padding 1 >= 0", Error);
-  CHECK_THROWS_WITH_AS(conv2d(V(Tensor<double>({1, 3, 2, 2})), w3, {1, 0}),
-                       "conv2d: input (1, 3, 2, 2) with padding 0 is smaller than the kernel of weight (4, 3, 3, 3)",
+  CHECK_THROWS_WITH_AS(conv2d(x, w3, {0, 1}), "conv2d: stride 0 must be >= 1 and padding 1 >= 0",
                        Error);
+  CHECK_THROWS_WITH_AS(
+      conv2d(V(Tensor<double>({1, 3, 2, 2})), w3, {1, 0}),
+      "conv2d: input (1, 3, 2, 2) with padding 0 is smaller than the kernel of weight (4, 3, 3, 3)",
+      Error);
   CHECK_THROWS_WITH_AS(conv2d(V(Tensor<double>({3, 8, 8})), w3, {1, 1}),
                        "conv2d: input must be (N, C, H, W), got (3, 8, 8)", Error);
 }

@@ -1,6 +1,7 @@
 #include <tsfm/ops/activation.hpp>
 #include <tsfm/ops/elementwise.hpp>
 #include <tsfm/ops/reduce.hpp>
+
 #include "test_util.hpp"
 
 // Its own namespace: the tests of a layer compile as one translation unit.
@@ -29,10 +30,14 @@ TEST_CASE("elementwise binary ops: values and gradient checks, with channel broa
     double (*ref)(double, double);
   };
   const Op ops[] = {
-      {"add", [](const V& a, const V& b) { return a + b; }, [](double a, double b) { return a + b; }},
-      {"sub", [](const V& a, const V& b) { return a - b; }, [](double a, double b) { return a - b; }},
-      {"mul", [](const V& a, const V& b) { return a * b; }, [](double a, double b) { return a * b; }},
-      {"div", [](const V& a, const V& b) { return a / b; }, [](double a, double b) { return a / b; }},
+      {"add", [](const V& a, const V& b) { return a + b; },
+       [](double a, double b) { return a + b; }},
+      {"sub", [](const V& a, const V& b) { return a - b; },
+       [](double a, double b) { return a - b; }},
+      {"mul", [](const V& a, const V& b) { return a * b; },
+       [](double a, double b) { return a * b; }},
+      {"div", [](const V& a, const V& b) { return a / b; },
+       [](double a, double b) { return a / b; }},
   };
   const std::pair<Shape, Shape> shapes[] = {{{2, 3, 4, 5}, {2, 3, 4, 5}},
                                             {{2, 3, 4, 5}, {2, 1, 4, 5}},
@@ -48,12 +53,13 @@ TEST_CASE("elementwise binary ops: values and gradient checks, with channel broa
       V out = op.f(V(a), V(b));
       const bool bb = sb.rank() == 4 && sb[1] == 1 && sa[1] != 1;
       const bool ab = sa.rank() == 4 && sa[1] == 1 && sb[1] != 1;
-      const Index C = out.shape().rank() == 4 ? out.shape()[1] : 1, HW = out.shape().numel() / (sa[0] * C);
+      const Index C = out.shape().rank() == 4 ? out.shape()[1] : 1,
+                  HW = out.shape().numel() / (sa[0] * C);
       const Index n0 = out.shape().numel() - 1, nn = n0 / (C * HW), p = n0 % HW;
       const Index ia = ab ? nn * HW + p : n0, ib = bb ? nn * HW + p : n0;
       CHECK(out.value()[n0] == doctest::Approx(op.ref(a[ia], b[ib])));
-      TSFM_CHECK_GRADCHECK(gradcheck([&](const Vs& v) { return Vs{op.f(v[0], v[1])}; }, {a, b},
-                                     {true, true}));
+      TSFM_CHECK_GRADCHECK(
+          gradcheck([&](const Vs& v) { return Vs{op.f(v[0], v[1])}; }, {a, b}, {true, true}));
     }
 }
 
@@ -90,7 +96,10 @@ TEST_CASE("elementwise unary ops, scalar forms and activations: gradient checks"
 TEST_CASE("elementwise unary ops: values, and PyTorch's gradient at the kinks") {
   Tensor<double> t({5}, std::vector<double>{-2, -0.5, 0, 0.7, 3});
   auto x = parameter(t);
-  CHECK(clamp(x, -0.5, 0.7).value().vec().isApprox(Tensor<double>({5}, std::vector<double>{-0.5, -0.5, 0, 0.7, 0.7}).vec()));
+  CHECK(clamp(x, -0.5, 0.7)
+            .value()
+            .vec()
+            .isApprox(Tensor<double>({5}, std::vector<double>{-0.5, -0.5, 0, 0.7, 0.7}).vec()));
   sum(clamp(x, -0.5, 0.7)).backward();  // bounds are inclusive
   CHECK(x.grad().vec().isApprox(Tensor<double>({5}, std::vector<double>{0, 1, 1, 1, 0}).vec()));
   x.zero_grad();
@@ -169,12 +178,14 @@ TEST_CASE("reductions: values and gradient checks") {
 }
 
 TEST_CASE("elementwise and reduction errors name the op and the shapes") {
-  V a(Tensor<double>({2, 3, 4, 5})), b(Tensor<double>({2, 3, 4, 6})), m(Tensor<double>({2, 2, 4, 5}));
+  V a(Tensor<double>({2, 3, 4, 5})), b(Tensor<double>({2, 3, 4, 6})),
+      m(Tensor<double>({2, 2, 4, 5}));
   CHECK_THROWS_WITH_AS(a + b,
                        "add: shapes (2, 3, 4, 5) and (2, 3, 4, 6) must be equal, or (N, C, H, W) "
                        "and (N, 1, H, W)",
                        Error);
-  CHECK_THROWS_WITH_AS(a * m, doctest::Contains("mul: shapes (2, 3, 4, 5) and (2, 2, 4, 5)"), Error);
+  CHECK_THROWS_WITH_AS(a * m, doctest::Contains("mul: shapes (2, 3, 4, 5) and (2, 2, 4, 5)"),
+                       Error);
   CHECK_THROWS_WITH_AS(clamp(a, 1.0, 0.0), "clamp: lower bound 1 is above upper bound 0", Error);
   CHECK_THROWS_WITH_AS(masked_mean(V(Tensor<double>({2, 1, 4, 5})), Tensor<double>({2, 3, 4, 5})),
                        "masked_mean: mask (2, 3, 4, 5) must broadcast to x (2, 1, 4, 5)", Error);

@@ -1,8 +1,7 @@
-#include <tsfm/geometry/flow_reversal.hpp>
-
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <tsfm/geometry/flow_reversal.hpp>
 
 #include "test_util.hpp"
 
@@ -55,9 +54,9 @@ void check_fast_vs_naive(const Tensor<T>& values, const Tensor<T>& flow, const T
 TEST_CASE("flow_reversal matches the PyTorch fixture, fast and naive, in double and float") {
   for (SplatImpl impl : {SplatImpl::Fast, SplatImpl::Naive}) {
     CAPTURE(int(impl));
-    check_fixture<double>("flow_reversal", {"img", "flow"}, {"img", "flow"}, {"splat", "weight"},
-                          [impl](const Vs& v) { return both(flow_reversal(v[0], v[1], impl)); },
-                          1e-10);
+    check_fixture<double>(
+        "flow_reversal", {"img", "flow"}, {"img", "flow"}, {"splat", "weight"},
+        [impl](const Vs& v) { return both(flow_reversal(v[0], v[1], impl)); }, 1e-10);
     check_fixture<float>(
         "flow_reversal", {"img", "flow"}, {"img", "flow"}, {"splat", "weight"},
         [impl](const std::vector<Var<float>>& v) {
@@ -162,14 +161,14 @@ TEST_CASE("flow_reversal: gradient checks") {
       Tensor<double> flow = Tensor<double>::normal({s[0], 2, s[2], s[3]}, rng, c.shift, c.scale);
       off_kinks(flow);
       if (c.same) {
-        TSFM_CHECK_GRADCHECK(gradcheck([](const Vs& v) { return both(flow_reversal(v[0], v[0])); },
-                                       {flow}, {true}));
+        TSFM_CHECK_GRADCHECK(
+            gradcheck([](const Vs& v) { return both(flow_reversal(v[0], v[0])); }, {flow}, {true}));
       } else {
         TSFM_CHECK_GRADCHECK(gradcheck([](const Vs& v) { return both(flow_reversal(v[0], v[1])); },
                                        {values, flow}, {true, true}));
-        TSFM_CHECK_GRADCHECK(gradcheck(
-            [](const Vs& v) { return Vs{flow_reversal(v[0], v[1]).weight}; }, {values, flow},
-            {false, true}));
+        TSFM_CHECK_GRADCHECK(
+            gradcheck([](const Vs& v) { return Vs{flow_reversal(v[0], v[1]).weight}; },
+                      {values, flow}, {false, true}));
         TSFM_CHECK_GRADCHECK(gradcheck(
             [](const Vs& v) { return Vs{flow_reversal(v[0], v[1], SplatImpl::Naive).splat}; },
             {values, flow}, {true, true}));
@@ -189,8 +188,11 @@ TEST_CASE("flow_reversal: a NaN or infinite flow lands outside, with zero gradie
     const char* name;
     double dx, dy;
   };
-  const Case cases[] = {{"NaN dx", nan, 0.3}, {"NaN dy", 0.2, nan}, {"+inf", inf, 0.1},
-                        {"-inf dy", 0.4, -inf}, {"huge", 1e30, -1e30}};
+  const Case cases[] = {{"NaN dx", nan, 0.3},
+                        {"NaN dy", 0.2, nan},
+                        {"+inf", inf, 0.1},
+                        {"-inf dy", 0.4, -inf},
+                        {"huge", 1e30, -1e30}};
   const Index p = 2 * 6 + 3;  // source pixel (2, 3)
   for (const Case& c : cases) {
     SUBCASE(c.name) {

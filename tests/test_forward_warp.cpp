@@ -1,8 +1,7 @@
-#include <tsfm/geometry/forward_warp.hpp>
-#include <tsfm/ops/elementwise.hpp>
-
 #include <cmath>
 #include <limits>
+#include <tsfm/geometry/forward_warp.hpp>
+#include <tsfm/ops/elementwise.hpp>
 
 #include "test_util.hpp"
 

@@ -27,10 +27,10 @@ std::string differ(const Tensor<T>& a, const Tensor<T>& b) {
              std::to_string(double(b[i]));
   return "";
 }
-#define CHECK_IDENTICAL(a, b)                       \
-  do {                                              \
-    const std::string tsfm_d_ = differ(a, b);       \
-    CHECK_MESSAGE(tsfm_d_.empty(), tsfm_d_);        \
+#define CHECK_IDENTICAL(a, b)                 \
+  do {                                        \
+    const std::string tsfm_d_ = differ(a, b); \
+    CHECK_MESSAGE(tsfm_d_.empty(), tsfm_d_);  \
   } while (0)
 
 std::string mode_name(Mode m) { return m == Mode::Train ? "train" : "eval"; }
@@ -58,7 +58,9 @@ struct BnCase {
   Index N, C, H, W;
   double momentum, eps;
 };
-const BnCase kBnCases[] = {{2, 3, 4, 5, 0.1, 1e-5}, {1, 4, 7, 3, 0.1, 1e-5}, {3, 2, 1, 1, 0.3, 1e-3},
+const BnCase kBnCases[] = {{2, 3, 4, 5, 0.1, 1e-5},
+                           {1, 4, 7, 3, 0.1, 1e-5},
+                           {3, 2, 1, 1, 0.3, 1e-3},
                            {4, 16, 24, 20, 0.1, 1e-5}};
 
 template <class T>
@@ -97,7 +99,8 @@ std::vector<Tensor<T>> run_bn(const BnInputs<T>& in, const BnCase& c, Mode mode,
 
 template <class T>
 void check_bn_identical(Rng& rng) {
-  const char* names[] = {"out", "dx", "didentity", "dgamma", "dbeta", "running_mean", "running_var"};
+  const char* names[] = {"out",   "dx",           "didentity",  "dgamma",
+                         "dbeta", "running_mean", "running_var"};
   for (const BnCase& c : kBnCases)
     for (Mode mode : {Mode::Train, Mode::Eval})
       for (bool add : {false, true}) {
@@ -236,7 +239,8 @@ TEST_CASE("fused ops with inputs that need no gradient equal the unfused ops") {
       Var<float> y = fused ? conv_fused(v[0], v[1], v[2], v[3], c.a)
                            : conv_unfused(v[0], v[1], v[2], v[3], c.a);
       backward<float>({y}, {seed});
-      for (int k = 0; k < 4; ++k) grads[fused].push_back(v[k].has_grad() ? v[k].grad() : Tensor<float>());
+      for (int k = 0; k < 4; ++k)
+        grads[fused].push_back(v[k].has_grad() ? v[k].grad() : Tensor<float>());
     }
     for (int k = 0; k < 4; ++k) {
       CAPTURE(k);
@@ -256,7 +260,8 @@ TEST_CASE("fused ops with inputs that need no gradient equal the unfused ops") {
       Var<float> y = fused ? batch_norm2d_add_relu(v[0], v[1], v[2], v[3], rm, rv, Mode::Train)
                            : relu(batch_norm2d(v[0], v[2], v[3], rm, rv, Mode::Train) + v[1]);
       backward<float>({y}, {bn.seed});
-      for (int k = 0; k < 4; ++k) grads[fused].push_back(v[k].has_grad() ? v[k].grad() : Tensor<float>());
+      for (int k = 0; k < 4; ++k)
+        grads[fused].push_back(v[k].has_grad() ? v[k].grad() : Tensor<float>());
     }
     for (int k = 0; k < 4; ++k) {
       CAPTURE(k);
@@ -295,8 +300,9 @@ TEST_CASE("fused batch norm: gradient checks off the relu kink") {
       REQUIRE(found);
       auto f = [&](const std::vector<Var<double>>& v) {
         Tensor<double> m = rm, s = rv;
-        return std::vector<Var<double>>{add ? batch_norm2d_add_relu(v[0], v[3], v[1], v[2], m, s, mode)
-                                            : batch_norm2d_relu(v[0], v[1], v[2], m, s, mode)};
+        return std::vector<Var<double>>{
+            add ? batch_norm2d_add_relu(v[0], v[3], v[1], v[2], m, s, mode)
+                : batch_norm2d_relu(v[0], v[1], v[2], m, s, mode)};
       };
       TSFM_CHECK_GRADCHECK(gradcheck(f, {x, g, b, id}, {true, true, true, add}, opt));
     }
@@ -332,7 +338,8 @@ TEST_CASE("conv2d_act: gradient checks off the relu kink") {
           conv_fused(v[0], c.Cs ? v[1] : Var<double>(), v[2], c.bias ? v[3] : Var<double>(), c.a)};
     };
     const Tensor<double> skip = c.Cs ? in.skip : Tensor<double>({1}, 0.0);
-    TSFM_CHECK_GRADCHECK(gradcheck(f, {in.x, skip, in.w, in.b}, {true, c.Cs > 0, true, c.bias}, opt));
+    TSFM_CHECK_GRADCHECK(
+        gradcheck(f, {in.x, skip, in.w, in.b}, {true, c.Cs > 0, true, c.bias}, opt));
   }
 }
 
@@ -344,14 +351,17 @@ TEST_CASE("fused ops keep only their output beyond their inputs") {
   auto b = parameter(Tensor<float>::normal({5}, rng));
   auto g = parameter(Tensor<float>({6}, 1.0f)), beta = parameter(Tensor<float>({6}, 0.0f));
   Tensor<float> rm({6}), rv({6}, 1.0f);
-  const auto bytes = [](const Var<float>& v) { return std::int64_t(v.value().numel() * sizeof(float)); };
+  const auto bytes = [](const Var<float>& v) {
+    return std::int64_t(v.value().numel() * sizeof(float));
+  };
   std::int64_t before = live_tensor_bytes();
   Var<float> y = conv2d_act(x, skip, w, b, {1, 1, ConvPadding::Reflect, Activation::Elu, true});
   CHECK(live_tensor_bytes() - before == bytes(y));
   // The unfused chain keeps the upsampled copy, the concatenation, the padded copy and the
   // pre-activation as well.
   before = live_tensor_bytes();
-  Var<float> y_ref = conv_unfused(x, skip, w, b, {1, 1, ConvPadding::Reflect, Activation::Elu, true});
+  Var<float> y_ref =
+      conv_unfused(x, skip, w, b, {1, 1, ConvPadding::Reflect, Activation::Elu, true});
   CHECK(live_tensor_bytes() - before > 3 * bytes(y_ref));
   before = live_tensor_bytes();
   Var<float> z = batch_norm2d_relu(x, g, beta, rm, rv, Mode::Train);
@@ -365,18 +375,20 @@ TEST_CASE("fused ops: errors name the op and the shapes") {
   using V = Var<double>;
   V x(Tensor<double>({2, 3, 4, 4})), g(Tensor<double>({3}, 1.0)), b(Tensor<double>({3}));
   Tensor<double> rm({3}), rv({3}, 1.0), rm4({4}), rv4({4}, 1.0);
-  CHECK_THROWS_WITH_AS(batch_norm2d_relu(x, V(Tensor<double>({4})), V(Tensor<double>({4})), rm4, rv4, Mode::Train),
-                       "batch_norm2d_relu: input (2, 3, 4, 4) has 3 channels but gamma is (4), beta "
-                       "(4), running_mean (4), running_var (4)",
-                       Error);
+  CHECK_THROWS_WITH_AS(
+      batch_norm2d_relu(x, V(Tensor<double>({4})), V(Tensor<double>({4})), rm4, rv4, Mode::Train),
+      "batch_norm2d_relu: input (2, 3, 4, 4) has 3 channels but gamma is (4), beta "
+      "(4), running_mean (4), running_var (4)",
+      Error);
   CHECK_THROWS_WITH_AS(batch_norm2d_relu(V(Tensor<double>({3, 4})), g, b, rm, rv, Mode::Eval),
                        "batch_norm2d_relu: x must be (N, C, H, W), got (3, 4)", Error);
-  CHECK_THROWS_WITH_AS(batch_norm2d_relu(V(Tensor<double>({1, 3, 1, 1})), g, b, rm, rv, Mode::Train),
-                       "batch_norm2d_relu: training needs more than one value per channel, got input (1, 3, 1, 1)",
-                       Error);
-  CHECK_THROWS_WITH_AS(batch_norm2d_add_relu(x, V(Tensor<double>({2, 3, 4, 5})), g, b, rm, rv, Mode::Train),
-                       "batch_norm2d_add_relu: identity (2, 3, 4, 5) must match input (2, 3, 4, 4)",
-                       Error);
+  CHECK_THROWS_WITH_AS(
+      batch_norm2d_relu(V(Tensor<double>({1, 3, 1, 1})), g, b, rm, rv, Mode::Train),
+      "batch_norm2d_relu: training needs more than one value per channel, got input (1, 3, 1, 1)",
+      Error);
+  CHECK_THROWS_WITH_AS(
+      batch_norm2d_add_relu(x, V(Tensor<double>({2, 3, 4, 5})), g, b, rm, rv, Mode::Train),
+      "batch_norm2d_add_relu: identity (2, 3, 4, 5) must match input (2, 3, 4, 4)", Error);
   CHECK_THROWS_WITH_AS(batch_norm2d_add_relu(x, x, g, V(Tensor<double>({2})), rm, rv, Mode::Train),
                        "batch_norm2d_add_relu: input (2, 3, 4, 4) has 3 channels but gamma is (3), "
                        "beta (2), running_mean (3), running_var (3)",
@@ -393,20 +405,23 @@ TEST_CASE("fused ops: errors name the op and the shapes") {
   CHECK_THROWS_WITH_AS(conv2d_act(x, w, bias, {1, 4, ConvPadding::Reflect}),
                        "conv2d_act: reflection padding 4 must be below H and W of the input, 4×4",
                        Error);
-  CHECK_THROWS_WITH_AS(conv2d_act(V(Tensor<double>({1, 3, 2, 2})), w, bias, {1, 0}),
-                       "conv2d_act: input of 2×2 with padding 0 is smaller than the kernel of weight (5, 3, 3, 3)",
-                       Error);
-  CHECK_THROWS_WITH_AS(conv2d_act(x, w, bias, {1, 1, ConvPadding::Zeros, Activation::Elu, false, -0.5}),
-                       "conv2d_act: elu's alpha must be positive (its derivative is read from the output), got -0.5",
-                       Error);
+  CHECK_THROWS_WITH_AS(
+      conv2d_act(V(Tensor<double>({1, 3, 2, 2})), w, bias, {1, 0}),
+      "conv2d_act: input of 2×2 with padding 0 is smaller than the kernel of weight (5, 3, 3, 3)",
+      Error);
+  CHECK_THROWS_WITH_AS(
+      conv2d_act(x, w, bias, {1, 1, ConvPadding::Zeros, Activation::Elu, false, -0.5}),
+      "conv2d_act: elu's alpha must be positive (its derivative is read from the output), got -0.5",
+      Error);
   CHECK_THROWS_WITH_AS(conv2d_act(V(Tensor<double>({3, 4, 4})), w, bias, reflect),
                        "conv2d_act: input must be (N, C, H, W), got (3, 4, 4)", Error);
   // With a skip: its N, H, W against the (upsampled) input, and the channels of both.
   FusedConvArgs up = reflect;
   up.upsample = true;
-  CHECK_THROWS_WITH_AS(conv2d_act(x, V(Tensor<double>({2, 2, 4, 4})), w, bias, up),
-                       "conv2d_act: skip (2, 2, 4, 4) does not match input (2, 3, 4, 4) upsampled in N, H or W",
-                       Error);
+  CHECK_THROWS_WITH_AS(
+      conv2d_act(x, V(Tensor<double>({2, 2, 4, 4})), w, bias, up),
+      "conv2d_act: skip (2, 2, 4, 4) does not match input (2, 3, 4, 4) upsampled in N, H or W",
+      Error);
   CHECK_THROWS_WITH_AS(conv2d_act(x, V(Tensor<double>({2, 2, 8, 8})), w, bias, up),
                        "conv2d_act: input has 5 channels but weight (5, 3, 3, 3) expects 3", Error);
   CHECK_THROWS_WITH_AS(conv2d_act(x, V(Tensor<double>({2, 8})), w, bias, up),
@@ -439,7 +454,9 @@ std::array<Var<T>, 5> encoder_unfused(nn::ResNet18Encoder<T>& e, const Var<T>& x
 template <class T>
 std::vector<Var<T>> disp_unfused(nn::DispResNet<T>& net, const Var<T>& x) {
   const std::array<Var<T>, 5> f = encoder_unfused(net.encoder, x, net.mode);
-  auto conv = [&](std::size_t k, const Var<T>& y) { return net.decoder[k].conv(reflection_pad(y, 1)); };
+  auto conv = [&](std::size_t k, const Var<T>& y) {
+    return net.decoder[k].conv(reflection_pad(y, 1));
+  };
   std::vector<Var<T>> disp(4);
   Var<T> y = f[4];
   for (int k = 0, i = 4; i >= 0; ++k, --i) {
@@ -516,17 +533,19 @@ void check_nets() {
       test::formula_init<T>(a, 13);
       test::formula_init<T>(b, 13);
       a.mode = b.mode = mode;
-      check_net<T>(a, b, [](auto& n, const auto& x) { return n(x[0]); },
-                   [](auto& n, const auto& x) { return disp_unfused(n, x[0]); }, {x0});
+      check_net<T>(
+          a, b, [](auto& n, const auto& x) { return n(x[0]); },
+          [](auto& n, const auto& x) { return disp_unfused(n, x[0]); }, {x0});
     }
     SUBCASE("PoseResNet") {
       nn::PoseResNet<T> a(1, 10), b(1, 10);
       test::formula_init<T>(a, 14);
       test::formula_init<T>(b, 14);
       a.mode = b.mode = mode;
-      check_net<T>(a, b, [](auto& n, const auto& x) { return std::vector<Var<T>>{n(x[0], x[1])}; },
-                   [](auto& n, const auto& x) { return std::vector<Var<T>>{pose_unfused(n, x[0], x[1])}; },
-                   {x0, x1});
+      check_net<T>(
+          a, b, [](auto& n, const auto& x) { return std::vector<Var<T>>{n(x[0], x[1])}; },
+          [](auto& n, const auto& x) { return std::vector<Var<T>>{pose_unfused(n, x[0], x[1])}; },
+          {x0, x1});
     }
   }
 }

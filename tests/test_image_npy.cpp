@@ -192,9 +192,7 @@ TEST_CASE("npy: malformed, truncated and unsupported files are refused with a cl
     std::string what;
     try {
       io::read_npy<float>(scratch(name));
-    } catch (const Error& e) {
-      what = e.what();
-    }
+    } catch (const Error& e) { what = e.what(); }
     CHECK_MESSAGE(what.find(scratch(name) + ": ") == 0, what);
     CHECK_MESSAGE(what.find(msg) != std::string::npos, what);
   };

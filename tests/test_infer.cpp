@@ -25,8 +25,8 @@ using namespace tsfm;
 namespace fs = std::filesystem;
 
 namespace {
-using test::scratch_dir;
 using test::fresh_dir;
+using test::scratch_dir;
 
 const char* kSeq = "indoor_dark_slow_00";
 std::string sample_thermal() { return test::data_path(std::string("sample/") + kSeq + "/Thermal"); }
@@ -478,14 +478,14 @@ TEST_CASE("infer: bad input fails with the file or flag named") {
   SUBCASE("network size not a multiple of 32") {
     eval::InferOptions o = opt;
     o.width = 100;
-    CHECK_THROWS_WITH_AS(
-        run(sample_thermal(), o),
-        doctest::Contains(
-            "network width (InferOptions.width) must be a positive multiple of 32, got 100 (try 96 or 128)"),
-        Error);
+    CHECK_THROWS_WITH_AS(run(sample_thermal(), o),
+                         doctest::Contains("network width (InferOptions.width) must be a positive "
+                                           "multiple of 32, got 100 (try 96 or 128)"),
+                         Error);
     o = opt;
     o.height = 0;
-    CHECK_THROWS_WITH_AS(run(sample_thermal(), o), doctest::Contains("(InferOptions.height)"), Error);
+    CHECK_THROWS_WITH_AS(run(sample_thermal(), o), doctest::Contains("(InferOptions.height)"),
+                         Error);
   }
   SUBCASE("bad intrinsics") {
     const std::string dir = fresh_dir("intr");

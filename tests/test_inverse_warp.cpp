@@ -113,8 +113,14 @@ WarpRun<T> run_warp(const WarpScene& s, WarpImpl impl, std::uint64_t seed) {
               {Tensor<double>::normal(r.warped.shape(), rng).template cast<T>(),
                Tensor<double>::normal(r.projected_depth.shape(), rng).template cast<T>(),
                Tensor<double>::normal(r.computed_depth.shape(), rng).template cast<T>()});
-  return {r.warped.value(), r.valid, r.projected_depth.value(), r.computed_depth.value(),
-          img.grad(), depth.grad(), ref.grad(), pose.grad()};
+  return {r.warped.value(),
+          r.valid,
+          r.projected_depth.value(),
+          r.computed_depth.value(),
+          img.grad(),
+          depth.grad(),
+          ref.grad(),
+          pose.grad()};
 }
 
 template <class A, class B>
@@ -169,7 +175,9 @@ TEST_CASE("inverse_warp: identity motion returns the reference image and depths"
   for (Index n = 0; n < 2; ++n)
     for (Index i = 1; i < 8; ++i)
       for (Index j = 1; j < 10; ++j) {  // u = j up to rounding: the border may fall either side
-        CAPTURE(n); CAPTURE(i); CAPTURE(j);
+        CAPTURE(n);
+        CAPTURE(i);
+        CAPTURE(j);
         CHECK(r.valid.at(n, 0, i, j) == 1);
         CHECK(r.projected.at(n, 0, i, j) ==
               doctest::Approx(s.ref_depth.at(n, 0, i, j)).epsilon(1e-12));
@@ -193,7 +201,8 @@ TEST_CASE("inverse_warp: a sideways translation shifts by 1.5 pixels, the last 2
     const WarpRun<double> r = run_warp<double>(s, impl, 2);
     for (Index i = 1; i + 1 < H; ++i)  // v = i up to rounding: rows 0 and H-1 may fall outside
       for (Index j = 0; j < W; ++j) {
-        CAPTURE(i); CAPTURE(j);
+        CAPTURE(i);
+        CAPTURE(j);
         const bool inside = j + 2 <= W - 1;
         CHECK(r.valid.at(0, 0, i, j) == (inside ? 1 : 0));
         CHECK(r.computed.at(0, 0, i, j) == doctest::Approx(2.0));

@@ -4,6 +4,7 @@
 #include <tsfm/ops/reduce.hpp>
 #include <tsfm/ops/shape.hpp>
 #include <tsfm/ops/upsample.hpp>
+
 #include "test_util.hpp"
 
 // Its own namespace: the tests of a layer compile as one translation unit.
@@ -26,7 +27,9 @@ TEST_CASE("reflection pad, max pool and nearest upsampling match the PyTorch fix
   check_fixture<float>("upsample_nearest2", {"x"}, {"x"}, {"out"}, up, 1e-6);
 }
 
-TEST_CASE("max pool's vectorised 3x3 stride-2 kernel gives the bounds-checked scan's values and indices") {
+TEST_CASE(
+    "max pool's vectorised 3x3 stride-2 kernel gives the bounds-checked scan's values and "
+    "indices") {
   // Small integer values, so that windows hold ties (the first is kept), and a few NaN.
   Rng rng(5);
   for (Index H : {1, 2, 3, 5, 8, 11})
@@ -70,15 +73,20 @@ TEST_CASE("batch norm in training matches the PyTorch fixture, running stats inc
       check_fixture<T>("batchnorm_train", {"x", "gamma", "beta"}, {"x", "gamma", "beta"},
                        {"out", "running_mean", "running_var"}, f, tol);
     };
-    if (precision == 0) run(double{}); else run(float{});
+    if (precision == 0)
+      run(double{});
+    else
+      run(float{});
   }
 }
 
 TEST_CASE("batch norm: eval uses the running stats and leaves them alone") {
   Rng rng(21);
   Tensor<double> x = Tensor<double>::normal({2, 3, 4, 5}, rng, 1, 2);
-  Tensor<double> rm({3}, std::vector<double>{0.1, -0.2, 0.3}), rv({3}, std::vector<double>{1.5, 0.5, 2});
-  V g(Tensor<double>({3}, std::vector<double>{1.1, 0.9, 1.0})), b(Tensor<double>({3}, std::vector<double>{0.1, 0, -0.1}));
+  Tensor<double> rm({3}, std::vector<double>{0.1, -0.2, 0.3}),
+      rv({3}, std::vector<double>{1.5, 0.5, 2});
+  V g(Tensor<double>({3}, std::vector<double>{1.1, 0.9, 1.0})),
+      b(Tensor<double>({3}, std::vector<double>{0.1, 0, -0.1}));
   V y = batch_norm2d(V(x), g, b, rm, rv, Mode::Eval);
   CHECK(rm[1] == -0.2);
   CHECK(rv[2] == 2);
@@ -106,16 +114,27 @@ TEST_CASE("layer ops: gradient checks") {
       {"max_pool 3/2/1", [](const Vs& v) { return Vs{max_pool2d(v[0], 3, 2, 1)}; }},
       {"max_pool 2/2/0", [](const Vs& v) { return Vs{max_pool2d(v[0], 2, 2, 0)}; }},
       {"upsample_nearest2", [](const Vs& v) { return Vs{upsample_nearest2(v[0])}; }},
-      {"concat", [](const Vs& v) { return Vs{concat_channels(Vs{v[0], v[1], v[0]})}; }},
+      {"concat",
+       [](const Vs& v) {
+         return Vs{concat_channels(Vs{v[0], v[1], v[0]})};
+       }},
       {"slice C", [](const Vs& v) { return Vs{slice(v[0], 1, 1, 2)}; }},
       {"slice H", [](const Vs& v) { return Vs{slice(v[0], 2, 2, 3)}; }},
-      {"slice W", [](const Vs& v) { return Vs{slice(v[0], 3, 0, 4), slice(v[0], 3, 5, 4)}; }},
-      {"reshape", [](const Vs& v) { return Vs{reshape(v[0], {6, 63})}; }},
-      {"batch_norm train", [](const Vs& v) {
+      {"slice W",
+       [](const Vs& v) {
+         return Vs{slice(v[0], 3, 0, 4), slice(v[0], 3, 5, 4)};
+       }},
+      {"reshape",
+       [](const Vs& v) {
+         return Vs{reshape(v[0], {6, 63})};
+       }},
+      {"batch_norm train",
+       [](const Vs& v) {
          Tensor<double> rm({3}), rv({3}, 1.0);
          return Vs{batch_norm2d(v[0], v[2], v[3], rm, rv, Mode::Train)};
        }},
-      {"batch_norm eval", [](const Vs& v) {
+      {"batch_norm eval",
+       [](const Vs& v) {
          Tensor<double> rm({3}, 0.2), rv({3}, 1.7);
          return Vs{batch_norm2d(v[0], v[2], v[3], rm, rv, Mode::Eval)};
        }},
@@ -143,20 +162,22 @@ TEST_CASE("layer op errors name the op and the shapes") {
   V x(Tensor<double>({2, 3, 4, 5}));
   Tensor<double> rm({3}), rv({3}, 1.0), r4({4});
   V g(Tensor<double>({3}, 1.0)), b(Tensor<double>({3})), g4(Tensor<double>({4}));
-  CHECK_THROWS_WITH_AS(reflection_pad(x, 4),
-                       "reflection_pad: padding 4 must be non-negative and below H and W of (2, 3, 4, 5)",
+  CHECK_THROWS_WITH_AS(
+      reflection_pad(x, 4),
+      "reflection_pad: padding 4 must be non-negative and below H and W of (2, 3, 4, 5)", Error);
+  CHECK_THROWS_WITH_AS(
+      concat_channels(Vs{x, V(Tensor<double>({2, 1, 4, 6}))}),
+      "concat_channels: input (2, 1, 4, 6) does not match (2, 3, 4, 5) in N, H or W", Error);
+  CHECK_THROWS_WITH_AS(slice(x, 2, 3, 2), "slice: range [3, 5) is outside dim 2 of (2, 3, 4, 5)",
                        Error);
-  CHECK_THROWS_WITH_AS(concat_channels(Vs{x, V(Tensor<double>({2, 1, 4, 6}))}),
-                       "concat_channels: input (2, 1, 4, 6) does not match (2, 3, 4, 5) in N, H or W",
-                       Error);
-  CHECK_THROWS_WITH_AS(slice(x, 2, 3, 2), "slice: range [3, 5) is outside dim 2 of (2, 3, 4, 5)", Error);
   CHECK_THROWS_WITH_AS(slice(x, 0, 0, 1), "slice: dim must be 1 (C), 2 (H) or 3 (W), got 0", Error);
-  CHECK_THROWS_WITH_AS(batch_norm2d(x, g4, b, rm, rv, Mode::Train),
-                       doctest::Contains("batch_norm2d: input (2, 3, 4, 5) has 3 channels but gamma is (4)"),
-                       Error);
+  CHECK_THROWS_WITH_AS(
+      batch_norm2d(x, g4, b, rm, rv, Mode::Train),
+      doctest::Contains("batch_norm2d: input (2, 3, 4, 5) has 3 channels but gamma is (4)"), Error);
   CHECK_THROWS_WITH_AS(batch_norm2d(V(Tensor<double>({1, 3, 1, 1})), g, b, rm, rv, Mode::Train),
                        doctest::Contains("more than one value per channel"), Error);
-  CHECK_THROWS_WITH_AS(max_pool2d(x, 3, 0, 1), doctest::Contains("max_pool2d: kernel 3, stride 0"), Error);
+  CHECK_THROWS_WITH_AS(max_pool2d(x, 3, 0, 1), doctest::Contains("max_pool2d: kernel 3, stride 0"),
+                       Error);
   CHECK_THROWS_WITH_AS(upsample_nearest2(V(Tensor<double>({3, 4}))),
                        "upsample_nearest2: x must be (N, C, H, W), got (3, 4)", Error);
 }

@@ -5,8 +5,8 @@
 #include <tsfm/loss/multispectral.hpp>
 #include <tsfm/nn/disp_resnet.hpp>
 #include <tsfm/nn/pose_resnet.hpp>
-#include "net_util.hpp"
 
+#include "net_util.hpp"
 #include "test_util.hpp"
 
 // Its own namespace: the tests of a layer compile as one translation unit.
@@ -71,13 +71,15 @@ TEST_CASE("pairwise_loss: gradient check in double over depths and pose, each op
   const Index N = 2, C = 3, H = 12, W = 14;
   Rng rng(3);
   const Tensor<double> K = intrinsics(N, H, W, 0.9, 0.5);
-  const std::vector<Tensor<double>> inputs{
-      smooth_image(N, C, H, W, 0), smooth_image(N, C, H, W, 0.3),
-      Tensor<double>::uniform({N, 1, H, W}, rng, 2, 3), Tensor<double>::uniform({N, 1, H, W}, rng, 2, 3),
-      Tensor<double>::normal({N, 6}, rng, 0, 0.02)};
+  const std::vector<Tensor<double>> inputs{smooth_image(N, C, H, W, 0),
+                                           smooth_image(N, C, H, W, 0.3),
+                                           Tensor<double>::uniform({N, 1, H, W}, rng, 2, 3),
+                                           Tensor<double>::uniform({N, 1, H, W}, rng, 2, 3),
+                                           Tensor<double>::normal({N, 6}, rng, 0, 0.02)};
   for (const bool ssim : {false, true})
     for (const bool weight_mask : {false, true}) {
-      CAPTURE(ssim); CAPTURE(weight_mask);
+      CAPTURE(ssim);
+      CAPTURE(weight_mask);
       PairwiseOptions o;
       o.ssim_weight = ssim ? 0.85 : 0;
       o.weight_mask = weight_mask;
@@ -277,7 +279,8 @@ TEST_CASE("multispectral_loss: gradient check through both networks (RGB)") {
   check_loss_gradients(LossMode::RGB);
 }
 
-TEST_CASE("multispectral_loss: visible_grad keeps the visible terms' gradient from the depths or poses") {
+TEST_CASE(
+    "multispectral_loss: visible_grad keeps the visible terms' gradient from the depths or poses") {
   // Visible terms only (λT = 0): with visible_grad Depth the poses get no gradient and the depths
   // the same as with Both; with Pose the other way round. The loss value is the same in all three.
   LossRig rig(1);
@@ -330,7 +333,8 @@ TEST_CASE("multispectral_loss: visible_grad keeps the visible terms' gradient fr
   }
   CHECK(parse_visible_grad("depth") == VisibleGrad::Depth);
   CHECK(std::string(visible_grad_name(VisibleGrad::Pose)) == "pose");
-  CHECK_THROWS_WITH(parse_visible_grad("x"), "visible gradient must be both, depth or pose, got 'x'");
+  CHECK_THROWS_WITH(parse_visible_grad("x"),
+                    "visible gradient must be both, depth or pose, got 'x'");
 }
 
 TEST_CASE("multispectral_loss: depth_unit k is the same loss as depths and translations times k") {
@@ -393,7 +397,8 @@ TEST_CASE("multispectral_loss: the terms, weights and modes") {
   CHECK(a.valid_T > 0);
   CHECK(a.valid_V > 0);
   CHECK(a.total.value()[0] ==
-        doctest::Approx(0.25 * (a.rec_T + 0.5 * a.gc_T) + 1.0 * (a.rec_V + 0.5 * a.gc_V)).epsilon(1e-12));
+        doctest::Approx(0.25 * (a.rec_T + 0.5 * a.gc_T) + 1.0 * (a.rec_V + 0.5 * a.gc_V))
+            .epsilon(1e-12));
   // T: the same thermal terms, no visible ones; its images are never read.
   LossConfig t = LossConfig::preset(Scene::Indoor, LossMode::T);
   LossInputs<double> no_rgb = rig.in;

@@ -20,7 +20,8 @@ std::vector<std::string> keys_of(Net& net) {
   std::vector<std::string> ks;
   net.visit("", [&](const std::string& name, nn::StateRef<T> r) {
     std::string s = name + " [";
-    for (int i = 0; i < r.tensor->rank(); ++i) s += (i ? "," : "") + std::to_string(r.tensor->dim(i));
+    for (int i = 0; i < r.tensor->rank(); ++i)
+      s += (i ? "," : "") + std::to_string(r.tensor->dim(i));
     ks.push_back(s + "]");
   });
   return ks;
@@ -118,11 +119,12 @@ TEST_CASE("networks: forward shapes at 64x96 and 256x320, and a clear error off 
     CHECK(pose(x, x).shape() == Shape{2, 6});
   }
   Var<float> bad(Tensor<float>({1, 1, 64, 100}));
-  CHECK_THROWS_WITH_AS(disp(bad),
-                       "ResNet18Encoder: input (1, 1, 64, 100) must have H and W that are multiples of 32",
-                       Error);
+  CHECK_THROWS_WITH_AS(
+      disp(bad),
+      "ResNet18Encoder: input (1, 1, 64, 100) must have H and W that are multiples of 32", Error);
   CHECK_THROWS_WITH_AS(disp(Var<float>(Tensor<float>({1, 3, 64, 96}))),
-                       "ResNet18Encoder: input (1, 3, 64, 96) has 3 channels, the encoder takes 1", Error);
+                       "ResNet18Encoder: input (1, 3, 64, 96) has 3 channels, the encoder takes 1",
+                       Error);
 }
 
 TEST_CASE("networks: batch norm in train and eval modes") {
@@ -189,11 +191,15 @@ TEST_CASE("networks: gradient checks through both whole networks on random param
       net.mode = mode;
       test::formula_init<double>(net, 11);
       auto x = parameter(x0);
-      std::vector<Var<double>*> leaves{&x, &net.encoder.conv1.weight, &net.encoder.bn1.bias,
+      std::vector<Var<double>*> leaves{&x,
+                                       &net.encoder.conv1.weight,
+                                       &net.encoder.bn1.bias,
                                        &net.encoder.layers[1][0].down_conv->weight,
                                        &net.encoder.layers[3][1].bn2.weight,
-                                       &net.decoder[3].conv.weight, &net.decoder[7].conv.bias,
-                                       &net.decoder[10].conv.weight, &net.decoder[13].conv.bias};
+                                       &net.decoder[3].conv.weight,
+                                       &net.decoder[7].conv.bias,
+                                       &net.decoder[10].conv.weight,
+                                       &net.decoder[13].conv.bias};
       const auto fixed = test::fixed_except(leaves, net);
       TSFM_CHECK_GRADCHECK(gradcheck_leaves([&] { return net(x); }, leaves, opt));
     }
@@ -202,10 +208,14 @@ TEST_CASE("networks: gradient checks through both whole networks on random param
       net.mode = mode;
       test::formula_init<double>(net, 12);
       auto a = parameter(x0), b = parameter(x1);
-      std::vector<Var<double>*> leaves{&a, &b, &net.encoder.conv1.weight,
+      std::vector<Var<double>*> leaves{&a,
+                                       &b,
+                                       &net.encoder.conv1.weight,
                                        &net.encoder.layers[2][0].bn1.weight,
-                                       &net.encoder.layers[3][0].conv2.weight, &net.net[0].weight,
-                                       &net.net[2].bias, &net.net[3].weight};
+                                       &net.encoder.layers[3][0].conv2.weight,
+                                       &net.net[0].weight,
+                                       &net.net[2].bias,
+                                       &net.net[3].weight};
       const auto fixed = test::fixed_except(leaves, net);
       TSFM_CHECK_GRADCHECK(gradcheck_leaves([&] { return std::vector{net(a, b)}; }, leaves, opt));
     }
@@ -278,10 +288,18 @@ TEST_CASE("whole networks match the PyTorch formula-weight fixtures") {
     // unperturbed, where single input-gradient entries move by up to 3% of their scale. Outputs
     // stay within 1e-6 either way, and the double run matches to 1e-9.
     const double disp_grad_tol = m == "train" ? 5e-2 : 1e-4;
-    SUBCASE(("DispResNet " + m + " double").c_str()) { check_net_fixture<double>("dispresnet_formula_" + m, false, 1e-9, 1e-9); }
-    SUBCASE(("PoseResNet " + m + " double").c_str()) { check_net_fixture<double>("poseresnet_formula_" + m, true, 1e-9, 1e-9); }
-    SUBCASE(("DispResNet " + m + " float").c_str()) { check_net_fixture<float>("dispresnet_formula_" + m, false, 1e-4, disp_grad_tol); }
-    SUBCASE(("PoseResNet " + m + " float").c_str()) { check_net_fixture<float>("poseresnet_formula_" + m, true, 1e-4, pose_grad_tol); }
+    SUBCASE(("DispResNet " + m + " double").c_str()) {
+      check_net_fixture<double>("dispresnet_formula_" + m, false, 1e-9, 1e-9);
+    }
+    SUBCASE(("PoseResNet " + m + " double").c_str()) {
+      check_net_fixture<double>("poseresnet_formula_" + m, true, 1e-9, 1e-9);
+    }
+    SUBCASE(("DispResNet " + m + " float").c_str()) {
+      check_net_fixture<float>("dispresnet_formula_" + m, false, 1e-4, disp_grad_tol);
+    }
+    SUBCASE(("PoseResNet " + m + " float").c_str()) {
+      check_net_fixture<float>("poseresnet_formula_" + m, true, 1e-4, pose_grad_tol);
+    }
   }
 }
 

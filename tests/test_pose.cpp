@@ -19,8 +19,8 @@ Tensor<double> random_rigid(Index N, Rng& rng, double angle = 0.3) {
   Tensor<double> T({N, 4, 4});
   for (Index n = 0; n < N; ++n) {
     Mat4<double> m = Mat4<double>::Identity();
-    m.topLeftCorner<3, 3>() = euler_to_rotation(rng.normal() * angle, rng.normal() * angle,
-                                                rng.normal() * angle);
+    m.topLeftCorner<3, 3>() =
+        euler_to_rotation(rng.normal() * angle, rng.normal() * angle, rng.normal() * angle);
     for (int r = 0; r < 3; ++r) m(r, 3) = rng.normal() * 0.2;
     for (int r = 0; r < 4; ++r)
       for (int c = 0; c < 4; ++c) T[n * 16 + r * 4 + c] = m(r, c);

@@ -377,13 +377,10 @@ TEST_CASE("safetensors: corrupted header bytes throw tsfm::Error or parse") {
             st.int64s(key);
           else
             st.tensor<double>(key);
-        } catch (const tsfm::Error&) {
-        }
+        } catch (const tsfm::Error&) {}
       }
       ++parsed;
-    } catch (const tsfm::Error&) {
-      ++rejected;
-    }
+    } catch (const tsfm::Error&) { ++rejected; }
   }
   CHECK(parsed + rejected == 3000);
   CHECK(parsed > 0);

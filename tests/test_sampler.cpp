@@ -25,8 +25,8 @@ double off_kink(double x) {
 
 // (N, Ho, Wo, 2): x in [-margin, W-1+margin], y in [-margin, H-1+margin], off the kinks; a
 // fraction `bad` of the points gets NaN or ±inf in one or both coordinates.
-Tensor<double> random_grid(Index N, Index Ho, Index Wo, Index H, Index W, double margin,
-                           double bad, Rng& rng) {
+Tensor<double> random_grid(Index N, Index Ho, Index Wo, Index H, Index W, double margin, double bad,
+                           Rng& rng) {
   Tensor<double> g(Shape{N, Ho, Wo, 2});
   const double special[] = {kNaN, kInf, -kInf};
   for (Index p = 0; p < N * Ho * Wo; ++p) {
@@ -96,14 +96,15 @@ TEST_CASE("grid_sample: known values") {
     double x, y, zeros, border;
   };
   const Point pts[] = {
-      {0, 0, 1, 1},          {2, 1, 6, 6},           {0.5, 0.5, 3, 3},
-      {1.25, 0, 2.25, 2.25}, {-0.5, 0, 0.5, 1},      {2.5, 1, 3, 6},
-      {1, -0.25, 1.5, 2},    {-1, 0, 0, 1},          {3.5, 0.5, 0, 4.5},
-      {kNaN, 0, 0, 0},       {0, kInf, 0, 0},        {-kInf, 1, 0, 0},
+      {0, 0, 1, 1},       {2, 1, 6, 6},    {0.5, 0.5, 3, 3},   {1.25, 0, 2.25, 2.25},
+      {-0.5, 0, 0.5, 1},  {2.5, 1, 3, 6},  {1, -0.25, 1.5, 2}, {-1, 0, 0, 1},
+      {3.5, 0.5, 0, 4.5}, {kNaN, 0, 0, 0}, {0, kInf, 0, 0},    {-kInf, 1, 0, 0},
   };
   for (const Point& p : pts)
     for (SamplerImpl impl : {SamplerImpl::Fast, SamplerImpl::Naive}) {
-      CAPTURE(p.x); CAPTURE(p.y); CAPTURE(impl == SamplerImpl::Fast);
+      CAPTURE(p.x);
+      CAPTURE(p.y);
+      CAPTURE(impl == SamplerImpl::Fast);
       V g(Tensor<double>({1, 1, 1, 2}, std::vector<double>{p.x, p.y}));
       CHECK(grid_sample(img, g, Padding::Zeros, impl).value()[0] == doctest::Approx(p.zeros));
       CHECK(grid_sample(img, g, Padding::Border, impl).value()[0] == doctest::Approx(p.border));
@@ -215,8 +216,8 @@ TEST_CASE("grid_sample: border padding clamps and zeroes the clamped coordinate'
   Rng rng(44);
   const Tensor<double> img = Tensor<double>::normal({1, 2, 4, 5}, rng);
   // Left of the image, right of it, above, below, and one inside.
-  Tensor<double> grid({1, 1, 5, 2}, std::vector<double>{-0.7, 1.3, 6.2, 2.4, 2.6, -3.1, 1.7, 9.0,
-                                                         2.2, 1.6});
+  Tensor<double> grid({1, 1, 5, 2},
+                      std::vector<double>{-0.7, 1.3, 6.2, 2.4, 2.6, -3.1, 1.7, 9.0, 2.2, 1.6});
   const Tensor<double> seed = Tensor<double>::normal({1, 2, 1, 5}, rng);
   for (SamplerImpl impl : {SamplerImpl::Fast, SamplerImpl::Naive}) {
     CAPTURE(impl == SamplerImpl::Fast);
@@ -226,9 +227,9 @@ TEST_CASE("grid_sample: border padding clamps and zeroes the clamped coordinate'
     const auto rc = run_sampler(img, clamped, seed, Padding::Zeros, impl);
     TSFM_CHECK_CLOSE(r.out, rc.out, 1e-14);
     TSFM_CHECK_CLOSE(r.dimg, rc.dimg, 1e-14);
-    CHECK(r.dgrid[0] == 0);   // x clamped
+    CHECK(r.dgrid[0] == 0);  // x clamped
     CHECK(r.dgrid[2] == 0);
-    CHECK(r.dgrid[5] == 0);   // y clamped
+    CHECK(r.dgrid[5] == 0);  // y clamped
     CHECK(r.dgrid[7] == 0);
     for (int k : {1, 3, 4, 6, 8, 9}) {
       CAPTURE(k);

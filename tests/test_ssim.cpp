@@ -17,8 +17,9 @@ Vs ssim_of(const Vs& v, SsimImpl impl) { return Vs{ssim_loss(v[0], v[1], impl)};
 TEST_CASE("ssim_loss matches the PyTorch fixture, fused and composite, in double and float") {
   for (SsimImpl impl : {SsimImpl::Fused, SsimImpl::Composite}) {
     CAPTURE(int(impl));
-    check_fixture<double>("ssim", {"x", "y"}, {"x", "y"}, {"loss_map"},
-                          [impl](const Vs& v) { return ssim_of(v, impl); }, 1e-10);
+    check_fixture<double>(
+        "ssim", {"x", "y"}, {"x", "y"}, {"loss_map"},
+        [impl](const Vs& v) { return ssim_of(v, impl); }, 1e-10);
     check_fixture<float>(
         "ssim", {"x", "y"}, {"x", "y"}, {"loss_map"},
         [impl](const std::vector<Var<float>>& v) {
@@ -34,9 +35,12 @@ TEST_CASE("ssim_loss: fused equals the composite of core ops, values and gradien
     Shape shape;
   };
   // 2 and 3 exercise both reflections at once; 70 rows cross three row bands.
-  const Case cases[] = {{"2x2", {1, 1, 2, 2}},       {"2x7", {1, 2, 2, 7}},
-                        {"3x3", {2, 1, 3, 3}},       {"6x8", {2, 3, 6, 8}},
-                        {"33x5 band edge", {1, 1, 33, 5}}, {"70x9", {1, 2, 70, 9}},
+  const Case cases[] = {{"2x2", {1, 1, 2, 2}},
+                        {"2x7", {1, 2, 2, 7}},
+                        {"3x3", {2, 1, 3, 3}},
+                        {"6x8", {2, 3, 6, 8}},
+                        {"33x5 band edge", {1, 1, 33, 5}},
+                        {"70x9", {1, 2, 70, 9}},
                         {"64x3", {2, 1, 64, 3}}};
   for (const Case& c : cases) {
     SUBCASE(c.name) {
@@ -71,8 +75,8 @@ TEST_CASE("ssim_loss: gradient check of the fused op") {
       const Tensor<double> x = Tensor<double>::uniform(c.shape, rng);
       Tensor<double> y = Tensor<double>::uniform(c.shape, rng);
       if (c.noise > 0) y.vec() = x.vec() + c.noise * y.vec();
-      TSFM_CHECK_GRADCHECK(gradcheck([](const Vs& v) { return ssim_of(v, SsimImpl::Fused); },
-                                     {x, y}, {true, true}));
+      TSFM_CHECK_GRADCHECK(
+          gradcheck([](const Vs& v) { return ssim_of(v, SsimImpl::Fused); }, {x, y}, {true, true}));
     }
   }
 }

@@ -17,9 +17,9 @@
 #include <tsfm/data/dataset.hpp>
 #include <tsfm/data/loader.hpp>
 #include <tsfm/data/pose.hpp>
-#include <tsfm/synth/world.hpp>
 #include <tsfm/geometry/forward_warp.hpp>
 #include <tsfm/geometry/inverse_warp.hpp>
+#include <tsfm/synth/world.hpp>
 #include <vector>
 
 // Its own namespace: the tests of a layer compile as one translation unit.
@@ -541,8 +541,8 @@ TEST_CASE("synth: the scene and motion mix choose what the sequences cycle throu
   for (std::size_t i = 0; i < chosen.size(); ++i) {
     CAPTURE(chosen[i].name);
     // Outdoors stays a street; motion applies everywhere; lighting, split and seed are unchanged.
-    CHECK(chosen[i].scene == (chosen[i].outdoor() ? synth::SceneKind::Street
-                                                  : synth::SceneKind::Corridor));
+    CHECK(chosen[i].scene ==
+          (chosen[i].outdoor() ? synth::SceneKind::Street : synth::SceneKind::Corridor));
     CHECK(chosen[i].motion == synth::Motion::Slow);
     CHECK(chosen[i].lighting == mixed[i].lighting);
     CHECK(chosen[i].train == mixed[i].train);

@@ -5,6 +5,7 @@
 #include <tsfm/ops/elementwise.hpp>
 #include <tsfm/ops/pool.hpp>
 #include <tsfm/ops/reduce.hpp>
+
 #include "test_util.hpp"
 
 // Its own namespace: the tests of a layer compile as one translation unit.

@@ -1,4 +1,5 @@
 #include <tsfm/core/tensor.hpp>
+
 #include "test_util.hpp"
 
 // Its own namespace: the tests of a layer compile as one translation unit.

@@ -171,7 +171,8 @@ TEST_CASE("train_step: recomputing the networks' activations gives the same step
   CHECK(differ_pose == 0);
   CHECK(differ_all == 0);
   CHECK(train::parse_recompute("pose") == train::Recompute::Pose);
-  CHECK_THROWS_WITH_AS(train::parse_recompute("some"), doctest::Contains("none, pose or all"), Error);
+  CHECK_THROWS_WITH_AS(train::parse_recompute("some"), doctest::Contains("none, pose or all"),
+                       Error);
 }
 
 TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats the run exactly") {
@@ -233,7 +234,8 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
     w.name = "warmup", w.resume = false, w.max_steps = 1, w.depth_warmup = 1;
     train::Trainer t(w);
     std::vector<std::pair<std::string, Tensor<float>>> before;
-    for (auto& [name, p] : named_parameters<float>(t.model())) before.emplace_back(name, p->value());
+    for (auto& [name, p] : named_parameters<float>(t.model()))
+      before.emplace_back(name, p->value());
     CHECK(t.run() == 1);
     int disp = 0, pose_moved = 0;
     const auto after = named_parameters<float>(t.model());

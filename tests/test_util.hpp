@@ -13,7 +13,9 @@
 
 namespace tsfm::test {
 
-inline std::string data_path(const std::string& rel) { return std::string(TSFM_DATA_DIR) + "/" + rel; }
+inline std::string data_path(const std::string& rel) {
+  return std::string(TSFM_DATA_DIR) + "/" + rel;
+}
 inline io::SafeTensors fixture(const std::string& name) {
   return io::SafeTensors::read(data_path("fixtures/" + name + ".safetensors"));
 }
@@ -27,23 +29,23 @@ std::string mismatch(const Tensor<A>& a, const Tensor<B>& b, double rtol) {
   for (Index i = 0; i < a.numel(); ++i) {
     const double x = a[i], y = b[i];
     if (!(std::abs(x - y) <= rtol * (std::abs(y) + scale)))
-      return "element " + std::to_string(i) + ": " + std::to_string(x) + " vs " + std::to_string(y) +
-             " (scale " + std::to_string(scale) + ")";
+      return "element " + std::to_string(i) + ": " + std::to_string(x) + " vs " +
+             std::to_string(y) + " (scale " + std::to_string(scale) + ")";
   }
   return "";
 }
 
-#define TSFM_CHECK_CLOSE(a, b, rtol)                               \
-  do {                                                             \
+#define TSFM_CHECK_CLOSE(a, b, rtol)                                 \
+  do {                                                               \
     const std::string tsfm_mm_ = ::tsfm::test::mismatch(a, b, rtol); \
-    CHECK_MESSAGE(tsfm_mm_.empty(), tsfm_mm_);                     \
+    CHECK_MESSAGE(tsfm_mm_.empty(), tsfm_mm_);                       \
   } while (0)
 
-#define TSFM_CHECK_GRADCHECK(res)                                             \
-  do {                                                                        \
-    const ::tsfm::GradcheckResult& tsfm_gc_ = (res);                          \
-    CHECK_MESSAGE(tsfm_gc_.ok, tsfm_gc_.report);                              \
-    CHECK(tsfm_gc_.checked > 0);                                              \
+#define TSFM_CHECK_GRADCHECK(res)                    \
+  do {                                               \
+    const ::tsfm::GradcheckResult& tsfm_gc_ = (res); \
+    CHECK_MESSAGE(tsfm_gc_.ok, tsfm_gc_.report);     \
+    CHECK(tsfm_gc_.checked > 0);                     \
   } while (0)
 
 // Runs the op `f` on the fixture's inputs (in T), checks each output against the fixture, then

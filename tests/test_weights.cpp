@@ -2,9 +2,9 @@
 // its report, round trips, and ImageNet initialisation of the encoder.
 #include <cstdio>
 #include <filesystem>
-#include <tsfm/nn/weights.hpp>
 #include <tsfm/nn/disp_resnet.hpp>
 #include <tsfm/nn/pose_resnet.hpp>
+#include <tsfm/nn/weights.hpp>
 
 #include "test_util.hpp"
 
@@ -16,14 +16,17 @@ namespace fs = std::filesystem;
 
 namespace {
 std::string tmp_path(const std::string& name) {
-  return (fs::temp_directory_path() / ("tsfm_test_" + std::to_string(::getpid()) + "_" + name)).string();
+  return (fs::temp_directory_path() / ("tsfm_test_" + std::to_string(::getpid()) + "_" + name))
+      .string();
 }
 
 // A block whose visit is the torchvision BasicBlock's state_dict.
 struct Block {
   nn::BasicBlock<float> b;
   template <class F>
-  void visit(const std::string& p, F&& f) { b.visit(p, f); }
+  void visit(const std::string& p, F&& f) {
+    b.visit(p, f);
+  }
 };
 }  // namespace
 
@@ -48,13 +51,14 @@ TEST_CASE("strict loading lists missing, unexpected and mis-shaped keys and chan
   SUBCASE("missing and unexpected") {
     es.erase(es.begin() + 1);  // bn1.weight
     es.push_back(io::WriteEntry::of("head.weight", Tensor<float>({3})));
-    es.push_back(io::WriteEntry::int64s("bn1.num_batches_tracked", {7}));  // ignored
+    es.push_back(io::WriteEntry::int64s("bn1.num_batches_tracked", {7}));   // ignored
     es.push_back(io::WriteEntry::of("fc.weight", Tensor<float>({10, 8})));  // ignored
     const std::string path = tmp_path("strict1.safetensors");
     io::write_safetensors(path, es);
     CHECK_THROWS_WITH_AS(nn::load_state<float>(block, path),
                          (path + ": does not match the network\n  missing (1): bn1.weight\n"
-                                 "  unexpected (1): head.weight").c_str(),
+                                 "  unexpected (1): head.weight")
+                             .c_str(),
                          Error);
     fs::remove(path);
   }
@@ -62,9 +66,10 @@ TEST_CASE("strict loading lists missing, unexpected and mis-shaped keys and chan
     es[0] = io::WriteEntry::of("conv1.weight", Tensor<float>({8, 4, 1, 1}));
     const std::string path = tmp_path("strict2.safetensors");
     io::write_safetensors(path, es);
-    CHECK_THROWS_WITH_AS(nn::load_state<float>(block, path),
-                         doctest::Contains("mis-shaped (1): conv1.weight (8, 4, 1, 1) (expected (8, 4, 3, 3))"),
-                         Error);
+    CHECK_THROWS_WITH_AS(
+        nn::load_state<float>(block, path),
+        doctest::Contains("mis-shaped (1): conv1.weight (8, 4, 1, 1) (expected (8, 4, 3, 3))"),
+        Error);
     fs::remove(path);
   }
   CHECK((block.b.conv1.weight.value().vec() == before.vec()).all());
@@ -108,18 +113,22 @@ TEST_CASE("ImageNet initialisation: conv1 is the RGB mean, repeated per image, o
       for (Index ch = 0; ch < c.in_ch; ++ch)
         for (Index k : {0, 24, 48}) {
           const Index ky = k / 7, kx = k % 7;
-          const float want = c.image_ch == 1
-                                 ? (w.at(o, 0, ky, kx) + w.at(o, 1, ky, kx) + w.at(o, 2, ky, kx)) / 3 / images
-                                 : w.at(o, ch % 3, ky, kx) / images;
+          const float want =
+              c.image_ch == 1
+                  ? (w.at(o, 0, ky, kx) + w.at(o, 1, ky, kx) + w.at(o, 2, ky, kx)) / 3 / images
+                  : w.at(o, ch % 3, ky, kx) / images;
           CHECK(v.at(o, ch, ky, kx) == doctest::Approx(want).epsilon(1e-6));
         }
-    CHECK((enc.layers[3][1].conv2.weight.value().vec() == rgb.layers[3][1].conv2.weight.value().vec()).all());
+    CHECK(
+        (enc.layers[3][1].conv2.weight.value().vec() == rgb.layers[3][1].conv2.weight.value().vec())
+            .all());
     CHECK((enc.layers[0][0].bn1.running_var.vec() == rgb.layers[0][0].bn1.running_var.vec()).all());
   }
   nn::ResNet18Encoder<float> odd(4, rng);
-  CHECK_THROWS_WITH_AS(nn::init_encoder_from_imagenet(odd, path, 3),
-                       (path + ": encoder input of 4 channels is not a whole number of 3-channel images").c_str(),
-                       Error);
+  CHECK_THROWS_WITH_AS(
+      nn::init_encoder_from_imagenet(odd, path, 3),
+      (path + ": encoder input of 4 channels is not a whole number of 3-channel images").c_str(),
+      Error);
   fs::remove(path);
 }
 
@@ -128,7 +137,8 @@ TEST_CASE("a pose net trained at another output scale computes the same and save
   ref.mode = scaled.mode = Mode::Eval;
   scaled.set_output_scale(0.1);  // the last conv's weights divided by 10
   CHECK(scaled.output_scale == 0.1);
-  CHECK(scaled.net[3].weight.value()[7] == doctest::Approx(ref.net[3].weight.value()[7] / 10).epsilon(1e-6));
+  CHECK(scaled.net[3].weight.value()[7] ==
+        doctest::Approx(ref.net[3].weight.value()[7] / 10).epsilon(1e-6));
   Rng rng(3);
   const Var<float> a(Tensor<float>::normal({2, 1, 64, 64}, rng)),
       b(Tensor<float>::normal({2, 1, 64, 64}, rng));
@@ -148,8 +158,8 @@ TEST_CASE("a pose net trained at another output scale computes the same and save
   for (Index i = 0; i < trained.numel(); ++i)
     CHECK(again[i] == doctest::Approx(trained[i]).epsilon(1e-5));
   CHECK(trained[2] - want[2] == doctest::Approx(0.05).epsilon(1e-3));
-  CHECK_THROWS_WITH_AS(scaled.set_output_scale(0), doctest::Contains("output scale must be positive"),
-                       Error);
+  CHECK_THROWS_WITH_AS(scaled.set_output_scale(0),
+                       doctest::Contains("output scale must be positive"), Error);
 }
 
 }  // namespace test_weights

@@ -78,8 +78,8 @@ inline GradcheckResult gradcheck_leaves(const std::function<std::vector<Var<doub
       if (!(err <= opt.atol + opt.rtol * std::abs(num))) {
         r.ok = false;
         if (failures++ < 8)
-          rep << "input " << i << " " << x.shape().str() << " element " << e << ": analytic "
-              << ana << ", numeric " << num << "\n";
+          rep << "input " << i << " " << x.shape().str() << " element " << e << ": analytic " << ana
+              << ", numeric " << num << "\n";
       }
     }
   }
@@ -96,7 +96,8 @@ inline GradcheckResult gradcheck(const GradFn& f, const std::vector<Tensor<doubl
         differentiable.size(), " flags");
   std::vector<Var<double>> vars;
   std::vector<Var<double>*> leaves;
-  for (std::size_t i = 0; i < inputs.size(); ++i) vars.emplace_back(inputs[i], bool(differentiable[i]));
+  for (std::size_t i = 0; i < inputs.size(); ++i)
+    vars.emplace_back(inputs[i], bool(differentiable[i]));
   for (std::size_t i = 0; i < inputs.size(); ++i)
     if (differentiable[i]) leaves.push_back(&vars[i]);
   return gradcheck_leaves([&] { return f(vars); }, leaves, opt);

@@ -144,8 +144,8 @@ Var<T> side_output(const char* op, Tensor<T> value, const Var<T>& main,
 // as the output): the gradient of sum_i <seeds[i], outputs[i]>.
 template <class T>
 void backward(const std::vector<Var<T>>& outputs, const std::vector<Tensor<T>>& seeds) {
-  check(outputs.size() == seeds.size(), "backward: ", outputs.size(), " outputs but ",
-        seeds.size(), " seeds");
+  check(outputs.size() == seeds.size(), "backward: ", outputs.size(), " outputs but ", seeds.size(),
+        " seeds");
   for (std::size_t i = 0; i < outputs.size(); ++i)
     check(outputs[i].shape() == seeds[i].shape(), "backward: output ", i, " is ",
           outputs[i].shape().str(), " but its seed is ", seeds[i].shape().str());

@@ -14,8 +14,8 @@
 #include <new>
 #include <string>
 #include <type_traits>
-#include <utility>
 #include <unordered_map>
+#include <utility>
 #include <vector>
 
 #include "error.hpp"
@@ -114,7 +114,7 @@ class BlockCache {
     // A miss: the caller allocates `bytes` fresh; make room for them.
     for (auto f = free_.begin(); f != free_.end() && live_after + cached_ > high_water_;) {
       while (!f->second.empty() && live_after + cached_ > high_water_) {
-        ::operator delete(f->second.back(), std::align_val_t{64});
+        ::operator delete (f->second.back(), std::align_val_t{64});
         f->second.pop_back();
         cached_ -= f->first;
       }
@@ -133,7 +133,7 @@ class BlockCache {
   void release() {
     std::lock_guard<std::mutex> lock(mutex_);
     for (auto& [bytes, blocks] : free_)
-      for (void* p : blocks) ::operator delete(p, std::align_val_t{64});
+      for (void* p : blocks) ::operator delete (p, std::align_val_t{64});
     free_.clear();
     cached_ = 0;
   }
@@ -161,18 +161,17 @@ struct TrackedAllocator {
     const std::size_t bytes = n * sizeof(T);
     const std::int64_t now = live_bytes_counter() += static_cast<std::int64_t>(bytes);
     std::int64_t peak = peak_bytes_counter().load();
-    while (now > peak && !peak_bytes_counter().compare_exchange_weak(peak, now)) {
-    }
+    while (now > peak && !peak_bytes_counter().compare_exchange_weak(peak, now)) {}
     if (bytes >= BlockCache::kMinBlock)
       if (void* p = BlockCache::instance().take(bytes, std::size_t(std::max<std::int64_t>(now, 0))))
         return static_cast<T*>(p);
-    return static_cast<T*>(::operator new(bytes, std::align_val_t{64}));
+    return static_cast<T*>(::operator new (bytes, std::align_val_t{64}));
   }
   void deallocate(T* p, std::size_t n) {
     const std::size_t bytes = n * sizeof(T);
     live_bytes_counter() -= static_cast<std::int64_t>(bytes);
     if (bytes >= BlockCache::kMinBlock && BlockCache::instance().give(p, bytes)) return;
-    ::operator delete(p, std::align_val_t{64});
+    ::operator delete (p, std::align_val_t{64});
   }
   // Elements made without a value (vector(n), resize(n)) are left uninitialised: every such
   // buffer here (im2col columns, GEMM results, Tensor::uninitialized) is written in full before
@@ -186,9 +185,13 @@ struct TrackedAllocator {
     ::new (static_cast<void*>(p)) U(std::forward<Args>(args)...);
   }
   template <class U>
-  bool operator==(const TrackedAllocator<U>&) const { return true; }
+  bool operator==(const TrackedAllocator<U>&) const {
+    return true;
+  }
   template <class U>
-  bool operator!=(const TrackedAllocator<U>&) const { return false; }
+  bool operator!=(const TrackedAllocator<U>&) const {
+    return false;
+  }
 };
 }  // namespace detail
 

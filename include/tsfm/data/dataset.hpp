@@ -228,8 +228,8 @@ class Dataset {
           check(gt.rank() == 2 && gt.dim(0) == s.thermal_height && gt.dim(1) == s.thermal_width, p,
                 ": depth is ", gt.shape().str(), ", expected (", s.thermal_height, ", ",
                 s.thermal_width, ") like the thermal frames");
-          resample_nearest(gt.data(), s.thermal_height, s.thermal_width, d.data(), H, W, tm.x,
-                           tm.y, g.flip);
+          resample_nearest(gt.data(), s.thermal_height, s.thermal_width, d.data(), H, W, tm.x, tm.y,
+                           g.flip);
         }
         b.depth.push_back(std::move(d));
       }

@@ -69,8 +69,8 @@ inline Tensor<float> thermal_image(const std::vector<float>& raw, int bits, int 
                                    thermal::Representation rep, const thermal::ThermalRange& range,
                                    const thermal::Planck& planck, bool normalise) {
   const Index n = static_cast<Index>(H) * W;
-  check(static_cast<Index>(raw.size()) == n, "thermal_image: ", raw.size(), " raw values for a ",
-        H, " x ", W, " image");
+  check(static_cast<Index>(raw.size()) == n, "thermal_image: ", raw.size(), " raw values for a ", H,
+        " x ", W, " image");
   const int C = thermal::representation_channels(rep);
   Tensor<float> out({1, C, H, W});
   if (bits == 16) {
@@ -89,16 +89,16 @@ inline Tensor<float> thermal_image(const std::vector<float>& raw, int bits, int 
 inline Tensor<float> thermal_image(const io::ThermalImage& th, const FrameMap& m,
                                    thermal::Representation rep, const thermal::ThermalRange& range,
                                    const thermal::Planck& planck, bool normalise) {
-  return thermal_image(resample_thermal(th, m), th.bit_depth, m.height, m.width, rep, range,
-                       planck, normalise);
+  return thermal_image(resample_thermal(th, m), th.bit_depth, m.height, m.width, rep, range, planck,
+                       normalise);
 }
 
 // An RGB frame on the grid, (1, 3, H, W).
 inline Tensor<float> rgb_image(const io::Image8& rgb, const FrameMap& m, bool normalise) {
-  check(rgb.channels == 3 &&
-            rgb.data.size() == static_cast<std::size_t>(rgb.width) * rgb.height * 3,
-        "rgb_image: expected a ", rgb.width, " x ", rgb.height, " RGB image, got ", rgb.channels,
-        " channels and ", rgb.data.size(), " values");
+  check(
+      rgb.channels == 3 && rgb.data.size() == static_cast<std::size_t>(rgb.width) * rgb.height * 3,
+      "rgb_image: expected a ", rgb.width, " x ", rgb.height, " RGB image, got ", rgb.channels,
+      " channels and ", rgb.data.size(), " values");
   Tensor<float> x({1, 3, m.height, m.width});
   resample(rgb.data.data(), 3, rgb.height, rgb.width, true, x.data(), m.height, m.width, m.x, m.y,
            m.flip);

@@ -126,9 +126,7 @@ class BatchLoader {
         Slot s;
         try {
           s.batch = batch(k);
-        } catch (...) {
-          s.error = std::current_exception();
-        }
+        } catch (...) { s.error = std::current_exception(); }
         std::lock_guard<std::mutex> lock(mu_);
         if (stopping_) return;
         queue_.push_back(std::move(s));

@@ -54,11 +54,11 @@ struct EvalOptions {
   data::DatasetOptions data;  // split, height, width, input representation, range (sequence_length,
                               // interval and augmentation are ignored)
   double depth_cap = scene_defaults(Scene::Indoor).depth_cap;  // metres (the scene type's)
-  Index frame_step = 1;       // depth on every k-th frame; snippets start every k-th frame
-  Index max_frames = 0;       // the first max_frames frames of each sequence; 0 = all
-  bool rgb_input = false;     // the RGB baseline's networks take the RGB image
-  Index batch = 4;            // frames per network call
-  bool depth = true;          // false: pose only (the disp net is not run)
+  Index frame_step = 1;    // depth on every k-th frame; snippets start every k-th frame
+  Index max_frames = 0;    // the first max_frames frames of each sequence; 0 = all
+  bool rgb_input = false;  // the RGB baseline's networks take the RGB image
+  Index batch = 4;         // frames per network call
+  bool depth = true;       // false: pose only (the disp net is not run)
 };
 
 struct SequenceResult {

@@ -56,8 +56,8 @@ template <class T>
 using TrackedVector = std::vector<T, TrackedAllocator<T>>;
 
 constexpr std::int32_t kNoLanding = std::numeric_limits<std::int32_t>::min();
-constexpr double kFactorials[13] = {1, 1, 2, 6, 24, 120, 720, 5040, 40320, 362880, 3628800,
-                                    39916800, 479001600};
+constexpr double kFactorials[13] = {1,    1,     2,      6,       24,       120,      720,
+                                    5040, 40320, 362880, 3628800, 39916800, 479001600};
 
 // Bit k set when neighbour k of top-left (x0, y0) lies in the image.
 inline unsigned splat_inside(Index x0, Index y0, Index H, Index W) {
@@ -87,7 +87,11 @@ inline T exp_nonpositive(T x) {
   T p;
   if constexpr (is_float) {
     const T q = (((((T(1.9875691500e-4) * r + T(1.3981999507e-3)) * r + T(8.3334519073e-3)) * r +
-                   T(4.1665795894e-2)) * r + T(1.6666665459e-1)) * r + T(5.0000001201e-1));
+                   T(4.1665795894e-2)) *
+                      r +
+                  T(1.6666665459e-1)) *
+                     r +
+                 T(5.0000001201e-1));
     p = q * r * r + r + 1;
   } else {
     p = T(1) / T(6227020800);
@@ -118,15 +122,21 @@ template <class T, class Body, class Merge>
 void sliced_scatter(Index N, Index H, Index per_image, T init, Body&& body, Merge&& merge) {
   const Index S = splat_slices(N, H);
   TrackedVector<T> extra(static_cast<std::size_t>((S - 1) * N * per_image), init);
-  parallel_for(N * S, [&](Index t) {
-    const Index n = t / S, s = t % S;
-    T* buf = s ? extra.data() + (n * (S - 1) + s - 1) * per_image : nullptr;
-    body(n, s * H / S, (s + 1) * H / S, buf);
-  }, N * per_image * 16);
+  parallel_for(
+      N * S,
+      [&](Index t) {
+        const Index n = t / S, s = t % S;
+        T* buf = s ? extra.data() + (n * (S - 1) + s - 1) * per_image : nullptr;
+        body(n, s * H / S, (s + 1) * H / S, buf);
+      },
+      N * per_image * 16);
   if (S > 1)
-    parallel_for(N, [&](Index n) {
-      for (Index s = 1; s < S; ++s) merge(n, extra.data() + (n * (S - 1) + s - 1) * per_image);
-    }, N * per_image * (S - 1));
+    parallel_for(
+        N,
+        [&](Index n) {
+          for (Index s = 1; s < S; ++s) merge(n, extra.data() + (n * (S - 1) + s - 1) * per_image);
+        },
+        N * per_image * (S - 1));
 }
 
 // ---- fast ------------------------------------------------------------------------------------
@@ -138,9 +148,12 @@ struct SplatRow {
   std::vector<std::int32_t> x0, y0, off;  // (W), (W), (4, W)
   std::vector<T> w, ax, ay;               // (4, W), (W), (W): w_k and the offsets of q from n_0
   explicit SplatRow(Index W)
-      : x0(static_cast<std::size_t>(W)), y0(static_cast<std::size_t>(W)),
-        off(static_cast<std::size_t>(4 * W)), w(static_cast<std::size_t>(4 * W)),
-        ax(static_cast<std::size_t>(W)), ay(static_cast<std::size_t>(W)) {}
+      : x0(static_cast<std::size_t>(W)),
+        y0(static_cast<std::size_t>(W)),
+        off(static_cast<std::size_t>(4 * W)),
+        w(static_cast<std::size_t>(4 * W)),
+        ax(static_cast<std::size_t>(W)),
+        ay(static_cast<std::size_t>(W)) {}
 };
 
 // The landings and Gaussian weights of source row i (dx, dy: its flow rows), in one vectorised
@@ -200,24 +213,27 @@ void splat_log_z_near(Tensor<T>& log_zn, const Tensor<T>& flow, const Tensor<T>&
   const Index N = flow.n(), H = flow.h(), W = flow.w(), HW = H * W;
   const T inf = std::numeric_limits<T>::infinity();
   log_zn.fill(inf);
-  sliced_scatter<T>(N, H, HW, inf, [&](Index n, Index r0, Index r1, T* buf) {
-    T* zn = buf ? buf : log_zn.data() + n * HW;
-    const T* zp = z.data() + n * HW;
-    SplatRow<T> r(W);
-    for (Index i = r0; i < r1; ++i) {
-      const T* dx = flow.data() + n * 2 * HW + i * W;
-      splat_row(r, dx, dx + HW, i, H, W);
-      for (Index j = 0; j < W; ++j)
-        for (Index k = 0; k < 4; ++k)
-          if (r.w[static_cast<std::size_t>(k * W + j)] != 0) {  // neighbour k is hit
-            T& m = zn[r.off[static_cast<std::size_t>(k * W + j)]];
-            m = std::min(m, zp[i * W + j]);
-          }
-    }
-  }, [&](Index n, const T* buf) {
-    T* zn = log_zn.data() + n * HW;
-    for (Index q = 0; q < HW; ++q) zn[q] = std::min(zn[q], buf[q]);
-  });
+  sliced_scatter<T>(
+      N, H, HW, inf,
+      [&](Index n, Index r0, Index r1, T* buf) {
+        T* zn = buf ? buf : log_zn.data() + n * HW;
+        const T* zp = z.data() + n * HW;
+        SplatRow<T> r(W);
+        for (Index i = r0; i < r1; ++i) {
+          const T* dx = flow.data() + n * 2 * HW + i * W;
+          splat_row(r, dx, dx + HW, i, H, W);
+          for (Index j = 0; j < W; ++j)
+            for (Index k = 0; k < 4; ++k)
+              if (r.w[static_cast<std::size_t>(k * W + j)] != 0) {  // neighbour k is hit
+                T& m = zn[r.off[static_cast<std::size_t>(k * W + j)]];
+                m = std::min(m, zp[i * W + j]);
+              }
+        }
+      },
+      [&](Index n, const T* buf) {
+        T* zn = log_zn.data() + n * HW;
+        for (Index q = 0; q < HW; ++q) zn[q] = std::min(zn[q], buf[q]);
+      });
   T* l = log_zn.data();
   for (Index q = 0; q < log_zn.numel(); ++q) l[q] = std::log(l[q]);
 }
@@ -255,45 +271,48 @@ void splat_forward(Tensor<T>& splat, Tensor<T>& weight, SplatSaved<T>& saved,
   }
   const T inv_sigma = z ? T(1) / sigma : T(0);
   // Buffers of slices s > 0: C splat planes, then the weight plane.
-  sliced_scatter<T>(N, H, (C + 1) * HW, T(0), [&](Index n, Index r0, Index r1, T* buf) {
-    T* sp = buf ? buf : splat.data() + n * C * HW;
-    T* wp = buf ? buf + C * HW : weight.data() + n * HW;
-    const T* v = values.data() + n * C * HW;
-    SplatRow<T> r(W);
-    const T* w = r.w.data();
-    const std::int32_t* off = r.off.data();
-    for (Index i = r0; i < r1; ++i) {
-      splat_weights(r, flow, z, &saved.log_zn, inv_sigma, n, i);
-      for (Index j = 0; j < W; ++j) {
-        if (r.x0[static_cast<std::size_t>(j)] == kNoLanding) continue;
-        const unsigned in = splat_inside(r.x0[static_cast<std::size_t>(j)],
-                                         r.y0[static_cast<std::size_t>(j)], H, W);
-        const Index o[4] = {off[j], off[W + j], off[2 * W + j], off[3 * W + j]};
-        const T wk[4] = {w[j], w[W + j], w[2 * W + j], w[3 * W + j]};
-        const Index p = i * W + j;
-        if (in == 15) {
-          for (Index c = 0; c < C; ++c) {
-            T* s = sp + c * HW;
-            const T vc = v[c * HW + p];
-            s[o[0]] += wk[0] * vc, s[o[1]] += wk[1] * vc;
-            s[o[2]] += wk[2] * vc, s[o[3]] += wk[3] * vc;
+  sliced_scatter<T>(
+      N, H, (C + 1) * HW, T(0),
+      [&](Index n, Index r0, Index r1, T* buf) {
+        T* sp = buf ? buf : splat.data() + n * C * HW;
+        T* wp = buf ? buf + C * HW : weight.data() + n * HW;
+        const T* v = values.data() + n * C * HW;
+        SplatRow<T> r(W);
+        const T* w = r.w.data();
+        const std::int32_t* off = r.off.data();
+        for (Index i = r0; i < r1; ++i) {
+          splat_weights(r, flow, z, &saved.log_zn, inv_sigma, n, i);
+          for (Index j = 0; j < W; ++j) {
+            if (r.x0[static_cast<std::size_t>(j)] == kNoLanding) continue;
+            const unsigned in = splat_inside(r.x0[static_cast<std::size_t>(j)],
+                                             r.y0[static_cast<std::size_t>(j)], H, W);
+            const Index o[4] = {off[j], off[W + j], off[2 * W + j], off[3 * W + j]};
+            const T wk[4] = {w[j], w[W + j], w[2 * W + j], w[3 * W + j]};
+            const Index p = i * W + j;
+            if (in == 15) {
+              for (Index c = 0; c < C; ++c) {
+                T* s = sp + c * HW;
+                const T vc = v[c * HW + p];
+                s[o[0]] += wk[0] * vc, s[o[1]] += wk[1] * vc;
+                s[o[2]] += wk[2] * vc, s[o[3]] += wk[3] * vc;
+              }
+              wp[o[0]] += wk[0], wp[o[1]] += wk[1], wp[o[2]] += wk[2], wp[o[3]] += wk[3];
+              continue;
+            }
+            for (int k = 0; k < 4; ++k) {
+              if (!(in >> k & 1)) continue;
+              for (Index c = 0; c < C; ++c) sp[c * HW + o[k]] += wk[k] * v[c * HW + p];
+              wp[o[k]] += wk[k];
+            }
           }
-          wp[o[0]] += wk[0], wp[o[1]] += wk[1], wp[o[2]] += wk[2], wp[o[3]] += wk[3];
-          continue;
         }
-        for (int k = 0; k < 4; ++k) {
-          if (!(in >> k & 1)) continue;
-          for (Index c = 0; c < C; ++c) sp[c * HW + o[k]] += wk[k] * v[c * HW + p];
-          wp[o[k]] += wk[k];
-        }
-      }
-    }
-  }, [&](Index n, const T* buf) {
-    T* sp = splat.data() + n * C * HW;
-    T* wp = weight.data() + n * HW;
-    for (Index q = 0; q < C * HW; ++q) sp[q] += buf[q];
-    for (Index q = 0; q < HW; ++q) wp[q] += buf[C * HW + q];
-  });
+      },
+      [&](Index n, const T* buf) {
+        T* sp = splat.data() + n * C * HW;
+        T* wp = weight.data() + n * HW;
+        for (Index q = 0; q < C * HW; ++q) sp[q] += buf[q];
+        for (Index q = 0; q < HW; ++q) wp[q] += buf[C * HW + q];
+      });
 }
 
 // With G_k = ∂L/∂w_k = Σ_c dSplat(c, n_k)·values(c, p) + dWeight(n_k) for neighbour k of p:
@@ -364,8 +383,8 @@ void splat_backward(Tensor<T>* dValues, Tensor<T>* dFlow, Tensor<T>* dZ, const T
         T* dz = dZ->data() + n * HW + o;
         const T* zr = z->data() + n * HW + o;
         for (Index j = 0; j < W; ++j)
-          dz[j] -= (G0[j] * w0[j] + G1[j] * w1[j] + G2[j] * w2[j] + G3[j] * w3[j]) * inv_sigma /
-                   zr[j];
+          dz[j] -=
+              (G0[j] * w0[j] + G1[j] * w1[j] + G2[j] * w2[j] + G3[j] * w3[j]) * inv_sigma / zr[j];
       }
     }
   }
@@ -376,8 +395,8 @@ void splat_backward(Tensor<T>* dValues, Tensor<T>* dFlow, Tensor<T>* dZ, const T
 // The neighbour (r, c) = (i + ⌊dy⌋ + a, j + ⌊dx⌋ + b) of source (i, j), tested in floating point;
 // false outside the image or for a non-finite flow.
 template <class T>
-inline bool naive_neighbour(T dx, T dy, Index i, Index j, int a, int b, Index H, Index W,
-                            Index& r, Index& c) {
+inline bool naive_neighbour(T dx, T dy, Index i, Index j, int a, int b, Index H, Index W, Index& r,
+                            Index& c) {
   if (!(std::isfinite(dx) && std::isfinite(dy))) return false;
   const T rr = T(i) + std::floor(dy) + T(a), cc = T(j) + std::floor(dx) + T(b);
   if (!(rr >= 0 && rr <= T(H - 1) && cc >= 0 && cc <= T(W - 1))) return false;
@@ -468,8 +487,7 @@ inline void check_flow_reversal(const Shape& values, const Shape& flow) {
   check(values.rank() == 4, "flow_reversal: values must be (N, C, H, W), got ", values.str());
   check(flow.rank() == 4 && flow[0] == values[0] && flow[1] == 2 && flow[2] == values[2] &&
             flow[3] == values[3],
-        "flow_reversal: flow must be (N, 2, H, W) for values ", values.str(), ", got ",
-        flow.str());
+        "flow_reversal: flow must be (N, 2, H, W) for values ", values.str(), ", got ", flow.str());
 }
 
 // The splat node's saved state.
@@ -496,18 +514,19 @@ SplatResult<T> flow_reversal(const Var<T>& values, const Var<T>& flow,
   else
     detail::splat_forward_naive<T>(splat, weight, v, flow.value(), nullptr, T(0));
   SplatResult<T> r;
-  r.splat = detail::record<T>("flow_reversal", std::move(splat), {values, flow},
-                              [state, dweight, impl](Node<T>& self) {
-    const Tensor<T>* dW = dweight->empty() ? nullptr : dweight.get();
-    Tensor<T>* dV = detail::input_grad(self, 0);
-    Tensor<T>* dF = detail::input_grad(self, 1);
-    const Tensor<T>& v = detail::input_value(self, 0);
-    const Tensor<T>& f = detail::input_value(self, 1);
-    if (impl == SplatImpl::Fast)
-      detail::splat_backward<T>(dV, dF, nullptr, &self.grad, dW, v, f, nullptr, T(0), state->saved);
-    else
-      detail::splat_backward_naive<T>(dV, dF, nullptr, &self.grad, dW, v, f, nullptr, T(0));
-  });
+  r.splat = detail::record<T>(
+      "flow_reversal", std::move(splat), {values, flow}, [state, dweight, impl](Node<T>& self) {
+        const Tensor<T>* dW = dweight->empty() ? nullptr : dweight.get();
+        Tensor<T>* dV = detail::input_grad(self, 0);
+        Tensor<T>* dF = detail::input_grad(self, 1);
+        const Tensor<T>& v = detail::input_value(self, 0);
+        const Tensor<T>& f = detail::input_value(self, 1);
+        if (impl == SplatImpl::Fast)
+          detail::splat_backward<T>(dV, dF, nullptr, &self.grad, dW, v, f, nullptr, T(0),
+                                    state->saved);
+        else
+          detail::splat_backward_naive<T>(dV, dF, nullptr, &self.grad, dW, v, f, nullptr, T(0));
+      });
   r.weight = detail::side_output<T>("flow_reversal_weight", std::move(weight), r.splat, dweight);
   return r;
 }
@@ -515,21 +534,18 @@ SplatResult<T> flow_reversal(const Var<T>& values, const Var<T>& flow,
 // ---- explicit instantiations -----------------------------------------------------------------
 // The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
 // src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
-#define TSFM_SPLAT_KERNELS(EXTERN, T)                                                             \
-  EXTERN template void detail::splat_forward<T>(Tensor<T>&, Tensor<T>&, detail::SplatSaved<T>&,    \
-                                                const Tensor<T>&, const Tensor<T>&,                \
-                                                const Tensor<T>*, T);                              \
-  EXTERN template void detail::splat_backward<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,               \
-                                                 const Tensor<T>*, const Tensor<T>*,               \
-                                                 const Tensor<T>&, const Tensor<T>&,               \
-                                                 const Tensor<T>*, T,                              \
-                                                 const detail::SplatSaved<T>&);                    \
-  EXTERN template void detail::splat_forward_naive<T>(Tensor<T>&, Tensor<T>&, const Tensor<T>&,    \
-                                                      const Tensor<T>&, const Tensor<T>*, T);      \
-  EXTERN template void detail::splat_backward_naive<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,         \
-                                                       const Tensor<T>*, const Tensor<T>*,         \
-                                                       const Tensor<T>&, const Tensor<T>&,         \
-                                                       const Tensor<T>*, T);
+#define TSFM_SPLAT_KERNELS(EXTERN, T)                                                           \
+  EXTERN template void detail::splat_forward<T>(Tensor<T>&, Tensor<T>&, detail::SplatSaved<T>&, \
+                                                const Tensor<T>&, const Tensor<T>&,             \
+                                                const Tensor<T>*, T);                           \
+  EXTERN template void detail::splat_backward<T>(                                               \
+      Tensor<T>*, Tensor<T>*, Tensor<T>*, const Tensor<T>*, const Tensor<T>*, const Tensor<T>&, \
+      const Tensor<T>&, const Tensor<T>*, T, const detail::SplatSaved<T>&);                     \
+  EXTERN template void detail::splat_forward_naive<T>(Tensor<T>&, Tensor<T>&, const Tensor<T>&, \
+                                                      const Tensor<T>&, const Tensor<T>*, T);   \
+  EXTERN template void detail::splat_backward_naive<T>(                                         \
+      Tensor<T>*, Tensor<T>*, Tensor<T>*, const Tensor<T>*, const Tensor<T>*, const Tensor<T>&, \
+      const Tensor<T>&, const Tensor<T>*, T);
 #if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_SPLAT)
 TSFM_SPLAT_KERNELS(extern, float)
 TSFM_SPLAT_KERNELS(extern, double)

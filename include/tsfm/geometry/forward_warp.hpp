@@ -55,7 +55,8 @@ struct ForwardWarpOptions {
   CarriedDepth carried = CarriedDepth::Thermal;  // which Z D̃_V holds
   bool depth_order = false;                      // nearest surface wins in the splat
   double depth_order_sigma = 0.02;               // σ of the log-depth ordering
-  bool detach_flow = false;  // no gradient through the reversed flow (only through the sampled depth)
+  bool detach_flow =
+      false;  // no gradient through the reversed flow (only through the sampled depth)
 };
 
 template <class T>
@@ -123,23 +124,26 @@ template <class T>
 void rigid_forward(Tensor<T>& out, const Tensor<T>& depth, const std::vector<RigidCoeffs<T>>& co,
                    RigidOutput what) {
   const Index H = depth.h(), W = depth.w(), HW = H * W;
-  parallel_for(depth.n() * H, [&](Index row) {
-    const Index n = row / H, i = row % H;
-    const RigidCoeffs<T>& c = co[static_cast<std::size_t>(n)];
-    const T* d = depth.data() + n * HW + i * W;
-    if (what == RigidOutput::Depth) {
-      T* z = out.data() + n * HW + i * W;
-      for (Index j = 0; j < W; ++j) z[j] = rigid_point(c, T(j), T(i), d[j]).cz;
-      return;
-    }
-    T* fx = out.data() + n * 2 * HW + i * W;
-    T* fy = fx + HW;
-    for (Index j = 0; j < W; ++j) {
-      const RigidPoint<T> p = rigid_point(c, T(j), T(i), d[j]);
-      fx[j] = p.qx / p.cz - T(j);
-      fy[j] = p.qy / p.cz - T(i);
-    }
-  }, depth.numel() * 30);
+  parallel_for(
+      depth.n() * H,
+      [&](Index row) {
+        const Index n = row / H, i = row % H;
+        const RigidCoeffs<T>& c = co[static_cast<std::size_t>(n)];
+        const T* d = depth.data() + n * HW + i * W;
+        if (what == RigidOutput::Depth) {
+          T* z = out.data() + n * HW + i * W;
+          for (Index j = 0; j < W; ++j) z[j] = rigid_point(c, T(j), T(i), d[j]).cz;
+          return;
+        }
+        T* fx = out.data() + n * 2 * HW + i * W;
+        T* fy = fx + HW;
+        for (Index j = 0; j < W; ++j) {
+          const RigidPoint<T> p = rigid_point(c, T(j), T(i), d[j]);
+          fx[j] = p.qx / p.cz - T(j);
+          fy[j] = p.qy / p.cz - T(i);
+        }
+      },
+      depth.numel() * 30);
 }
 
 // Flow: dq_xy = dF/cz, dcz = -(dF_x·q_x + dF_y·q_y)/cz²; depth: dcz = dOut.
@@ -148,26 +152,29 @@ template <class T>
 void rigid_backward(Tensor<T>& dDepth, const Tensor<T>& dOut, const Tensor<T>& depth,
                     const std::vector<RigidCoeffs<T>>& co, RigidOutput what) {
   const Index H = depth.h(), W = depth.w(), HW = H * W;
-  parallel_for(depth.n() * H, [&](Index row) {
-    const Index n = row / H, i = row % H;
-    const RigidCoeffs<T>& c = co[static_cast<std::size_t>(n)];
-    const T* d = depth.data() + n * HW + i * W;
-    T* dd = dDepth.data() + n * HW + i * W;
-    const bool flow = what == RigidOutput::Flow;
-    const T* gx = dOut.data() + (flow ? n * 2 * HW : n * HW) + i * W;
-    const T* gy = gx + HW;
-    for (Index j = 0; j < W; ++j) {
-      const RigidPoint<T> p = rigid_point(c, T(j), T(i), d[j]);
-      T dqx = 0, dqy = 0, dcz = gx[j];
-      if (flow) {
-        dqx = gx[j] / p.cz;
-        dqy = gy[j] / p.cz;
-        dcz = -(dqx * p.qx + dqy * p.qy) / p.cz;
-      }
-      const T dqz = p.qz >= T(kForwardWarpMinDepth) ? dcz : T(0);
-      dd[j] += dqx * p.rx + dqy * p.ry + dqz * p.rz;
-    }
-  }, depth.numel() * 30);
+  parallel_for(
+      depth.n() * H,
+      [&](Index row) {
+        const Index n = row / H, i = row % H;
+        const RigidCoeffs<T>& c = co[static_cast<std::size_t>(n)];
+        const T* d = depth.data() + n * HW + i * W;
+        T* dd = dDepth.data() + n * HW + i * W;
+        const bool flow = what == RigidOutput::Flow;
+        const T* gx = dOut.data() + (flow ? n * 2 * HW : n * HW) + i * W;
+        const T* gy = gx + HW;
+        for (Index j = 0; j < W; ++j) {
+          const RigidPoint<T> p = rigid_point(c, T(j), T(i), d[j]);
+          T dqx = 0, dqy = 0, dcz = gx[j];
+          if (flow) {
+            dqx = gx[j] / p.cz;
+            dqy = gy[j] / p.cz;
+            dcz = -(dqx * p.qx + dqy * p.qy) / p.cz;
+          }
+          const T dqz = p.qz >= T(kForwardWarpMinDepth) ? dcz : T(0);
+          dd[j] += dqx * p.rx + dqy * p.ry + dqz * p.rz;
+        }
+      },
+      depth.numel() * 30);
 }
 
 template <class T>
@@ -189,21 +196,24 @@ void reverse_flow_forward(Tensor<T>& grid, Tensor<T>& hole, const Tensor<T>& spl
                           const Tensor<T>& weight) {
   const Index H = weight.h(), W = weight.w(), HW = H * W;
   const T floor_w = T(kForwardWarpMinWeight);
-  parallel_for(weight.n() * H, [&](Index row) {
-    const Index n = row / H, i = row % H;
-    const T* sx = splat.data() + n * 2 * HW + i * W;
-    const T* sy = sx + HW;
-    const T* w = weight.data() + n * HW + i * W;
-    T* g = grid.data() + (n * HW + i * W) * 2;
-    T* h = hole.data() + n * HW + i * W;
-    for (Index j = 0; j < W; ++j) {
-      const bool hit = w[j] > 0;
-      const T m = hit ? std::max(w[j], floor_w) : T(1);
-      g[2 * j] = T(j) - sx[j] / m;
-      g[2 * j + 1] = T(i) - sy[j] / m;
-      h[j] = hit ? T(1) : T(0);
-    }
-  }, weight.numel() * 8);
+  parallel_for(
+      weight.n() * H,
+      [&](Index row) {
+        const Index n = row / H, i = row % H;
+        const T* sx = splat.data() + n * 2 * HW + i * W;
+        const T* sy = sx + HW;
+        const T* w = weight.data() + n * HW + i * W;
+        T* g = grid.data() + (n * HW + i * W) * 2;
+        T* h = hole.data() + n * HW + i * W;
+        for (Index j = 0; j < W; ++j) {
+          const bool hit = w[j] > 0;
+          const T m = hit ? std::max(w[j], floor_w) : T(1);
+          g[2 * j] = T(j) - sx[j] / m;
+          g[2 * j + 1] = T(i) - sy[j] / m;
+          h[j] = hit ? T(1) : T(0);
+        }
+      },
+      weight.numel() * 8);
 }
 
 // F̃ = -s/m with m = max(w, 1e-12) where w > 0, else F̃ = -s:
@@ -213,21 +223,24 @@ template <class T>
 void reverse_flow_backward(Tensor<T>& splat, Tensor<T>& weight, const Tensor<T>& dGrid) {
   const Index H = weight.h(), W = weight.w(), HW = H * W;
   const T floor_w = T(kForwardWarpMinWeight);
-  parallel_for(weight.n() * H, [&](Index row) {
-    const Index n = row / H, i = row % H;
-    T* sx = splat.data() + n * 2 * HW + i * W;
-    T* sy = sx + HW;
-    T* w = weight.data() + n * HW + i * W;
-    const T* g = dGrid.data() + (n * HW + i * W) * 2;
-    for (Index j = 0; j < W; ++j) {
-      const bool hit = w[j] > 0;
-      const T m = hit ? std::max(w[j], floor_w) : T(1);
-      const T dw = w[j] >= floor_w ? (g[2 * j] * sx[j] + g[2 * j + 1] * sy[j]) / (m * m) : T(0);
-      sx[j] = -g[2 * j] / m;
-      sy[j] = -g[2 * j + 1] / m;
-      w[j] = dw;
-    }
-  }, weight.numel() * 10);
+  parallel_for(
+      weight.n() * H,
+      [&](Index row) {
+        const Index n = row / H, i = row % H;
+        T* sx = splat.data() + n * 2 * HW + i * W;
+        T* sy = sx + HW;
+        T* w = weight.data() + n * HW + i * W;
+        const T* g = dGrid.data() + (n * HW + i * W) * 2;
+        for (Index j = 0; j < W; ++j) {
+          const bool hit = w[j] > 0;
+          const T m = hit ? std::max(w[j], floor_w) : T(1);
+          const T dw = w[j] >= floor_w ? (g[2 * j] * sx[j] + g[2 * j + 1] * sy[j]) / (m * m) : T(0);
+          sx[j] = -g[2 * j] / m;
+          sy[j] = -g[2 * j + 1] / m;
+          w[j] = dw;
+        }
+      },
+      weight.numel() * 10);
 }
 
 // flow (N, 2, H, W), z (N, 1, H, W) or undefined (no depth ordering) -> grid (N, H, W, 2) in
@@ -252,25 +265,26 @@ Var<T> reverse_flow_grid(const Var<T>& flow, const Var<T>& z, T sigma, SplatImpl
       std::make_shared<std::pair<Tensor<T>, Tensor<T>>>(std::move(splat), std::move(weight));
   return record<T>("forward_depth_warp.reverse_flow", std::move(grid), std::move(inputs),
                    [saved, kept, sigma, impl](Node<T>& self) {
-    Tensor<T>& dS = kept->first;  // the splat and weight, turned into their gradients
-    Tensor<T>& dW = kept->second;
-    reverse_flow_backward(dS, dW, self.grad);
-    Tensor<T>* dF = input_grad(self, 0);
-    Tensor<T>* dZ = self.inputs.size() > 1 ? input_grad(self, 1) : nullptr;
-    const Tensor<T>& f = input_value(self, 0);
-    const Tensor<T>* zv = self.inputs.size() > 1 ? &input_value(self, 1) : nullptr;
-    if (impl == SplatImpl::Fast)
-      splat_backward<T>(dF, dF, dZ, &dS, &dW, f, f, zv, sigma, *saved);
-    else
-      splat_backward_naive<T>(dF, dF, dZ, &dS, &dW, f, f, zv, sigma);
-  });
+                     Tensor<T>& dS =
+                         kept->first;  // the splat and weight, turned into their gradients
+                     Tensor<T>& dW = kept->second;
+                     reverse_flow_backward(dS, dW, self.grad);
+                     Tensor<T>* dF = input_grad(self, 0);
+                     Tensor<T>* dZ = self.inputs.size() > 1 ? input_grad(self, 1) : nullptr;
+                     const Tensor<T>& f = input_value(self, 0);
+                     const Tensor<T>* zv = self.inputs.size() > 1 ? &input_value(self, 1) : nullptr;
+                     if (impl == SplatImpl::Fast)
+                       splat_backward<T>(dF, dF, dZ, &dS, &dW, f, f, zv, sigma, *saved);
+                     else
+                       splat_backward_naive<T>(dF, dF, dZ, &dS, &dW, f, f, zv, sigma);
+                   });
 }
 
 // Throws unless K is (N, 3, 3) of finite, invertible pinhole matrices.
 template <class T>
 void check_pinhole(const Tensor<T>& K, Index N, const char* arg) {
-  check(K.rank() == 3 && K.dim(0) == N && K.dim(1) == 3 && K.dim(2) == 3, "forward_depth_warp: ",
-        arg, " must be (", N, ", 3, 3), got ", K.shape().str());
+  check(K.rank() == 3 && K.dim(0) == N && K.dim(1) == 3 && K.dim(2) == 3,
+        "forward_depth_warp: ", arg, " must be (", N, ", 3, 3), got ", K.shape().str());
   for (Index n = 0; n < N; ++n) {
     const T* k = K.data() + n * 9;
     const Eigen::Map<const Eigen::Matrix<T, 3, 3, Eigen::RowMajor>> m(k);
@@ -315,12 +329,11 @@ ForwardWarpResult<T> forward_depth_warp(const Var<T>& depth_t, const Tensor<T>& 
   }
   const bool fast = impl == ForwardWarpImpl::Fast;
   ForwardWarpResult<T> r;
-  const Var<T> grid = detail::reverse_flow_grid(flow, z_order,
-                                                T(opt.depth_order_sigma),
-                                                fast ? SplatImpl::Fast : SplatImpl::Naive,
-                                                r.hole_mask);
-  r.depth_v = grid_sample(opt.carried == CarriedDepth::Visible ? z : depth_t, grid,
-                          Padding::Zeros, fast ? SamplerImpl::Fast : SamplerImpl::Naive);
+  const Var<T> grid =
+      detail::reverse_flow_grid(flow, z_order, T(opt.depth_order_sigma),
+                                fast ? SplatImpl::Fast : SplatImpl::Naive, r.hole_mask);
+  r.depth_v = grid_sample(opt.carried == CarriedDepth::Visible ? z : depth_t, grid, Padding::Zeros,
+                          fast ? SamplerImpl::Fast : SamplerImpl::Naive);
   r.valid = opt.mask_holes ? r.hole_mask : Tensor<T>(r.hole_mask.shape(), T(1));
   return r;
 }

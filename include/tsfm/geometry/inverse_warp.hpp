@@ -203,32 +203,36 @@ void inverse_warp_forward(Tensor<T>& warped, Tensor<T>& valid, Tensor<T>& projec
                           const Tensor<T>& ref_depth, const Tensor<T>& P, const Tensor<T>& K) {
   const Index C = img.c(), H = img.h(), W = img.w(), HW = H * W;
   const std::vector<detail::WarpCoeffs<T>> co = detail::warp_coeffs<T>(detail::warp_cameras(P, K));
-  parallel_for(img.n() * H, [&](Index row) {
-    const Index n = row / H, i = row % H, o = n * HW + i * W;
-    const detail::WarpCoeffs<T>& c = co[static_cast<std::size_t>(n)];
-    detail::WarpRow<T>& w = detail::scratch_warp_row<T>(W);
-    detail::TapRow<T>& t = detail::scratch_taps<T>(W);
-    detail::project_row(w, c.a, c.b, depth.data() + o, i, H, W);
-    detail::fill_taps(t, w.u.data(), w.v.data(), 1, W, H, W, Padding::Zeros);
-    // Planes 0..C-1: the image's channels; plane C: the reference depth.
-    for (Index c0 = 0; c0 <= C; c0 += detail::kMaxPlanes) {
-      detail::Planes<T> pl;
-      for (Index ch = c0; ch <= std::min(C, c0 + detail::kMaxPlanes - 1); ++ch) {
-        if (ch < C)
-          pl.add(img.data() + (n * C + ch) * HW, warped.data() + (n * C + ch) * HW + i * W);
-        else
-          pl.add(ref_depth.data() + n * HW, projected_depth.data() + o);
-      }
-      detail::sample_row(pl, t, W);
-    }
-    T* cd = computed_depth.data() + o;
-    T* val = valid.data() + o;
-    for (Index j = 0; j < W; ++j) {
-      const auto k = static_cast<std::size_t>(j);
-      cd[j] = w.cz[k];
-      val[j] = t.any[k] ? T(1) : T(0);  // a valid u reads its corner (⌊u_x⌋, ⌊u_y⌋); others nothing
-    }
-  }, img.n() * HW * (C * 8 + 60));
+  parallel_for(
+      img.n() * H,
+      [&](Index row) {
+        const Index n = row / H, i = row % H, o = n * HW + i * W;
+        const detail::WarpCoeffs<T>& c = co[static_cast<std::size_t>(n)];
+        detail::WarpRow<T>& w = detail::scratch_warp_row<T>(W);
+        detail::TapRow<T>& t = detail::scratch_taps<T>(W);
+        detail::project_row(w, c.a, c.b, depth.data() + o, i, H, W);
+        detail::fill_taps(t, w.u.data(), w.v.data(), 1, W, H, W, Padding::Zeros);
+        // Planes 0..C-1: the image's channels; plane C: the reference depth.
+        for (Index c0 = 0; c0 <= C; c0 += detail::kMaxPlanes) {
+          detail::Planes<T> pl;
+          for (Index ch = c0; ch <= std::min(C, c0 + detail::kMaxPlanes - 1); ++ch) {
+            if (ch < C)
+              pl.add(img.data() + (n * C + ch) * HW, warped.data() + (n * C + ch) * HW + i * W);
+            else
+              pl.add(ref_depth.data() + n * HW, projected_depth.data() + o);
+          }
+          detail::sample_row(pl, t, W);
+        }
+        T* cd = computed_depth.data() + o;
+        T* val = valid.data() + o;
+        for (Index j = 0; j < W; ++j) {
+          const auto k = static_cast<std::size_t>(j);
+          cd[j] = w.cz[k];
+          val[j] =
+              t.any[k] ? T(1) : T(0);  // a valid u reads its corner (⌊u_x⌋, ⌊u_y⌋); others nothing
+        }
+      },
+      img.n() * HW * (C * 8 + 60));
 }
 
 // Per valid pixel, with S = [img; ref_depth] and dS = [dWarped; dProjected]:
@@ -247,65 +251,73 @@ void inverse_warp_backward(Tensor<T>* dImg, Tensor<T>* dDepth, Tensor<T>* dRefDe
   const std::vector<detail::WarpCamera> cams = detail::warp_cameras(P, K);
   const std::vector<detail::WarpCoeffs<T>> co = detail::warp_coeffs<T>(cams);
   const bool need_u = dDepth || dP;
-  parallel_for(img.n(), [&](Index n) {
-    using Arr = Eigen::Array<T, Eigen::Dynamic, 1>;
-    using CMap = Eigen::Map<const Arr>;
-    const detail::WarpCoeffs<T>& c = co[static_cast<std::size_t>(n)];
-    const T* src = img.data() + n * C * HW;
-    const T* rd = ref_depth.data() + n * HW;
-    T* dsrc = dImg ? dImg->data() + n * C * HW : nullptr;
-    T* drd = dRefDepth ? dRefDepth->data() + n * HW : nullptr;
-    detail::WarpRow<T>& w = detail::scratch_warp_row<T>(W);
-    detail::TapRow<T>& t = detail::scratch_taps<T>(W);
-    Eigen::Matrix3d dA = Eigen::Matrix3d::Zero();
-    Eigen::Vector3d db = Eigen::Vector3d::Zero();
-    for (Index i = 0; i < H; ++i) {
-      const Index o = n * HW + i * W;
-      const T* d = depth.data() + o;
-      detail::project_row(w, c.a, c.b, d, i, H, W);
-      detail::fill_taps(t, w.u.data(), w.v.data(), 1, W, H, W, Padding::Zeros);
-      T *gu = w.gu.data(), *gv = w.gv.data();
-      std::fill(gu, gu + W, T(0));
-      std::fill(gv, gv + W, T(0));
-      for (Index c0 = 0; c0 <= C; c0 += detail::kMaxPlanes) {
-        detail::Planes<T> pl;
-        for (Index ch = c0; ch <= std::min(C, c0 + detail::kMaxPlanes - 1); ++ch) {
-          if (ch < C)
-            pl.add(src + ch * HW, nullptr, dWarped.data() + (n * C + ch) * HW + i * W,
-                   dsrc ? dsrc + ch * HW : nullptr);
-          else if (dProjected)
-            pl.add(rd, nullptr, dProjected->data() + o, drd);
+  parallel_for(
+      img.n(),
+      [&](Index n) {
+        using Arr = Eigen::Array<T, Eigen::Dynamic, 1>;
+        using CMap = Eigen::Map<const Arr>;
+        const detail::WarpCoeffs<T>& c = co[static_cast<std::size_t>(n)];
+        const T* src = img.data() + n * C * HW;
+        const T* rd = ref_depth.data() + n * HW;
+        T* dsrc = dImg ? dImg->data() + n * C * HW : nullptr;
+        T* drd = dRefDepth ? dRefDepth->data() + n * HW : nullptr;
+        detail::WarpRow<T>& w = detail::scratch_warp_row<T>(W);
+        detail::TapRow<T>& t = detail::scratch_taps<T>(W);
+        Eigen::Matrix3d dA = Eigen::Matrix3d::Zero();
+        Eigen::Vector3d db = Eigen::Vector3d::Zero();
+        for (Index i = 0; i < H; ++i) {
+          const Index o = n * HW + i * W;
+          const T* d = depth.data() + o;
+          detail::project_row(w, c.a, c.b, d, i, H, W);
+          detail::fill_taps(t, w.u.data(), w.v.data(), 1, W, H, W, Padding::Zeros);
+          T *gu = w.gu.data(), *gv = w.gv.data();
+          std::fill(gu, gu + W, T(0));
+          std::fill(gv, gv + W, T(0));
+          for (Index c0 = 0; c0 <= C; c0 += detail::kMaxPlanes) {
+            detail::Planes<T> pl;
+            for (Index ch = c0; ch <= std::min(C, c0 + detail::kMaxPlanes - 1); ++ch) {
+              if (ch < C)
+                pl.add(src + ch * HW, nullptr, dWarped.data() + (n * C + ch) * HW + i * W,
+                       dsrc ? dsrc + ch * HW : nullptr);
+              else if (dProjected)
+                pl.add(rd, nullptr, dProjected->data() + o, drd);
+            }
+            detail::sample_row_backward(need_u ? gu : nullptr, gv, pl, t, W);
+          }
+          if (!need_u) continue;
+          (dDepth ? detail::chain_row_kernel<true, T>
+                  : detail::chain_row_kernel<false, T>)(w.gqx.data(), w.gqy.data(), w.gqz.data(),
+                                                        dDepth ? dDepth->data() + o : nullptr, gu,
+                                                        gv,
+                                                        dComputed ? dComputed->data() + o
+                                                                  : w.zero.data(),
+                                                        w.u.data(), w.v.data(), w.cz.data(),
+                                                        w.qz.data(), w.rx.data(), w.ry.data(),
+                                                        w.rz.data(), W);
+          // dA += D·dq·[j, i, 1], db += dq, as row sums.
+          const CMap D(d, W), J(w.cols.data(), W);
+          const T* gq[3] = {w.gqx.data(), w.gqy.data(), w.gqz.data()};
+          for (int r = 0; r < 3; ++r) {
+            const CMap g(gq[r], W);
+            const double s1 = double((D * g).sum());
+            dA(r, 0) += double((D * g * J).sum());
+            dA(r, 1) += s1 * double(i);
+            dA(r, 2) += s1;
+            db(r) += double(g.sum());
+          }
         }
-        detail::sample_row_backward(need_u ? gu : nullptr, gv, pl, t, W);
-      }
-      if (!need_u) continue;
-      (dDepth ? detail::chain_row_kernel<true, T> : detail::chain_row_kernel<false, T>)(
-          w.gqx.data(), w.gqy.data(), w.gqz.data(), dDepth ? dDepth->data() + o : nullptr, gu, gv,
-          dComputed ? dComputed->data() + o : w.zero.data(), w.u.data(), w.v.data(), w.cz.data(),
-          w.qz.data(), w.rx.data(), w.ry.data(), w.rz.data(), W);
-      // dA += D·dq·[j, i, 1], db += dq, as row sums.
-      const CMap D(d, W), J(w.cols.data(), W);
-      const T* gq[3] = {w.gqx.data(), w.gqy.data(), w.gqz.data()};
-      for (int r = 0; r < 3; ++r) {
-        const CMap g(gq[r], W);
-        const double s1 = double((D * g).sum());
-        dA(r, 0) += double((D * g * J).sum());
-        dA(r, 1) += s1 * double(i);
-        dA(r, 2) += s1;
-        db(r) += double(g.sum());
-      }
-    }
-    if (dP) {
-      const detail::WarpCamera& cam = cams[static_cast<std::size_t>(n)];
-      const Eigen::Matrix3d dR = cam.K.transpose() * dA * cam.Kinv.transpose();
-      const Eigen::Vector3d dt = cam.K.transpose() * db;
-      T* g = dP->data() + n * 12;
-      for (int r = 0; r < 3; ++r) {
-        for (int k = 0; k < 3; ++k) g[r * 4 + k] += T(dR(r, k));
-        g[r * 4 + 3] += T(dt(r));
-      }
-    }
-  }, img.n() * HW * (C * 20 + 80));
+        if (dP) {
+          const detail::WarpCamera& cam = cams[static_cast<std::size_t>(n)];
+          const Eigen::Matrix3d dR = cam.K.transpose() * dA * cam.Kinv.transpose();
+          const Eigen::Vector3d dt = cam.K.transpose() * db;
+          T* g = dP->data() + n * 12;
+          for (int r = 0; r < 3; ++r) {
+            for (int k = 0; k < 3; ++k) g[r * 4 + k] += T(dR(r, k));
+            g[r * 4 + 3] += T(dt(r));
+          }
+        }
+      },
+      img.n() * HW * (C * 20 + 80));
 }
 
 // ---- composite reference: projection, then the sampler ----------------------------------------
@@ -432,14 +444,15 @@ WarpResult<T> inverse_warp(const Var<T>& img, const Var<T>& depth, const Var<T>&
   inverse_warp_forward(warped, valid, pd, cd, img.value(), depth.value(), ref_depth.value(),
                        P.value(), K);
   auto slot_p = std::make_shared<Tensor<T>>(), slot_c = std::make_shared<Tensor<T>>();
-  Var<T> w = detail::record<T>(op, std::move(warped), {img, depth, ref_depth, P},
-                               [K, slot_p, slot_c](Node<T>& self) {
-    using detail::input_grad, detail::input_value;
-    inverse_warp_backward(input_grad(self, 0), input_grad(self, 1), input_grad(self, 2),
-                          input_grad(self, 3), self.grad, slot_p->numel() ? slot_p.get() : nullptr,
-                          slot_c->numel() ? slot_c.get() : nullptr, input_value(self, 0),
-                          input_value(self, 1), input_value(self, 2), input_value(self, 3), K);
-  });
+  Var<T> w = detail::record<T>(
+      op, std::move(warped), {img, depth, ref_depth, P}, [K, slot_p, slot_c](Node<T>& self) {
+        using detail::input_grad, detail::input_value;
+        inverse_warp_backward(input_grad(self, 0), input_grad(self, 1), input_grad(self, 2),
+                              input_grad(self, 3), self.grad,
+                              slot_p->numel() ? slot_p.get() : nullptr,
+                              slot_c->numel() ? slot_c.get() : nullptr, input_value(self, 0),
+                              input_value(self, 1), input_value(self, 2), input_value(self, 3), K);
+      });
   Var<T> p = detail::side_output<T>("inverse_warp.projected_depth", std::move(pd), w, slot_p);
   Var<T> c = detail::side_output<T>("inverse_warp.computed_depth", std::move(cd), w, slot_c);
   return {w, std::move(valid), p, c};
@@ -448,16 +461,14 @@ WarpResult<T> inverse_warp(const Var<T>& img, const Var<T>& depth, const Var<T>&
 // ---- explicit instantiations -----------------------------------------------------------------
 // The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
 // src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
-#define TSFM_INVERSE_WARP_KERNELS(EXTERN, T)                                                      \
-  EXTERN template void inverse_warp_forward<T>(Tensor<T>&, Tensor<T>&, Tensor<T>&, Tensor<T>&,     \
-                                               const Tensor<T>&, const Tensor<T>&,                 \
-                                               const Tensor<T>&, const Tensor<T>&,                 \
-                                               const Tensor<T>&);                                  \
-  EXTERN template void inverse_warp_backward<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*, Tensor<T>*,    \
-                                                const Tensor<T>&, const Tensor<T>*,                \
-                                                const Tensor<T>*, const Tensor<T>&,                \
-                                                const Tensor<T>&, const Tensor<T>&,                \
-                                                const Tensor<T>&, const Tensor<T>&);
+#define TSFM_INVERSE_WARP_KERNELS(EXTERN, T)                                                    \
+  EXTERN template void inverse_warp_forward<T>(                                                 \
+      Tensor<T>&, Tensor<T>&, Tensor<T>&, Tensor<T>&, const Tensor<T>&, const Tensor<T>&,       \
+      const Tensor<T>&, const Tensor<T>&, const Tensor<T>&);                                    \
+  EXTERN template void inverse_warp_backward<T>(                                                \
+      Tensor<T>*, Tensor<T>*, Tensor<T>*, Tensor<T>*, const Tensor<T>&, const Tensor<T>*,       \
+      const Tensor<T>*, const Tensor<T>&, const Tensor<T>&, const Tensor<T>&, const Tensor<T>&, \
+      const Tensor<T>&);
 #if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_INVERSE_WARP)
 TSFM_INVERSE_WARP_KERNELS(extern, float)
 TSFM_INVERSE_WARP_KERNELS(extern, double)

@@ -130,8 +130,8 @@ void pose_vec2mat_backward(Tensor<T>& dPose, const Tensor<T>& dMat, const Tensor
 // pose (N, 6) [tx, ty, tz, rx, ry, rz] -> (N, 3, 4) [R | t]
 template <class T>
 Var<T> pose_vec2mat(const Var<T>& pose) {
-  check(pose.shape().rank() == 2 && pose.shape()[1] == 6,
-        "pose_vec2mat: pose must be (N, 6), got ", pose.shape().str());
+  check(pose.shape().rank() == 2 && pose.shape()[1] == 6, "pose_vec2mat: pose must be (N, 6), got ",
+        pose.shape().str());
   Tensor<T> mat(Shape{pose.shape()[0], 3, 4});
   pose_vec2mat_forward(mat, pose.value());
   return detail::record<T>("pose_vec2mat", std::move(mat), {pose}, [](Node<T>& self) {

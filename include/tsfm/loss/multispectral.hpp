@@ -68,7 +68,7 @@ struct LossConfig {
   bool detach_weight_mask = false;        // M_gc passes no gradient (the paper: it does)
   int num_scales = 1;                     // 1-4
   double min_valid_fraction = 0.01;
-  ForwardWarpOptions forward_warp;  // the paper's: all off
+  ForwardWarpOptions forward_warp;               // the paper's: all off
   VisibleGrad visible_grad = VisibleGrad::Both;  // what the visible terms teach (the paper: both)
   // Metres a unit of predicted depth and translation stands for (the paper: 1). The thermal terms
   // are blind to scale, the visible ones are not: the extrinsic's baseline is metric. A unit near
@@ -163,8 +163,8 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
           " but the disparity net gave ", d.size(), " scales");
   const bool thermal = cfg.mode != LossMode::RGB && cfg.lambda_T > 0;
   const bool visible = cfg.mode == LossMode::RGB || (cfg.mode == LossMode::MS && cfg.lambda_V > 0);
-  check(!thermal || in.thermal.size() == views, "multispectral_loss: ", views,
-        " views but ", in.thermal.size(), " thermal loss images");
+  check(!thermal || in.thermal.size() == views, "multispectral_loss: ", views, " views but ",
+        in.thermal.size(), " thermal loss images");
   check(!visible || in.rgb.size() == views, "multispectral_loss: ", views, " views but ",
         in.rgb.size(), " RGB images");
 
@@ -182,7 +182,8 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
   int pairs_T = 0, pairs_V = 0;
   for (int s = 0; s < cfg.num_scales; ++s) {
     std::vector<Var<T>> depth;
-    for (std::size_t v = 0; v < views; ++v) depth.push_back(detail::depth_at_full(pred.disp[v][s], s));
+    for (std::size_t v = 0; v < views; ++v)
+      depth.push_back(detail::depth_at_full(pred.disp[v][s], s));
     if (thermal)
       detail::photo_geometry(rec_T, gc_T, valid_T, pairs_T, thr, depth, pred.pose, pred.pose_inv,
                              in.K_T, pt, no_extra);
@@ -204,22 +205,20 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
       const bool depth_grad = cfg.visible_grad != VisibleGrad::Pose;
       const bool pose_grad = cfg.visible_grad != VisibleGrad::Depth;
       for (std::size_t v = 0; v < views; ++v) {
-        ForwardWarpResult<T> f = forward_depth_warp(taught(depth[v], depth_grad), E,
-                                                    in.K_RGB, in.K_T, cfg.forward_warp);
+        ForwardWarpResult<T> f =
+            forward_depth_warp(taught(depth[v], depth_grad), E, in.K_RGB, in.K_T, cfg.forward_warp);
         depth_v.push_back(f.depth_v);
         masks.push_back(std::move(f.valid));
       }
       for (std::size_t r = 0; r + 1 < views; ++r) {
-        pose_v.push_back(
-            conjugate_pose(pose_vec2mat(taught(pred.pose[r], pose_grad)), E));
-        pose_vi.push_back(
-            conjugate_pose(pose_vec2mat(taught(pred.pose_inv[r], pose_grad)), E));
+        pose_v.push_back(conjugate_pose(pose_vec2mat(taught(pred.pose[r], pose_grad)), E));
+        pose_vi.push_back(conjugate_pose(pose_vec2mat(taught(pred.pose_inv[r], pose_grad)), E));
       }
       std::vector<const Tensor<T>*> extra(views, nullptr);
       if (cfg.forward_warp.mask_holes)
         for (std::size_t v = 0; v < views; ++v) extra[v] = &masks[v];
-      detail::photo_geometry(rec_V, gc_V, valid_V, pairs_V, rgb, depth_v, pose_v, pose_vi,
-                             in.K_RGB, pv, extra);
+      detail::photo_geometry(rec_V, gc_V, valid_V, pairs_V, rgb, depth_v, pose_v, pose_vi, in.K_RGB,
+                             pv, extra);
     }
   }
 

@@ -75,11 +75,11 @@ PairwiseLoss<T> pairwise_loss(const Var<T>& tgt, const Var<T>& ref, const Var<T>
           tgt_depth.shape().str(), ", got ", extra->shape().str());
   const WarpResult<T> w = inverse_warp(ref, tgt_depth, ref_depth, pose, K);
   Var<T> diff = clamp(abs(tgt - w.warped), T(0), T(1));
-  const Var<T> ddiff = clamp(abs(w.computed_depth - w.projected_depth) /
-                                 (w.computed_depth + w.projected_depth),
-                             T(0), T(1));
-  const Tensor<T> m = detail::loss_mask(tgt.value(), ref.value(), w.warped.value(), w.valid,
-                                        extra, opt.auto_mask);
+  const Var<T> ddiff =
+      clamp(abs(w.computed_depth - w.projected_depth) / (w.computed_depth + w.projected_depth),
+            T(0), T(1));
+  const Tensor<T> m =
+      detail::loss_mask(tgt.value(), ref.value(), w.warped.value(), w.valid, extra, opt.auto_mask);
   if (opt.ssim_weight > 0)
     diff = diff * T(1 - opt.ssim_weight) + ssim_loss(tgt, w.warped) * T(opt.ssim_weight);
   if (opt.weight_mask)

@@ -16,17 +16,18 @@ constexpr double kSmoothEps = 1e-7;
 
 // Edge weights exp(-mean_c |∂ img|) along W (wx: H × (W-1)) and H (wy: (H-1) × W), image n.
 template <class T>
-void edge_weights(std::vector<double>& wx, std::vector<double>& wy, const Tensor<T>& img,
-                  Index n) {
+void edge_weights(std::vector<double>& wx, std::vector<double>& wy, const Tensor<T>& img, Index n) {
   const Index C = img.c(), H = img.h(), W = img.w();
   wx.assign(static_cast<std::size_t>(H * (W - 1)), 0);
   wy.assign(static_cast<std::size_t>((H - 1) * W), 0);
   for (Index c = 0; c < C; ++c) {
     const T* p = img.data() + (n * C + c) * H * W;
     for (Index i = 0; i < H; ++i)
-      for (Index j = 0; j + 1 < W; ++j) wx[i * (W - 1) + j] += std::abs(double(p[i * W + j + 1] - p[i * W + j]));
+      for (Index j = 0; j + 1 < W; ++j)
+        wx[i * (W - 1) + j] += std::abs(double(p[i * W + j + 1] - p[i * W + j]));
     for (Index i = 0; i + 1 < H; ++i)
-      for (Index j = 0; j < W; ++j) wy[i * W + j] += std::abs(double(p[(i + 1) * W + j] - p[i * W + j]));
+      for (Index j = 0; j < W; ++j)
+        wy[i * W + j] += std::abs(double(p[(i + 1) * W + j] - p[i * W + j]));
   }
   for (double& v : wx) v = std::exp(-v / C);
   for (double& v : wy) v = std::exp(-v / C);
@@ -66,40 +67,41 @@ Var<T> smoothness_loss(const Var<T>& disp, const Tensor<T>& img) {
         total += std::abs(double(p[(i + 1) * W + j] - p[i * W + j])) * inv * wy[i * W + j] / ny;
   }
   Tensor<T> im = img;
-  return tsfm::detail::record<T>("smoothness_loss", Tensor<T>(Shape{1}, T(total)), {disp},
-                                 [im = std::move(im), N, H, W, nx, ny](Node<T>& self) {
-    const Index HW = H * W;
-    const Tensor<T>& d = tsfm::detail::input_value(self, 0);
-    T* dd = tsfm::detail::input_grad(self, 0)->data();
-    const double up = self.grad[0];
-    std::vector<double> wx, wy, g(static_cast<std::size_t>(HW));
-    for (Index n = 0; n < N; ++n) {
-      const T* p = d.data() + n * HW;
-      double m = 0;
-      for (Index i = 0; i < HW; ++i) m += p[i];
-      const double sc = m / HW + detail::kSmoothEps;
-      detail::edge_weights(wx, wy, im, n);
-      std::fill(g.begin(), g.end(), 0.0);
-      for (Index i = 0; i < H; ++i)
-        for (Index j = 0; j + 1 < W; ++j) {
-          const double v = detail::sign(double(p[i * W + j + 1] - p[i * W + j])) *
-                           wx[i * (W - 1) + j] / nx;
-          g[i * W + j + 1] += v;
-          g[i * W + j] -= v;
+  return tsfm::detail::record<T>(
+      "smoothness_loss", Tensor<T>(Shape{1}, T(total)), {disp},
+      [im = std::move(im), N, H, W, nx, ny](Node<T>& self) {
+        const Index HW = H * W;
+        const Tensor<T>& d = tsfm::detail::input_value(self, 0);
+        T* dd = tsfm::detail::input_grad(self, 0)->data();
+        const double up = self.grad[0];
+        std::vector<double> wx, wy, g(static_cast<std::size_t>(HW));
+        for (Index n = 0; n < N; ++n) {
+          const T* p = d.data() + n * HW;
+          double m = 0;
+          for (Index i = 0; i < HW; ++i) m += p[i];
+          const double sc = m / HW + detail::kSmoothEps;
+          detail::edge_weights(wx, wy, im, n);
+          std::fill(g.begin(), g.end(), 0.0);
+          for (Index i = 0; i < H; ++i)
+            for (Index j = 0; j + 1 < W; ++j) {
+              const double v =
+                  detail::sign(double(p[i * W + j + 1] - p[i * W + j])) * wx[i * (W - 1) + j] / nx;
+              g[i * W + j + 1] += v;
+              g[i * W + j] -= v;
+            }
+          for (Index i = 0; i + 1 < H; ++i)
+            for (Index j = 0; j < W; ++j) {
+              const double v =
+                  detail::sign(double(p[(i + 1) * W + j] - p[i * W + j])) * wy[i * W + j] / ny;
+              g[(i + 1) * W + j] += v;
+              g[i * W + j] -= v;
+            }
+          double gd = 0;
+          for (Index i = 0; i < HW; ++i) gd += g[i] * p[i];
+          for (Index i = 0; i < HW; ++i)
+            dd[n * HW + i] += T(up * (g[i] / sc - gd / (sc * sc * HW)));
         }
-      for (Index i = 0; i + 1 < H; ++i)
-        for (Index j = 0; j < W; ++j) {
-          const double v =
-              detail::sign(double(p[(i + 1) * W + j] - p[i * W + j])) * wy[i * W + j] / ny;
-          g[(i + 1) * W + j] += v;
-          g[i * W + j] -= v;
-        }
-      double gd = 0;
-      for (Index i = 0; i < HW; ++i) gd += g[i] * p[i];
-      for (Index i = 0; i < HW; ++i)
-        dd[n * HW + i] += T(up * (g[i] / sc - gd / (sc * sc * HW)));
-    }
-  });
+      });
 }
 
 }  // namespace tsfm::loss

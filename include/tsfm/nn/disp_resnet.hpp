@@ -22,7 +22,8 @@ template <class T>
 struct Conv3x3Reflect {
   Conv2d<T> conv;
   Conv3x3Reflect() = default;
-  Conv3x3Reflect(Index cin, Index cout, Rng& rng) : conv(cin, cout, 3, 1, 0, true, Init::TorchDefault, rng) {}
+  Conv3x3Reflect(Index cin, Index cout, Rng& rng)
+      : conv(cin, cout, 3, 1, 0, true, Init::TorchDefault, rng) {}
   // conv(reflection_pad(x, 1))
   Var<T> operator()(const Var<T>& x) const {
     return conv2d_act(x, conv.weight, conv.bias, {1, 1, ConvPadding::Reflect, Activation::None});
@@ -35,7 +36,9 @@ struct Conv3x3Reflect {
                       {1, 1, ConvPadding::Reflect, Activation::Elu, true});
   }
   template <class F>
-  void visit(const std::string& p, F&& f) { conv.visit(p + "conv.", f); }
+  void visit(const std::string& p, F&& f) {
+    conv.visit(p + "conv.", f);
+  }
 };
 
 template <class T>

@@ -34,7 +34,8 @@ struct Conv2d {
   Conv2dArgs args;
 
   Conv2d() = default;
-  Conv2d(Index cin, Index cout, Index k, Index stride, Index pad, bool with_bias, Init init, Rng& rng)
+  Conv2d(Index cin, Index cout, Index k, Index stride, Index pad, bool with_bias, Init init,
+         Rng& rng)
       : args{stride, pad} {
     Tensor<T> w({cout, cin, k, k});
     if (init == Init::KaimingNormalFanOut) {
@@ -64,7 +65,7 @@ struct Conv2d {
 
 template <class T>
 struct BatchNorm2d {
-  Var<T> weight, bias;                 // (C): γ = 1, β = 0 at init
+  Var<T> weight, bias;                  // (C): γ = 1, β = 0 at init
   Tensor<T> running_mean, running_var;  // (C): 0 and 1 at init
 
   BatchNorm2d() = default;

@@ -41,8 +41,8 @@ struct PoseResNet {
 
   // tgt, ref (N, image_ch, H, W) -> (N, 6)
   Var<T> operator()(const Var<T>& tgt, const Var<T>& ref) {
-    check(tgt.shape() == ref.shape(), "PoseResNet: target ", tgt.shape().str(),
-          " and reference ", ref.shape().str(), " differ");
+    check(tgt.shape() == ref.shape(), "PoseResNet: target ", tgt.shape().str(), " and reference ",
+          ref.shape().str(), " differ");
     Var<T> f = encoder(concat_channels(std::vector<Var<T>>{tgt, ref}), mode)[4];
     Var<T> o = relu(net[0](f));
     o = relu(net[1](o));
@@ -69,7 +69,8 @@ struct PoseResNet {
   template <class F>
   void visit(const std::string& p, F&& f) {
     encoder.visit(p + "encoder.encoder.", f);
-    for (std::size_t k = 0; k < net.size(); ++k) net[k].visit(p + "decoder.net." + std::to_string(k) + ".", f);
+    for (std::size_t k = 0; k < net.size(); ++k)
+      net[k].visit(p + "decoder.net." + std::to_string(k) + ".", f);
   }
 };
 

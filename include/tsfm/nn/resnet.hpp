@@ -30,7 +30,7 @@ template <class T>
 struct BasicBlock {
   Conv2d<T> conv1, conv2;
   BatchNorm2d<T> bn1, bn2;
-  std::optional<Conv2d<T>> down_conv;  // downsample.0: 1×1, stride s
+  std::optional<Conv2d<T>> down_conv;     // downsample.0: 1×1, stride s
   std::optional<BatchNorm2d<T>> down_bn;  // downsample.1
 
   BasicBlock() = default;
@@ -74,7 +74,9 @@ struct ResNet18Encoder {
 
   ResNet18Encoder() = default;
   ResNet18Encoder(Index in_ch, Rng& rng)
-      : in_channels(in_ch), conv1(in_ch, 64, 7, 2, 3, false, Init::KaimingNormalFanOut, rng), bn1(64) {
+      : in_channels(in_ch),
+        conv1(in_ch, 64, 7, 2, 3, false, Init::KaimingNormalFanOut, rng),
+        bn1(64) {
     Index cin = 64;
     for (int l = 0; l < 4; ++l) {
       const Index cout = kChannels[l + 1];
@@ -89,8 +91,10 @@ struct ResNet18Encoder {
     check_rank4(x.value(), "ResNet18Encoder", "input");
     check(x.value().c() == in_channels, "ResNet18Encoder: input ", x.shape().str(), " has ",
           x.value().c(), " channels, the encoder takes ", in_channels);
-    check(x.value().h() % 32 == 0 && x.value().w() % 32 == 0 && x.value().h() > 0 && x.value().w() > 0,
-          "ResNet18Encoder: input ", x.shape().str(), " must have H and W that are multiples of 32");
+    check(x.value().h() % 32 == 0 && x.value().w() % 32 == 0 && x.value().h() > 0 &&
+              x.value().w() > 0,
+          "ResNet18Encoder: input ", x.shape().str(),
+          " must have H and W that are multiples of 32");
     std::array<Var<T>, 5> f;
     f[0] = bn_relu(bn1, conv1(x), mode);
     Var<T> h = max_pool2d(f[0], 3, 2, 1);

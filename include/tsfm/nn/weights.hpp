@@ -14,16 +14,17 @@
 #include <string>
 #include <vector>
 
+#include "../io/safetensors.hpp"
 #include "module.hpp"
 #include "pose_resnet.hpp"
 #include "resnet.hpp"
-#include "../io/safetensors.hpp"
 
 namespace tsfm::nn {
 
 inline bool ignored_key(const std::string& k) {
   const std::string nbt = "num_batches_tracked";
-  const bool is_nbt = k.size() >= nbt.size() && k.compare(k.size() - nbt.size(), nbt.size(), nbt) == 0;
+  const bool is_nbt =
+      k.size() >= nbt.size() && k.compare(k.size() - nbt.size(), nbt.size(), nbt) == 0;
   return is_nbt || k.rfind("fc.", 0) == 0 || k.find(".fc.") != std::string::npos;
 }
 
@@ -34,7 +35,8 @@ inline std::string shape_of(const std::vector<std::int64_t>& s) {
   return r + ")";
 }
 
-inline void append_list(std::ostringstream& os, const char* what, const std::vector<std::string>& ks) {
+inline void append_list(std::ostringstream& os, const char* what,
+                        const std::vector<std::string>& ks) {
   if (ks.empty()) return;
   os << "\n  " << what << " (" << ks.size() << "):";
   for (std::size_t i = 0; i < ks.size() && i < 20; ++i) os << " " << ks[i];
@@ -45,8 +47,8 @@ inline void append_list(std::ostringstream& os, const char* what, const std::vec
 // before the shape check. Keys starting with `other_prefix` belong to someone else and are not
 // unexpected. Nothing changes unless everything matches.
 template <class T, class Visit, class Convert>
-void load_strict(const io::SafeTensors& st, const std::string& file, Visit&& visit, Convert&& convert,
-                 const std::string& other_prefix = "") {
+void load_strict(const io::SafeTensors& st, const std::string& file, Visit&& visit,
+                 Convert&& convert, const std::string& other_prefix = "") {
   std::vector<std::string> missing, misshaped, unexpected;
   std::vector<std::string> used;
   std::vector<std::pair<Tensor<T>*, Tensor<T>>> staged;
@@ -63,7 +65,8 @@ void load_strict(const io::SafeTensors& st, const std::string& file, Visit&& vis
     }
     Tensor<T> v = convert(key, st.tensor<T>(key));
     if (v.shape() != r.tensor->shape()) {
-      misshaped.push_back(key + " " + v.shape().str() + " (expected " + r.tensor->shape().str() + ")");
+      misshaped.push_back(key + " " + v.shape().str() + " (expected " + r.tensor->shape().str() +
+                          ")");
       return;
     }
     staged.emplace_back(r.tensor, std::move(v));
@@ -114,9 +117,12 @@ template <class T>
 std::vector<io::WriteEntry> state_entries(PoseResNet<T>& net, const std::string& prefix = "") {
   std::vector<io::WriteEntry> es;
   net.visit(prefix, [&](const std::string& name, StateRef<T> r) {
-    if (r.param == &net.net[3].weight) es.push_back(io::WriteEntry::of(name, net.reference_last_conv(0)));
-    else if (r.param == &net.net[3].bias) es.push_back(io::WriteEntry::of(name, net.reference_last_conv(1)));
-    else es.push_back(io::WriteEntry::of(name, *r.tensor));
+    if (r.param == &net.net[3].weight)
+      es.push_back(io::WriteEntry::of(name, net.reference_last_conv(0)));
+    else if (r.param == &net.net[3].bias)
+      es.push_back(io::WriteEntry::of(name, net.reference_last_conv(1)));
+    else
+      es.push_back(io::WriteEntry::of(name, *r.tensor));
   });
   return es;
 }
@@ -130,8 +136,8 @@ void save_state(Net& net, const std::string& path) {
 template <class T>
 void init_encoder_from_imagenet(ResNet18Encoder<T>& encoder, const std::string& path,
                                 Index image_channels) {
-  check(image_channels == 1 || image_channels == 3, path, ": images must have 1 or 3 channels, got ",
-        image_channels);
+  check(image_channels == 1 || image_channels == 3, path,
+        ": images must have 1 or 3 channels, got ", image_channels);
   check(encoder.in_channels % image_channels == 0, path, ": encoder input of ", encoder.in_channels,
         " channels is not a whole number of ", image_channels, "-channel images");
   const Index images = encoder.in_channels / image_channels;
@@ -144,8 +150,8 @@ void init_encoder_from_imagenet(ResNet18Encoder<T>& encoder, const std::string& 
       for (Index c = 0; c < encoder.in_channels; ++c)
         for (Index k = 0; k < K; ++k) {
           const T* src = v.data() + o * 3 * K + k;
-          const T val = image_channels == 1 ? (src[0] + src[K] + src[2 * K]) / T(3)
-                                            : src[(c % 3) * K];
+          const T val =
+              image_channels == 1 ? (src[0] + src[K] + src[2 * K]) / T(3) : src[(c % 3) * K];
           w.data()[(o * encoder.in_channels + c) * K + k] = val / T(images);
         }
     return w;

@@ -11,7 +11,8 @@ namespace tsfm {
 template <class T>
 Var<T> relu(const Var<T>& x) {
   return detail::unary<T>(
-      "relu", x, [](T v) { return v > 0 ? v : T(0); }, [](T v, T, T g) { return v > 0 ? g : T(0); });
+      "relu", x, [](T v) { return v > 0 ? v : T(0); },
+      [](T v, T, T g) { return v > 0 ? g : T(0); });
 }
 
 template <class T>

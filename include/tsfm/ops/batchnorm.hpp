@@ -30,39 +30,42 @@ void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T
   saved.mean.assign(static_cast<std::size_t>(C), T(0));
   saved.invstd.assign(static_cast<std::size_t>(C), T(0));
   const bool update = !running_stats_frozen();  // read here: the flag is per thread
-  parallel_for(C, [&](Index c) {
-    double mu, var;
-    if (mode == Mode::Train) {
-      double s = 0;
-      for (Index n = 0; n < N; ++n) {
-        const T* p = x.data() + (n * C + c) * HW;
-        for (Index i = 0; i < HW; ++i) s += p[i];
-      }
-      mu = s / M;
-      double ss = 0;
-      for (Index n = 0; n < N; ++n) {
-        const T* p = x.data() + (n * C + c) * HW;
-        for (Index i = 0; i < HW; ++i) ss += (p[i] - mu) * (p[i] - mu);
-      }
-      var = ss / M;
-      if (update) {
-        running_mean[c] = T((1 - momentum) * running_mean[c] + momentum * mu);
-        running_var[c] = T((1 - momentum) * running_var[c] + momentum * ss / (M - 1));
-      }
-    } else {
-      mu = running_mean[c];
-      var = running_var[c];
-    }
-    const double inv = 1 / std::sqrt(var + eps);
-    saved.mean[static_cast<std::size_t>(c)] = T(mu);
-    saved.invstd[static_cast<std::size_t>(c)] = T(inv);
-    const T scale = T(gamma[c] * inv), shift = T(beta[c] - mu * inv * gamma[c]);
-    for (Index n = 0; n < N; ++n) {
-      const T* p = x.data() + (n * C + c) * HW;
-      T* q = out.data() + (n * C + c) * HW;
-      for (Index i = 0; i < HW; ++i) q[i] = p[i] * scale + shift;
-    }
-  }, x.numel() * 3);
+  parallel_for(
+      C,
+      [&](Index c) {
+        double mu, var;
+        if (mode == Mode::Train) {
+          double s = 0;
+          for (Index n = 0; n < N; ++n) {
+            const T* p = x.data() + (n * C + c) * HW;
+            for (Index i = 0; i < HW; ++i) s += p[i];
+          }
+          mu = s / M;
+          double ss = 0;
+          for (Index n = 0; n < N; ++n) {
+            const T* p = x.data() + (n * C + c) * HW;
+            for (Index i = 0; i < HW; ++i) ss += (p[i] - mu) * (p[i] - mu);
+          }
+          var = ss / M;
+          if (update) {
+            running_mean[c] = T((1 - momentum) * running_mean[c] + momentum * mu);
+            running_var[c] = T((1 - momentum) * running_var[c] + momentum * ss / (M - 1));
+          }
+        } else {
+          mu = running_mean[c];
+          var = running_var[c];
+        }
+        const double inv = 1 / std::sqrt(var + eps);
+        saved.mean[static_cast<std::size_t>(c)] = T(mu);
+        saved.invstd[static_cast<std::size_t>(c)] = T(inv);
+        const T scale = T(gamma[c] * inv), shift = T(beta[c] - mu * inv * gamma[c]);
+        for (Index n = 0; n < N; ++n) {
+          const T* p = x.data() + (n * C + c) * HW;
+          T* q = out.data() + (n * C + c) * HW;
+          for (Index i = 0; i < HW; ++i) q[i] = p[i] * scale + shift;
+        }
+      },
+      x.numel() * 3);
 }
 
 // With x̂ = (x - μ)·invstd and g the upstream gradient, per channel:
@@ -71,38 +74,41 @@ void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T
 //   eval: dx += γ·invstd·g.
 template <class T>
 void batch_norm_backward(Tensor<T>* dX, Tensor<T>* dGamma, Tensor<T>* dBeta, const Tensor<T>& dOut,
-                         const BatchNormSaved<T>& saved, const Tensor<T>& x,
-                         const Tensor<T>& gamma, Mode mode) {
+                         const BatchNormSaved<T>& saved, const Tensor<T>& x, const Tensor<T>& gamma,
+                         Mode mode) {
   const Index N = x.n(), C = x.c(), HW = x.h() * x.w(), M = N * HW;
-  parallel_for(C, [&](Index c) {
-    const double mu = saved.mean[static_cast<std::size_t>(c)];
-    const double inv = saved.invstd[static_cast<std::size_t>(c)];
-    double sg = 0, sgx = 0;
-    for (Index n = 0; n < N; ++n) {
-      const T* p = x.data() + (n * C + c) * HW;
-      const T* g = dOut.data() + (n * C + c) * HW;
-      for (Index i = 0; i < HW; ++i) {
-        sg += g[i];
-        sgx += g[i] * ((p[i] - mu) * inv);
-      }
-    }
-    if (dBeta) (*dBeta)[c] += T(sg);
-    if (dGamma) (*dGamma)[c] += T(sgx);
-    if (!dX) return;
-    const double k = gamma[c] * inv;
-    for (Index n = 0; n < N; ++n) {
-      const T* p = x.data() + (n * C + c) * HW;
-      const T* g = dOut.data() + (n * C + c) * HW;
-      T* d = dX->data() + (n * C + c) * HW;
-      if (mode == Mode::Train) {
-        const T a = T(k), b = T(k * sg / M), cc = T(k * inv * sgx / M);
-        const T m = T(mu);
-        for (Index i = 0; i < HW; ++i) d[i] += a * g[i] - b - (p[i] - m) * cc;
-      } else {
-        for (Index i = 0; i < HW; ++i) d[i] += T(k) * g[i];
-      }
-    }
-  }, x.numel() * 4);
+  parallel_for(
+      C,
+      [&](Index c) {
+        const double mu = saved.mean[static_cast<std::size_t>(c)];
+        const double inv = saved.invstd[static_cast<std::size_t>(c)];
+        double sg = 0, sgx = 0;
+        for (Index n = 0; n < N; ++n) {
+          const T* p = x.data() + (n * C + c) * HW;
+          const T* g = dOut.data() + (n * C + c) * HW;
+          for (Index i = 0; i < HW; ++i) {
+            sg += g[i];
+            sgx += g[i] * ((p[i] - mu) * inv);
+          }
+        }
+        if (dBeta) (*dBeta)[c] += T(sg);
+        if (dGamma) (*dGamma)[c] += T(sgx);
+        if (!dX) return;
+        const double k = gamma[c] * inv;
+        for (Index n = 0; n < N; ++n) {
+          const T* p = x.data() + (n * C + c) * HW;
+          const T* g = dOut.data() + (n * C + c) * HW;
+          T* d = dX->data() + (n * C + c) * HW;
+          if (mode == Mode::Train) {
+            const T a = T(k), b = T(k * sg / M), cc = T(k * inv * sgx / M);
+            const T m = T(mu);
+            for (Index i = 0; i < HW; ++i) d[i] += a * g[i] - b - (p[i] - m) * cc;
+          } else {
+            for (Index i = 0; i < HW; ++i) d[i] += T(k) * g[i];
+          }
+        }
+      },
+      x.numel() * 4);
 }
 
 template <class T>
@@ -126,21 +132,22 @@ Var<T> batch_norm2d(const Var<T>& x, const Var<T>& gamma, const Var<T>& beta,
                      mode, momentum, eps);
   return detail::record<T>("batch_norm2d", std::move(out), {x, gamma, beta},
                            [saved = std::move(saved), mode](Node<T>& self) {
-    batch_norm_backward(detail::input_grad(self, 0), detail::input_grad(self, 1),
-                        detail::input_grad(self, 2), self.grad, saved,
-                        detail::input_value(self, 0), detail::input_value(self, 1), mode);
-  });
+                             batch_norm_backward(
+                                 detail::input_grad(self, 0), detail::input_grad(self, 1),
+                                 detail::input_grad(self, 2), self.grad, saved,
+                                 detail::input_value(self, 0), detail::input_value(self, 1), mode);
+                           });
 }
 
 // ---- explicit instantiations -----------------------------------------------------------------
 // The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
 // src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
-#define TSFM_BATCHNORM_KERNELS(EXTERN, T)                                                         \
-  EXTERN template void batch_norm_forward<T>(Tensor<T>&, BatchNormSaved<T>&, const Tensor<T>&,     \
-                                             const Tensor<T>&, const Tensor<T>&, Tensor<T>&,       \
-                                             Tensor<T>&, Mode, double, double);                    \
-  EXTERN template void batch_norm_backward<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,                  \
-                                              const Tensor<T>&, const BatchNormSaved<T>&,          \
+#define TSFM_BATCHNORM_KERNELS(EXTERN, T)                                                      \
+  EXTERN template void batch_norm_forward<T>(Tensor<T>&, BatchNormSaved<T>&, const Tensor<T>&, \
+                                             const Tensor<T>&, const Tensor<T>&, Tensor<T>&,   \
+                                             Tensor<T>&, Mode, double, double);                \
+  EXTERN template void batch_norm_backward<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,              \
+                                              const Tensor<T>&, const BatchNormSaved<T>&,      \
                                               const Tensor<T>&, const Tensor<T>&, Mode);
 #if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_BATCHNORM)
 TSFM_BATCHNORM_KERNELS(extern, float)

@@ -140,17 +140,26 @@ void conv2d_forward_stacked(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>&
   const Index N = x.n(), P = g.Ho * g.Wo, NP = N * P, K = g.K();
   std::vector<T, TrackedAllocator<T>> col(static_cast<std::size_t>(NP * K)),
       res(static_cast<std::size_t>(NP * g.Cout));
-  parallel_for(N, [&](Index n) { im2col(col.data() + n * P, x.data() + n * g.Cin * g.H * g.W, g, 0, g.Ho, NP); }, NP * K);
+  parallel_for(
+      N,
+      [&](Index n) {
+        im2col(col.data() + n * P, x.data() + n * g.Cin * g.H * g.W, g, 0, g.Ho, NP);
+      },
+      NP * K);
   Eigen::Map<MatC<T>> R(res.data(), NP, g.Cout);
-  R.noalias() = Eigen::Map<const MatC<T>>(col.data(), NP, K) * Eigen::Map<const MatC<T>>(w.data(), K, g.Cout);
-  parallel_for(N, [&](Index n) {
-    for (Index co = 0; co < g.Cout; ++co) {
-      const T bias = b ? (*b)[co] : T(0);
-      const T* src = res.data() + co * NP + n * P;
-      T* dst = out.data() + (n * g.Cout + co) * P;
-      for (Index p = 0; p < P; ++p) dst[p] = src[p] + bias;
-    }
-  }, NP * g.Cout);
+  R.noalias() =
+      Eigen::Map<const MatC<T>>(col.data(), NP, K) * Eigen::Map<const MatC<T>>(w.data(), K, g.Cout);
+  parallel_for(
+      N,
+      [&](Index n) {
+        for (Index co = 0; co < g.Cout; ++co) {
+          const T bias = b ? (*b)[co] : T(0);
+          const T* src = res.data() + co * NP + n * P;
+          T* dst = out.data() + (n * g.Cout + co) * P;
+          for (Index p = 0; p < P; ++p) dst[p] = src[p] + bias;
+        }
+      },
+      NP * g.Cout);
 }
 
 // Stacked backward: G (N·P, Cout) gathered from dOut; dWᵀ += colᵀ·G; dcolT = G·w, then col2im.
@@ -160,29 +169,40 @@ void conv2d_backward_stacked(Tensor<T>* dX, Tensor<T>* dW, const Tensor<T>& dOut
   const Index N = x.n(), P = g.Ho * g.Wo, NP = N * P, K = g.K();
   std::vector<T, TrackedAllocator<T>> G(static_cast<std::size_t>(NP * g.Cout)),
       col(static_cast<std::size_t>(NP * K));
-  parallel_for(N, [&](Index n) {
-    for (Index co = 0; co < g.Cout; ++co)
-      std::copy_n(dOut.data() + (n * g.Cout + co) * P, P, G.data() + co * NP + n * P);
-  }, NP * g.Cout);
+  parallel_for(
+      N,
+      [&](Index n) {
+        for (Index co = 0; co < g.Cout; ++co)
+          std::copy_n(dOut.data() + (n * g.Cout + co) * P, P, G.data() + co * NP + n * P);
+      },
+      NP * g.Cout);
   const Eigen::Map<const MatC<T>> Gm(G.data(), NP, g.Cout);
   if (dW) {
-    parallel_for(N, [&](Index n) { im2col(col.data() + n * P, x.data() + n * g.Cin * g.H * g.W, g, 0, g.Ho, NP); }, NP * K);
+    parallel_for(
+        N,
+        [&](Index n) {
+          im2col(col.data() + n * P, x.data() + n * g.Cin * g.H * g.W, g, 0, g.Ho, NP);
+        },
+        NP * K);
     Eigen::Map<MatC<T>>(dW->data(), K, g.Cout).noalias() +=
         Eigen::Map<const MatC<T>>(col.data(), NP, K).transpose() * Gm;
   }
   if (dX) {
     Eigen::Map<MatC<T>>(col.data(), NP, K).noalias() =
         Gm * Eigen::Map<const MatC<T>>(w.data(), K, g.Cout).transpose();
-    parallel_for(N, [&](Index n) {
-      col2im_add(dX->data() + n * g.Cin * g.H * g.W, col.data() + n * P, g, 0, g.Ho, NP);
-    }, NP * K);
+    parallel_for(
+        N,
+        [&](Index n) {
+          col2im_add(dX->data() + n * g.Cin * g.H * g.W, col.data() + n * P, g, 0, g.Ho, NP);
+        },
+        NP * K);
   }
 }
 }  // namespace detail
 
 template <class T>
-void conv2d_forward_gemm(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w,
-                         const Tensor<T>* b, Index stride, Index pad) {
+void conv2d_forward_gemm(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w, const Tensor<T>* b,
+                         Index stride, Index pad) {
   using namespace detail;
   const ConvGeom g = conv_geom(x.shape(), w.shape(), stride, pad);
   if (use_stacked(g, x.n())) return conv2d_forward_stacked(out, x, w, b, g);
@@ -294,8 +314,8 @@ void conv2d_backward_gemm(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Ten
 // ---- fast: Winograd where it applies, else GEMM -----------------------------------------------
 
 template <class T>
-void conv2d_forward_fast(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w,
-                         const Tensor<T>* b, Index stride, Index pad) {
+void conv2d_forward_fast(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w, const Tensor<T>* b,
+                         Index stride, Index pad) {
   const detail::ConvGeom g = detail::conv_geom(x.shape(), w.shape(), stride, pad);
   if (!detail::winograd_applies(g)) return conv2d_forward_gemm(out, x, w, b, stride, pad);
   detail::winograd_forward(out.data(), x.data(), w.data(), b ? b->data() : nullptr, x.n(), g);
@@ -305,7 +325,8 @@ template <class T>
 void conv2d_backward_fast(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Tensor<T>& dOut,
                           const Tensor<T>& x, const Tensor<T>& w, Index stride, Index pad) {
   const detail::ConvGeom g = detail::conv_geom(x.shape(), w.shape(), stride, pad);
-  if (!detail::winograd_applies(g)) return conv2d_backward_gemm(dX, dW, dB, dOut, x, w, stride, pad);
+  if (!detail::winograd_applies(g))
+    return conv2d_backward_gemm(dX, dW, dB, dOut, x, w, stride, pad);
   detail::winograd_backward(dX ? dX->data() : nullptr, dW ? dW->data() : nullptr, dOut.data(),
                             x.data(), w.data(), x.n(), g);
   if (dB) detail::conv2d_backward_bias(*dB, dOut, g);
@@ -344,7 +365,8 @@ Var<T> conv2d(const Var<T>& x, const Var<T>& w, const Var<T>& b, Conv2dArgs a,
   const Tensor<T>* bias = b.defined() ? &b.value() : nullptr;
   detail::check_conv(x.value(), w.value(), bias, a.stride, a.pad);
   const detail::ConvGeom g = detail::conv_geom(x.shape(), w.shape(), a.stride, a.pad);
-  Tensor<T> out = Tensor<T>::uninitialized(Shape{x.value().n(), g.Cout, g.Ho, g.Wo});  // written in full
+  Tensor<T> out =
+      Tensor<T>::uninitialized(Shape{x.value().n(), g.Cout, g.Ho, g.Wo});  // written in full
   if (impl == ConvImpl::Fast)
     conv2d_forward_fast(out, x.value(), w.value(), bias, a.stride, a.pad);
   else if (impl == ConvImpl::Gemm)
@@ -371,21 +393,21 @@ Var<T> conv2d(const Var<T>& x, const Var<T>& w, Conv2dArgs a, ConvImpl impl = Co
 // ---- explicit instantiations -----------------------------------------------------------------
 // The kernels in float and double. The project's own targets (TSFM_COMPILED) take them from
 // src/kernels_*.cpp, compiled once, instead of instantiating them in every translation unit.
-#define TSFM_CONV_KERNELS(EXTERN, T)                                                              \
-  EXTERN template void conv2d_forward_naive<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&,  \
-                                               const Tensor<T>*, Index, Index);                  \
-  EXTERN template void conv2d_backward_naive<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,             \
-                                                const Tensor<T>&, const Tensor<T>&,              \
-                                                const Tensor<T>&, Index, Index);                 \
-  EXTERN template void conv2d_forward_gemm<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&,   \
-                                              const Tensor<T>*, Index, Index);                   \
-  EXTERN template void conv2d_backward_gemm<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,              \
-                                               const Tensor<T>&, const Tensor<T>&,               \
-                                               const Tensor<T>&, Index, Index);                  \
-  EXTERN template void conv2d_forward_fast<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&,   \
-                                              const Tensor<T>*, Index, Index);                   \
-  EXTERN template void conv2d_backward_fast<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,              \
-                                               const Tensor<T>&, const Tensor<T>&,               \
+#define TSFM_CONV_KERNELS(EXTERN, T)                                                           \
+  EXTERN template void conv2d_forward_naive<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&, \
+                                               const Tensor<T>*, Index, Index);                \
+  EXTERN template void conv2d_backward_naive<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,            \
+                                                const Tensor<T>&, const Tensor<T>&,            \
+                                                const Tensor<T>&, Index, Index);               \
+  EXTERN template void conv2d_forward_gemm<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&,  \
+                                              const Tensor<T>*, Index, Index);                 \
+  EXTERN template void conv2d_backward_gemm<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,             \
+                                               const Tensor<T>&, const Tensor<T>&,             \
+                                               const Tensor<T>&, Index, Index);                \
+  EXTERN template void conv2d_forward_fast<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&,  \
+                                              const Tensor<T>*, Index, Index);                 \
+  EXTERN template void conv2d_backward_fast<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,             \
+                                               const Tensor<T>&, const Tensor<T>&,             \
                                                const Tensor<T>&, Index, Index);
 #if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_CONV)
 TSFM_CONV_KERNELS(extern, float)

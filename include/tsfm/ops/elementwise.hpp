@@ -28,8 +28,8 @@ inline Broadcast broadcast(const char* op, const Shape& a, const Shape& b) {
     r.hw = a.numel();
     return r;
   }
-  const bool ok = a.rank() == 4 && b.rank() == 4 && a[0] == b[0] && a[2] == b[2] &&
-                  a[3] == b[3] && (a[1] == 1 || b[1] == 1);
+  const bool ok = a.rank() == 4 && b.rank() == 4 && a[0] == b[0] && a[2] == b[2] && a[3] == b[3] &&
+                  (a[1] == 1 || b[1] == 1);
   check(ok, op, ": shapes ", a.str(), " and ", b.str(),
         " must be equal, or (N, C, H, W) and (N, 1, H, W)");
   r.a_bc = a[1] == 1 && b[1] != 1;
@@ -49,35 +49,41 @@ Var<T> binary(const char* op, const Var<T>& a, const Var<T>& b, F f, DX dfdx, DY
   const T* pa = a.value().data();
   const T* pb = b.value().data();
   T* po = out.data();
-  parallel_for(bc.n * bc.c, [&](Index nc) {
-    const Index n = nc / bc.c, c = nc % bc.c;
-    const T* xa = pa + (bc.a_bc ? n : nc) * bc.hw;
-    const T* xb = pb + (bc.b_bc ? n : nc) * bc.hw;
-    T* y = po + nc * bc.hw;
-    for (Index i = 0; i < bc.hw; ++i) y[i] = f(xa[i], xb[i]);
-    (void)c;
-  }, bc.n * bc.c * bc.hw);
+  parallel_for(
+      bc.n * bc.c,
+      [&](Index nc) {
+        const Index n = nc / bc.c, c = nc % bc.c;
+        const T* xa = pa + (bc.a_bc ? n : nc) * bc.hw;
+        const T* xb = pb + (bc.b_bc ? n : nc) * bc.hw;
+        T* y = po + nc * bc.hw;
+        for (Index i = 0; i < bc.hw; ++i) y[i] = f(xa[i], xb[i]);
+        (void)c;
+      },
+      bc.n * bc.c * bc.hw);
   return record<T>(op, std::move(out), {a, b}, [bc, dfdx, dfdy](Node<T>& self) {
     Tensor<T>* dA = input_grad(self, 0);
     Tensor<T>* dB = input_grad(self, 1);
     const T* pa = input_value(self, 0).data();
     const T* pb = input_value(self, 1).data();
     const T* g = self.grad.data();
-    parallel_for(bc.n, [&](Index n) {
-      for (Index c = 0; c < bc.c; ++c) {
-        const Index nc = n * bc.c + c;
-        const Index ia = (bc.a_bc ? n : nc) * bc.hw, ib = (bc.b_bc ? n : nc) * bc.hw;
-        const T* gy = g + nc * bc.hw;
-        if (dA) {
-          T* d = dA->data() + ia;
-          for (Index i = 0; i < bc.hw; ++i) d[i] += dfdx(pa[ia + i], pb[ib + i], gy[i]);
-        }
-        if (dB) {
-          T* d = dB->data() + ib;
-          for (Index i = 0; i < bc.hw; ++i) d[i] += dfdy(pa[ia + i], pb[ib + i], gy[i]);
-        }
-      }
-    }, bc.n * bc.c * bc.hw);
+    parallel_for(
+        bc.n,
+        [&](Index n) {
+          for (Index c = 0; c < bc.c; ++c) {
+            const Index nc = n * bc.c + c;
+            const Index ia = (bc.a_bc ? n : nc) * bc.hw, ib = (bc.b_bc ? n : nc) * bc.hw;
+            const T* gy = g + nc * bc.hw;
+            if (dA) {
+              T* d = dA->data() + ia;
+              for (Index i = 0; i < bc.hw; ++i) d[i] += dfdx(pa[ia + i], pb[ib + i], gy[i]);
+            }
+            if (dB) {
+              T* d = dB->data() + ib;
+              for (Index i = 0; i < bc.hw; ++i) d[i] += dfdy(pa[ia + i], pb[ib + i], gy[i]);
+            }
+          }
+        },
+        bc.n * bc.c * bc.hw);
   });
 }
 
@@ -90,10 +96,13 @@ Var<T> unary(const char* op, const Var<T>& x, F f, DF df) {
   const Index n = out.numel();
   constexpr Index kChunk = 16384;
   const Index chunks = (n + kChunk - 1) / kChunk;
-  parallel_for(chunks, [&](Index k) {
-    const Index e = std::min(n, (k + 1) * kChunk);
-    for (Index i = k * kChunk; i < e; ++i) py[i] = f(px[i]);
-  }, n);
+  parallel_for(
+      chunks,
+      [&](Index k) {
+        const Index e = std::min(n, (k + 1) * kChunk);
+        for (Index i = k * kChunk; i < e; ++i) py[i] = f(px[i]);
+      },
+      n);
   return record<T>(op, std::move(out), {x}, [df](Node<T>& self) {
     Tensor<T>* dX = input_grad(self, 0);
     const T* px = input_value(self, 0).data();
@@ -102,10 +111,13 @@ Var<T> unary(const char* op, const Var<T>& x, F f, DF df) {
     T* d = dX->data();
     const Index n = self.value.numel();
     const Index chunks = (n + kChunk - 1) / kChunk;
-    parallel_for(chunks, [&](Index k) {
-      const Index e = std::min(n, (k + 1) * kChunk);
-      for (Index i = k * kChunk; i < e; ++i) d[i] += df(px[i], py[i], g[i]);
-    }, n);
+    parallel_for(
+        chunks,
+        [&](Index k) {
+          const Index e = std::min(n, (k + 1) * kChunk);
+          for (Index i = k * kChunk; i < e; ++i) d[i] += df(px[i], py[i], g[i]);
+        },
+        n);
   });
 }
 
@@ -189,18 +201,57 @@ Var<T> rdiv_scalar(T s, const Var<T>& x) {
       "rdiv_scalar", x, [s](T v) { return s / v; }, [s](T v, T, T g) { return -g * s / (v * v); });
 }
 
-template <class T> Var<T> operator+(const Var<T>& a, const Var<T>& b) { return add(a, b); }
-template <class T> Var<T> operator-(const Var<T>& a, const Var<T>& b) { return sub(a, b); }
-template <class T> Var<T> operator*(const Var<T>& a, const Var<T>& b) { return mul(a, b); }
-template <class T> Var<T> operator/(const Var<T>& a, const Var<T>& b) { return div(a, b); }
-template <class T> Var<T> operator+(const Var<T>& x, T s) { return add_scalar(x, s); }
-template <class T> Var<T> operator+(T s, const Var<T>& x) { return add_scalar(x, s); }
-template <class T> Var<T> operator-(const Var<T>& x, T s) { return add_scalar(x, T(-s)); }
-template <class T> Var<T> operator-(T s, const Var<T>& x) { return rsub_scalar(s, x); }
-template <class T> Var<T> operator*(const Var<T>& x, T s) { return mul_scalar(x, s); }
-template <class T> Var<T> operator*(T s, const Var<T>& x) { return mul_scalar(x, s); }
-template <class T> Var<T> operator/(const Var<T>& x, T s) { return mul_scalar(x, T(1) / s); }
-template <class T> Var<T> operator/(T s, const Var<T>& x) { return rdiv_scalar(s, x); }
-template <class T> Var<T> operator-(const Var<T>& x) { return mul_scalar(x, T(-1)); }
+template <class T>
+Var<T> operator+(const Var<T>& a, const Var<T>& b) {
+  return add(a, b);
+}
+template <class T>
+Var<T> operator-(const Var<T>& a, const Var<T>& b) {
+  return sub(a, b);
+}
+template <class T>
+Var<T> operator*(const Var<T>& a, const Var<T>& b) {
+  return mul(a, b);
+}
+template <class T>
+Var<T> operator/(const Var<T>& a, const Var<T>& b) {
+  return div(a, b);
+}
+template <class T>
+Var<T> operator+(const Var<T>& x, T s) {
+  return add_scalar(x, s);
+}
+template <class T>
+Var<T> operator+(T s, const Var<T>& x) {
+  return add_scalar(x, s);
+}
+template <class T>
+Var<T> operator-(const Var<T>& x, T s) {
+  return add_scalar(x, T(-s));
+}
+template <class T>
+Var<T> operator-(T s, const Var<T>& x) {
+  return rsub_scalar(s, x);
+}
+template <class T>
+Var<T> operator*(const Var<T>& x, T s) {
+  return mul_scalar(x, s);
+}
+template <class T>
+Var<T> operator*(T s, const Var<T>& x) {
+  return mul_scalar(x, s);
+}
+template <class T>
+Var<T> operator/(const Var<T>& x, T s) {
+  return mul_scalar(x, T(1) / s);
+}
+template <class T>
+Var<T> operator/(T s, const Var<T>& x) {
+  return rdiv_scalar(s, x);
+}
+template <class T>
+Var<T> operator-(const Var<T>& x) {
+  return mul_scalar(x, T(-1));
+}
 
 }  // namespace tsfm

@@ -45,10 +45,13 @@ template <class F>
 void for_chunks(Index n, F&& f) {
   constexpr Index kChunk = 16384;
   const Index chunks = (n + kChunk - 1) / kChunk;
-  parallel_for(chunks, [&](Index k) {
-    const Index e = std::min(n, (k + 1) * kChunk);
-    for (Index i = k * kChunk; i < e; ++i) f(i);
-  }, n);
+  parallel_for(
+      chunks,
+      [&](Index k) {
+        const Index e = std::min(n, (k + 1) * kChunk);
+        for (Index i = k * kChunk; i < e; ++i) f(i);
+      },
+      n);
 }
 
 // y ← act(y), with the expressions of ops/activation.hpp.
@@ -111,14 +114,14 @@ Var<T> batch_norm_relu_op(const char* op, const Var<T>& x, const Var<T>& gamma, 
   // With g the upstream gradient and z the output: g' = g·[z > 0] is the gradient of the
   // batch-norm output (and, with an identity, of the identity: d(a + b)/db = 1); the batch-norm
   // backward then recomputes x̂ = (x - μ)·invstd from x and the saved statistics.
-  return detail::record<T>(op, std::move(out), std::move(inputs),
-                           [saved = std::move(saved), mode](Node<T>& self) {
-    activation_backward(self.grad, self.value, Activation::Relu, T(0));
-    if (self.inputs.size() > 3)
-      if (Tensor<T>* dId = input_grad(self, 3)) dId->vec() += self.grad.vec();
-    batch_norm_backward(input_grad(self, 0), input_grad(self, 1), input_grad(self, 2), self.grad,
-                        saved, input_value(self, 0), input_value(self, 1), mode);
-  });
+  return detail::record<T>(
+      op, std::move(out), std::move(inputs), [saved = std::move(saved), mode](Node<T>& self) {
+        activation_backward(self.grad, self.value, Activation::Relu, T(0));
+        if (self.inputs.size() > 3)
+          if (Tensor<T>* dId = input_grad(self, 3)) dId->vec() += self.grad.vec();
+        batch_norm_backward(input_grad(self, 0), input_grad(self, 1), input_grad(self, 2),
+                            self.grad, saved, input_value(self, 0), input_value(self, 1), mode);
+      });
 }
 
 // The convolution's input x' = concat_channels(upsample_nearest2?(x), skip?), reflection-padded by
@@ -147,15 +150,14 @@ FusedInput check_fused_conv(const Tensor<T>& x, const Tensor<T>* skip, const Ten
   check(w.rank() == 4, op, ": weight must be (Cout, Cin, kh, kw), got ", w.shape().str());
   check(in.C() == w.dim(1), op, ": input has ", in.C(), " channels but weight ", w.shape().str(),
         " expects ", w.dim(1));
-  check(!b || b->shape() == Shape{w.dim(0)}, op, ": bias ", b ? b->shape().str() : "",
-        " must be (", w.dim(0), ") for weight ", w.shape().str());
-  check(a.stride >= 1 && a.pad >= 0, op, ": stride ", a.stride, " must be >= 1 and padding ",
-        a.pad, " >= 0");
+  check(!b || b->shape() == Shape{w.dim(0)}, op, ": bias ", b ? b->shape().str() : "", " must be (",
+        w.dim(0), ") for weight ", w.shape().str());
+  check(a.stride >= 1 && a.pad >= 0, op, ": stride ", a.stride, " must be >= 1 and padding ", a.pad,
+        " >= 0");
   check(a.padding != ConvPadding::Reflect || (a.pad < in.H && a.pad < in.W), op,
         ": reflection padding ", a.pad, " must be below H and W of the input, ", in.H, "×", in.W);
-  check(in.H + 2 * a.pad >= w.dim(2) && in.W + 2 * a.pad >= w.dim(3), op, ": input of ", in.H,
-        "×", in.W, " with padding ", a.pad, " is smaller than the kernel of weight ",
-        w.shape().str());
+  check(in.H + 2 * a.pad >= w.dim(2) && in.W + 2 * a.pad >= w.dim(3), op, ": input of ", in.H, "×",
+        in.W, " with padding ", a.pad, " is smaller than the kernel of weight ", w.shape().str());
   check(a.act != Activation::Elu || a.alpha > 0, op,
         ": elu's alpha must be positive (its derivative is read from the output), got ", a.alpha);
   if (a.padding == ConvPadding::Reflect) in.p = a.pad;
@@ -168,26 +170,29 @@ template <class T>
 Tensor<T> build_input(const FusedInput& in, const Tensor<T>& x, const Tensor<T>* skip) {
   const Index C = in.C(), Hp = in.H + 2 * in.p, Wp = in.W + 2 * in.p;
   Tensor<T> out = Tensor<T>::uninitialized(Shape{in.N, C, Hp, Wp});  // written in full
-  parallel_for(in.N * C, [&](Index nc) {
-    const Index n = nc / C, c = nc % C;
-    const bool from_x = c < in.Cx, up = from_x && in.up;
-    const Index Ws = up ? in.W / 2 : in.W, HWs = up ? in.H * in.W / 4 : in.H * in.W;
-    const T* src = from_x ? x.data() + (n * in.Cx + c) * HWs
-                          : skip->data() + (n * in.Cs + c - in.Cx) * HWs;
-    T* dst = out.data() + nc * Hp * Wp;
-    const Index p = in.p, W = in.W;
-    for (Index i = 0; i < Hp; ++i) {
-      const T* row = src + (reflect(i - p, in.H) / (up ? 2 : 1)) * Ws;
-      T* d = dst + i * Wp;
-      // The interior as a plain (or, upsampling, doubling) copy, then its reflected borders.
-      T* mid = d + p;
-      if (up)
-        for (Index j = 0; j < W / 2; ++j) mid[2 * j] = mid[2 * j + 1] = row[j];
-      else
-        std::copy(row, row + W, mid);
-      reflect_row_borders(d, W, p);
-    }
-  }, out.numel());
+  parallel_for(
+      in.N * C,
+      [&](Index nc) {
+        const Index n = nc / C, c = nc % C;
+        const bool from_x = c < in.Cx, up = from_x && in.up;
+        const Index Ws = up ? in.W / 2 : in.W, HWs = up ? in.H * in.W / 4 : in.H * in.W;
+        const T* src = from_x ? x.data() + (n * in.Cx + c) * HWs
+                              : skip->data() + (n * in.Cs + c - in.Cx) * HWs;
+        T* dst = out.data() + nc * Hp * Wp;
+        const Index p = in.p, W = in.W;
+        for (Index i = 0; i < Hp; ++i) {
+          const T* row = src + (reflect(i - p, in.H) / (up ? 2 : 1)) * Ws;
+          T* d = dst + i * Wp;
+          // The interior as a plain (or, upsampling, doubling) copy, then its reflected borders.
+          T* mid = d + p;
+          if (up)
+            for (Index j = 0; j < W / 2; ++j) mid[2 * j] = mid[2 * j + 1] = row[j];
+          else
+            std::copy(row, row + W, mid);
+          reflect_row_borders(d, W, p);
+        }
+      },
+      out.numel());
   return out;
 }
 
@@ -205,35 +210,38 @@ void fold_input_grad(Tensor<T>* dX, Tensor<T>* dSkip, const Tensor<T>& dXp, cons
   const Index C = in.C(), Hp = in.H + 2 * in.p, Wp = in.W + 2 * in.p, HW = in.H * in.W;
   const bool padded = in.p > 0;
   std::vector<std::vector<T, TrackedAllocator<T>>> planes(static_cast<std::size_t>(max_threads()));
-  parallel_for(in.N * C, [&](Index nc) {
-    const Index n = nc / C, c = nc % C;
-    const bool from_x = c < in.Cx;
-    if (!(from_x ? dX : dSkip)) return;
-    const T* g = dXp.data() + nc * Hp * Wp;
-    if (padded) {
-      auto& plane = planes[static_cast<std::size_t>(thread_id())];
-      plane.assign(static_cast<std::size_t>(HW), T(0));
-      const Index p = in.p, W = in.W;
-      for (Index i = 0; i < Hp; ++i)
-        reflect_add_row(plane.data() + reflect(i - p, in.H) * W, g + i * Wp, W, p);
-      g = plane.data();
-    }
-    if (!from_x) {
-      T* d = dSkip->data() + (n * in.Cs + c - in.Cx) * HW;
-      for (Index i = 0; i < HW; ++i) d[i] += g[i];
-    } else if (!in.up) {
-      T* d = dX->data() + (n * in.Cx + c) * HW;
-      for (Index i = 0; i < HW; ++i) d[i] += g[i];
-    } else {
-      const Index H = in.H / 2, W = in.W / 2;
-      T* d = dX->data() + (n * in.Cx + c) * H * W;
-      for (Index i = 0; i < H; ++i)
-        for (Index j = 0; j < W; ++j) {
-          const T* g0 = g + (2 * i) * 2 * W + 2 * j;
-          d[i * W + j] += g0[0] + g0[1] + g0[2 * W] + g0[2 * W + 1];
+  parallel_for(
+      in.N * C,
+      [&](Index nc) {
+        const Index n = nc / C, c = nc % C;
+        const bool from_x = c < in.Cx;
+        if (!(from_x ? dX : dSkip)) return;
+        const T* g = dXp.data() + nc * Hp * Wp;
+        if (padded) {
+          auto& plane = planes[static_cast<std::size_t>(thread_id())];
+          plane.assign(static_cast<std::size_t>(HW), T(0));
+          const Index p = in.p, W = in.W;
+          for (Index i = 0; i < Hp; ++i)
+            reflect_add_row(plane.data() + reflect(i - p, in.H) * W, g + i * Wp, W, p);
+          g = plane.data();
         }
-    }
-  }, dXp.numel());
+        if (!from_x) {
+          T* d = dSkip->data() + (n * in.Cs + c - in.Cx) * HW;
+          for (Index i = 0; i < HW; ++i) d[i] += g[i];
+        } else if (!in.up) {
+          T* d = dX->data() + (n * in.Cx + c) * HW;
+          for (Index i = 0; i < HW; ++i) d[i] += g[i];
+        } else {
+          const Index H = in.H / 2, W = in.W / 2;
+          T* d = dX->data() + (n * in.Cx + c) * H * W;
+          for (Index i = 0; i < H; ++i)
+            for (Index j = 0; j < W; ++j) {
+              const T* g0 = g + (2 * i) * 2 * W + 2 * j;
+              d[i * W + j] += g0[0] + g0[1] + g0[2 * W] + g0[2 * W + 1];
+            }
+        }
+      },
+      dXp.numel());
 }
 
 // act(conv2d(x', w, b)); skip may be null.
@@ -248,8 +256,8 @@ Var<T> conv2d_act_op(const Var<T>& x, const Var<T>* skip, const Var<T>& w, const
                                a.stride, conv_pad);
   Tensor<T> out = Tensor<T>::uninitialized(Shape{in.N, g.Cout, g.Ho, g.Wo});  // written in full
   if (in.built())
-    conv2d_forward_fast(out, build_input(in, x.value(), skip ? &skip->value() : nullptr),
-                        w.value(), bias, a.stride, conv_pad);
+    conv2d_forward_fast(out, build_input(in, x.value(), skip ? &skip->value() : nullptr), w.value(),
+                        bias, a.stride, conv_pad);
   else
     conv2d_forward_fast(out, x.value(), w.value(), bias, a.stride, conv_pad);
   activation_forward(out, a.act, T(a.alpha));
@@ -258,28 +266,31 @@ Var<T> conv2d_act_op(const Var<T>& x, const Var<T>* skip, const Var<T>& w, const
   if (bias) inputs.push_back(b);
   // g' = g·act'(z) is the gradient of the convolution's output; conv2d's backward takes it to
   // dW, dB and dx', which build_input's adjoint folds onto dX and dSkip. x' is rebuilt from x.
-  return record<T>("conv2d_act", std::move(out), std::move(inputs),
-                   [a, in, conv_pad, has_skip = skip != nullptr](Node<T>& self) {
-    activation_backward(self.grad, self.value, a.act, T(a.alpha));
-    const std::size_t ib = has_skip ? 3 : 2;
-    Tensor<T>* dX = input_grad(self, 0);
-    Tensor<T>* dW = input_grad(self, 1);
-    Tensor<T>* dSkip = has_skip ? input_grad(self, 2) : nullptr;
-    Tensor<T>* dB = self.inputs.size() > ib ? input_grad(self, ib) : nullptr;
-    const Tensor<T>& x = input_value(self, 0);
-    const Tensor<T>& w = input_value(self, 1);
-    if (!in.built()) return conv2d_backward_fast(dX, dW, dB, self.grad, x, w, a.stride, conv_pad);
-    // dW and dB need x'; dx' needs only its shape, so once dW is done x''s buffer, zeroed, takes
-    // dx' (conv2d's backward reads the input's values for dW alone). The two calls do the
-    // arithmetic of one.
-    Tensor<T> xp = build_input(in, x, has_skip ? &input_value(self, 2) : nullptr);
-    if (dW || dB) conv2d_backward_fast<T>(nullptr, dW, dB, self.grad, xp, w, a.stride, conv_pad);
-    if (!dX && !dSkip) return;
-    Tensor<T>& dXp = xp;
-    dXp.set_zero();
-    conv2d_backward_fast<T>(&dXp, nullptr, nullptr, self.grad, dXp, w, a.stride, conv_pad);
-    fold_input_grad(dX, dSkip, dXp, in);
-  });
+  return record<T>(
+      "conv2d_act", std::move(out), std::move(inputs),
+      [a, in, conv_pad, has_skip = skip != nullptr](Node<T>& self) {
+        activation_backward(self.grad, self.value, a.act, T(a.alpha));
+        const std::size_t ib = has_skip ? 3 : 2;
+        Tensor<T>* dX = input_grad(self, 0);
+        Tensor<T>* dW = input_grad(self, 1);
+        Tensor<T>* dSkip = has_skip ? input_grad(self, 2) : nullptr;
+        Tensor<T>* dB = self.inputs.size() > ib ? input_grad(self, ib) : nullptr;
+        const Tensor<T>& x = input_value(self, 0);
+        const Tensor<T>& w = input_value(self, 1);
+        if (!in.built())
+          return conv2d_backward_fast(dX, dW, dB, self.grad, x, w, a.stride, conv_pad);
+        // dW and dB need x'; dx' needs only its shape, so once dW is done x''s buffer, zeroed, takes
+        // dx' (conv2d's backward reads the input's values for dW alone). The two calls do the
+        // arithmetic of one.
+        Tensor<T> xp = build_input(in, x, has_skip ? &input_value(self, 2) : nullptr);
+        if (dW || dB)
+          conv2d_backward_fast<T>(nullptr, dW, dB, self.grad, xp, w, a.stride, conv_pad);
+        if (!dX && !dSkip) return;
+        Tensor<T>& dXp = xp;
+        dXp.set_zero();
+        conv2d_backward_fast<T>(&dXp, nullptr, nullptr, self.grad, dXp, w, a.stride, conv_pad);
+        fold_input_grad(dX, dSkip, dXp, in);
+      });
 }
 
 }  // namespace detail

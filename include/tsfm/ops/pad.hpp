@@ -40,28 +40,34 @@ void reflect_add_row(T* row, const T* g, Index W, Index p) {
 template <class T>
 void reflection_pad_forward(Tensor<T>& out, const Tensor<T>& x, Index p) {
   const Index H = x.h(), W = x.w(), Ho = H + 2 * p, Wo = W + 2 * p;
-  parallel_for(x.n() * x.c(), [&](Index nc) {
-    const T* src = x.data() + nc * H * W;
-    T* dst = out.data() + nc * Ho * Wo;
-    for (Index i = 0; i < Ho; ++i) {
-      const T* row = src + detail::reflect(i - p, H) * W;
-      T* d = dst + i * Wo;
-      std::copy(row, row + W, d + p);
-      detail::reflect_row_borders(d, W, p);
-    }
-  }, out.numel());
+  parallel_for(
+      x.n() * x.c(),
+      [&](Index nc) {
+        const T* src = x.data() + nc * H * W;
+        T* dst = out.data() + nc * Ho * Wo;
+        for (Index i = 0; i < Ho; ++i) {
+          const T* row = src + detail::reflect(i - p, H) * W;
+          T* d = dst + i * Wo;
+          std::copy(row, row + W, d + p);
+          detail::reflect_row_borders(d, W, p);
+        }
+      },
+      out.numel());
 }
 
 // dX += scatter of dOut onto the source pixels.
 template <class T>
 void reflection_pad_backward(Tensor<T>& dX, const Tensor<T>& dOut, Index p) {
   const Index H = dX.h(), W = dX.w(), Ho = H + 2 * p, Wo = W + 2 * p;
-  parallel_for(dX.n() * dX.c(), [&](Index nc) {
-    T* dst = dX.data() + nc * H * W;
-    const T* g = dOut.data() + nc * Ho * Wo;
-    for (Index i = 0; i < Ho; ++i)
-      detail::reflect_add_row(dst + detail::reflect(i - p, H) * W, g + i * Wo, W, p);
-  }, dOut.numel());
+  parallel_for(
+      dX.n() * dX.c(),
+      [&](Index nc) {
+        T* dst = dX.data() + nc * H * W;
+        const T* g = dOut.data() + nc * Ho * Wo;
+        for (Index i = 0; i < Ho; ++i)
+          detail::reflect_add_row(dst + detail::reflect(i - p, H) * W, g + i * Wo, W, p);
+      },
+      dOut.numel());
 }
 
 template <class T>

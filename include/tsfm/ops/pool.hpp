@@ -21,8 +21,8 @@ namespace detail {
 // there is kept and a later NaN never wins). Bounds-checked: the border windows, and the
 // reference for the interior kernel below.
 template <class T>
-void max_pool_window(const T* src, Index H, Index W, Index k, Index s, Index p, Index oi,
-                     Index oj, T& best_out, std::int32_t& arg_out) {
+void max_pool_window(const T* src, Index H, Index W, Index k, Index s, Index p, Index oi, Index oj,
+                     T& best_out, std::int32_t& arg_out) {
   T best = -std::numeric_limits<T>::infinity();
   Index arg = -1;
   for (Index di = 0; di < k; ++di) {
@@ -44,8 +44,8 @@ void max_pool_window(const T* src, Index H, Index W, Index k, Index s, Index p, 
 // one window row at a time over all columns (each value folded into the running maximum in the
 // same order), with selects in place of branches, so that it vectorises across columns.
 template <class T>
-void max_pool_row_interior(const T* src, Index W, Index p, Index oi, Index j0, Index j1,
-                           Index di0, Index di1, T* out, std::int32_t* argmax) {
+void max_pool_row_interior(const T* src, Index W, Index p, Index oi, Index j0, Index j1, Index di0,
+                           Index di1, T* out, std::int32_t* argmax) {
   for (Index di = di0; di < di1; ++di) {
     const Index at0 = (oi * 2 - p + di) * W - p;  // index of column 2·oj - p is at0 + 2·oj
     const T* row = src + at0;
@@ -94,34 +94,40 @@ void max_pool_forward(Tensor<T>& out, std::vector<std::int32_t>& argmax, const T
   // Columns whose windows lie inside [0, W): oj·s - p >= 0 and oj·s - p + k <= W.
   const Index j0 = std::min(Wo, (p + s - 1) / s);
   const Index j1 = std::max(j0, std::min(Wo, W + p - k >= 0 ? (W + p - k) / s + 1 : 0));
-  parallel_for(x.n() * x.c(), [&](Index nc) {
-    const T* src = x.data() + nc * H * W;
-    for (Index oi = 0; oi < Ho; ++oi) {
-      T* o = out.data() + (nc * Ho + oi) * Wo;
-      std::int32_t* a = argmax.data() + (nc * Ho + oi) * Wo;
-      const Index di0 = std::max<Index>(0, p - oi * s), di1 = std::min(k, H + p - oi * s);
-      const bool row_fast = fast && di0 < di1;
-      for (Index oj = 0; oj < Wo; ++oj) {
-        if (row_fast && oj == j0 && j0 < j1) {
-          detail::max_pool_row_interior(src, W, p, oi, j0, j1, di0, di1, o, a);
-          oj = j1 - 1;
-          continue;
+  parallel_for(
+      x.n() * x.c(),
+      [&](Index nc) {
+        const T* src = x.data() + nc * H * W;
+        for (Index oi = 0; oi < Ho; ++oi) {
+          T* o = out.data() + (nc * Ho + oi) * Wo;
+          std::int32_t* a = argmax.data() + (nc * Ho + oi) * Wo;
+          const Index di0 = std::max<Index>(0, p - oi * s), di1 = std::min(k, H + p - oi * s);
+          const bool row_fast = fast && di0 < di1;
+          for (Index oj = 0; oj < Wo; ++oj) {
+            if (row_fast && oj == j0 && j0 < j1) {
+              detail::max_pool_row_interior(src, W, p, oi, j0, j1, di0, di1, o, a);
+              oj = j1 - 1;
+              continue;
+            }
+            detail::max_pool_window(src, H, W, k, s, p, oi, oj, o[oj], a[oj]);
+          }
         }
-        detail::max_pool_window(src, H, W, k, s, p, oi, oj, o[oj], a[oj]);
-      }
-    }
-  }, out.numel() * k * k);
+      },
+      out.numel() * k * k);
 }
 
 template <class T>
 void max_pool_backward(Tensor<T>& dX, const Tensor<T>& dOut,
                        const std::vector<std::int32_t>& argmax) {
   const Index HW = dX.h() * dX.w(), HoWo = dOut.h() * dOut.w();
-  parallel_for(dX.n() * dX.c(), [&](Index nc) {
-    T* dst = dX.data() + nc * HW;
-    for (Index o = nc * HoWo; o < (nc + 1) * HoWo; ++o)
-      dst[argmax[static_cast<std::size_t>(o)]] += dOut[o];
-  }, dOut.numel());
+  parallel_for(
+      dX.n() * dX.c(),
+      [&](Index nc) {
+        T* dst = dX.data() + nc * HW;
+        for (Index o = nc * HoWo; o < (nc + 1) * HoWo; ++o)
+          dst[argmax[static_cast<std::size_t>(o)]] += dOut[o];
+      },
+      dOut.numel());
 }
 
 template <class T>
@@ -138,17 +144,17 @@ Var<T> max_pool2d(const Var<T>& x, Index k = 3, Index s = 2, Index p = 1) {
   if (!grad_enabled() || !x.requires_grad()) argmax = {};
   return detail::record<T>("max_pool2d", std::move(out), {x},
                            [argmax = std::move(argmax)](Node<T>& self) {
-    max_pool_backward(*detail::input_grad(self, 0), self.grad, argmax);
-  });
+                             max_pool_backward(*detail::input_grad(self, 0), self.grad, argmax);
+                           });
 }
 
 // ---- explicit instantiations -----------------------------------------------------------------
 // The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
 // src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
-#define TSFM_POOL_KERNELS(EXTERN, T)                                                              \
-  EXTERN template void max_pool_forward<T>(Tensor<T>&, std::vector<std::int32_t>&,                 \
-                                           const Tensor<T>&, Index, Index, Index);                 \
-  EXTERN template void max_pool_backward<T>(Tensor<T>&, const Tensor<T>&,                          \
+#define TSFM_POOL_KERNELS(EXTERN, T)                                               \
+  EXTERN template void max_pool_forward<T>(Tensor<T>&, std::vector<std::int32_t>&, \
+                                           const Tensor<T>&, Index, Index, Index); \
+  EXTERN template void max_pool_backward<T>(Tensor<T>&, const Tensor<T>&,          \
                                             const std::vector<std::int32_t>&);
 #if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_POOL)
 TSFM_POOL_KERNELS(extern, float)

@@ -79,8 +79,8 @@ Var<T> mean_hw(const Var<T>& x) {
 template <class T>
 Var<T> masked_mean(const Var<T>& x, const Tensor<T>& mask, double min_count = 0) {
   const detail::Broadcast bc = detail::broadcast("masked_mean", x.shape(), mask.shape());
-  check(bc.out == x.shape(), "masked_mean: mask ", mask.shape().str(),
-        " must broadcast to x ", x.shape().str());
+  check(bc.out == x.shape(), "masked_mean: mask ", mask.shape().str(), " must broadcast to x ",
+        x.shape().str());
   const T* px = x.value().data();
   const T* pm = mask.data();
   double num = 0, den = 0;
@@ -96,14 +96,14 @@ Var<T> masked_mean(const Var<T>& x, const Tensor<T>& mask, double min_count = 0)
   Tensor<T> m = mask;
   return detail::record<T>("masked_mean", Tensor<T>(Shape{1}, value), {x},
                            [bc, m = std::move(m), on, den](Node<T>& self) {
-    if (!on) return;
-    T* d = detail::input_grad(self, 0)->data();
-    const T g = T(self.grad[0] / den);
-    for (Index nc = 0; nc < bc.n * bc.c; ++nc) {
-      const Index im = (bc.b_bc ? nc / bc.c : nc) * bc.hw;
-      for (Index i = 0; i < bc.hw; ++i) d[nc * bc.hw + i] += g * m[im + i];
-    }
-  });
+                             if (!on) return;
+                             T* d = detail::input_grad(self, 0)->data();
+                             const T g = T(self.grad[0] / den);
+                             for (Index nc = 0; nc < bc.n * bc.c; ++nc) {
+                               const Index im = (bc.b_bc ? nc / bc.c : nc) * bc.hw;
+                               for (Index i = 0; i < bc.hw; ++i) d[nc * bc.hw + i] += g * m[im + i];
+                             }
+                           });
 }
 
 }  // namespace tsfm

@@ -65,8 +65,8 @@ struct TapRow {
   ScratchVec<T> x, y, xf, yf, sx, sy;                // work space
   void resize(Index n) {
     const auto m = static_cast<std::size_t>(n);
-    for (auto* v : {&w00, &w01, &w10, &w11, &wx0, &wx1, &wy0, &wy1, &ex0, &ex1, &ey0, &ey1, &x,
-                    &y, &xf, &yf, &sx, &sy})
+    for (auto* v : {&w00, &w01, &w10, &w11, &wx0, &wx1, &wy0, &wy1, &ex0, &ex1, &ey0, &ey1, &x, &y,
+                    &xf, &yf, &sx, &sy})
       v->resize(m);
     for (auto* v : {&o00, &o01, &o10, &o11, &any}) v->resize(m);
   }
@@ -174,8 +174,8 @@ void fill_taps(TapRow<T>& r, const T* xs, const T* ys, Index stride, Index n, In
   Eigen::Map<Arr>(r.yf.data(), n) = Eigen::Map<const Arr>(Y, n).floor();
   taps_weights(r.w00.data(), r.w01.data(), r.w10.data(), r.w11.data(), r.wx0.data(), r.wx1.data(),
                r.wy0.data(), r.wy1.data(), r.ex0.data(), r.ex1.data(), r.ey0.data(), r.ey1.data(),
-               r.o00.data(), r.o01.data(), r.o10.data(), r.o11.data(), r.any.data(), X,
-               r.xf.data(), Y, r.yf.data(), SX, SY, n, H, W);
+               r.o00.data(), r.o01.data(), r.o10.data(), r.o11.data(), r.any.data(), X, r.xf.data(),
+               Y, r.yf.data(), SX, SY, n, H, W);
 }
 
 // Up to kMaxPlanes planes sampled at the same points in one pass (the image's channels, and for
@@ -199,10 +199,10 @@ struct Planes {
 template <int kCount, class T>
 void sample_row_impl(const Planes<T>& pl, const TapRow<T>& r, Index n) {
   const int count = kCount > 0 ? kCount : pl.count;
-  const T *__restrict w00 = r.w00.data(), *__restrict w01 = r.w01.data();
-  const T *__restrict w10 = r.w10.data(), *__restrict w11 = r.w11.data();
-  const std::int32_t *__restrict o00 = r.o00.data(), *__restrict o01 = r.o01.data();
-  const std::int32_t *__restrict o10 = r.o10.data(), *__restrict o11 = r.o11.data();
+  const T* __restrict w00 = r.w00.data(), * __restrict w01 = r.w01.data();
+  const T* __restrict w10 = r.w10.data(), * __restrict w11 = r.w11.data();
+  const std::int32_t* __restrict o00 = r.o00.data(), * __restrict o01 = r.o01.data();
+  const std::int32_t* __restrict o10 = r.o10.data(), * __restrict o11 = r.o11.data();
   const std::int32_t* __restrict any = r.any.data();
   for (Index k = 0; k < n; ++k) {
     const T a = w00[k], b = w01[k], c0 = w10[k], d = w11[k];
@@ -233,14 +233,14 @@ template <bool kGrad, int kCount, class T>
 void sample_row_backward_impl(T* __restrict gx, T* __restrict gy, const Planes<T>& pl,
                               const TapRow<T>& r, Index n) {
   const int count = kCount > 0 ? kCount : pl.count;
-  const T *__restrict w00 = r.w00.data(), *__restrict w01 = r.w01.data();
-  const T *__restrict w10 = r.w10.data(), *__restrict w11 = r.w11.data();
-  const T *__restrict wx0 = r.wx0.data(), *__restrict wx1 = r.wx1.data();
-  const T *__restrict wy0 = r.wy0.data(), *__restrict wy1 = r.wy1.data();
-  const T *__restrict ex0 = r.ex0.data(), *__restrict ex1 = r.ex1.data();
-  const T *__restrict ey0 = r.ey0.data(), *__restrict ey1 = r.ey1.data();
-  const std::int32_t *__restrict o00 = r.o00.data(), *__restrict o01 = r.o01.data();
-  const std::int32_t *__restrict o10 = r.o10.data(), *__restrict o11 = r.o11.data();
+  const T* __restrict w00 = r.w00.data(), * __restrict w01 = r.w01.data();
+  const T* __restrict w10 = r.w10.data(), * __restrict w11 = r.w11.data();
+  const T* __restrict wx0 = r.wx0.data(), * __restrict wx1 = r.wx1.data();
+  const T* __restrict wy0 = r.wy0.data(), * __restrict wy1 = r.wy1.data();
+  const T* __restrict ex0 = r.ex0.data(), * __restrict ex1 = r.ex1.data();
+  const T* __restrict ey0 = r.ey0.data(), * __restrict ey1 = r.ey1.data();
+  const std::int32_t* __restrict o00 = r.o00.data(), * __restrict o01 = r.o01.data();
+  const std::int32_t* __restrict o10 = r.o10.data(), * __restrict o11 = r.o11.data();
   const std::int32_t* __restrict any = r.any.data();
   for (Index k = 0; k < n; ++k) {
     if (!any[k]) continue;
@@ -292,8 +292,8 @@ inline void check_grid_sample(const Shape& img, const Shape& grid) {
   check(img.rank() == 4, "grid_sample: img must be (N, C, H, W), got ", img.str());
   check(grid.rank() == 4 && grid[3] == 2, "grid_sample: grid must be (N, Ho, Wo, 2), got ",
         grid.str());
-  check(grid[0] == img[0], "grid_sample: grid ", grid.str(), " has ", grid[0],
-        " images but img ", img.str(), " has ", img[0]);
+  check(grid[0] == img[0], "grid_sample: grid ", grid.str(), " has ", grid[0], " images but img ",
+        img.str(), " has ", img[0]);
   check(img[2] >= 1 && img[3] >= 1 && img[2] * img[3] < (Index(1) << 31), "grid_sample: img ",
         img.str(), " must have 1 to 2^31 - 1 pixels per plane");
 }
@@ -381,48 +381,55 @@ void grid_sample_backward_naive(Tensor<T>* dImg, Tensor<T>* dGrid, const Tensor<
 template <class T>
 void grid_sample_forward(Tensor<T>& out, const Tensor<T>& img, const Tensor<T>& grid,
                          Padding padding) {
-  const Index C = img.c(), H = img.h(), W = img.w(), HW = H * W, Ho = grid.dim(1),
-              Wo = grid.dim(2), HoWo = Ho * Wo;
-  parallel_for(img.n() * Ho, [&](Index row) {
-    const Index n = row / Ho, i = row % Ho;
-    const T* g = grid.data() + row * Wo * 2;
-    detail::TapRow<T>& t = detail::scratch_taps<T>(Wo);
-    detail::fill_taps(t, g, g + 1, 2, Wo, H, W, padding);
-    for (Index c0 = 0; c0 < C; c0 += detail::kMaxPlanes) {
-      detail::Planes<T> pl;
-      for (Index c = c0; c < std::min(C, c0 + detail::kMaxPlanes); ++c)
-        pl.add(img.data() + (n * C + c) * HW, out.data() + (n * C + c) * HoWo + i * Wo);
-      detail::sample_row(pl, t, Wo);
-    }
-  }, img.n() * HoWo * (C * 8 + 40));
+  const Index C = img.c(), H = img.h(), W = img.w(), HW = H * W, Ho = grid.dim(1), Wo = grid.dim(2),
+              HoWo = Ho * Wo;
+  parallel_for(
+      img.n() * Ho,
+      [&](Index row) {
+        const Index n = row / Ho, i = row % Ho;
+        const T* g = grid.data() + row * Wo * 2;
+        detail::TapRow<T>& t = detail::scratch_taps<T>(Wo);
+        detail::fill_taps(t, g, g + 1, 2, Wo, H, W, padding);
+        for (Index c0 = 0; c0 < C; c0 += detail::kMaxPlanes) {
+          detail::Planes<T> pl;
+          for (Index c = c0; c < std::min(C, c0 + detail::kMaxPlanes); ++c)
+            pl.add(img.data() + (n * C + c) * HW, out.data() + (n * C + c) * HoWo + i * Wo);
+          detail::sample_row(pl, t, Wo);
+        }
+      },
+      img.n() * HoWo * (C * 8 + 40));
 }
 
 // Same math as grid_sample_backward_naive, with the taps of TapRow.
 template <class T>
 void grid_sample_backward(Tensor<T>* dImg, Tensor<T>* dGrid, const Tensor<T>& dOut,
                           const Tensor<T>& img, const Tensor<T>& grid, Padding padding) {
-  const Index C = img.c(), H = img.h(), W = img.w(), HW = H * W, Ho = grid.dim(1),
-              Wo = grid.dim(2), HoWo = Ho * Wo;
-  parallel_for(img.n(), [&](Index n) {
-    detail::TapRow<T>& t = detail::scratch_taps<T>(Wo);
-    detail::ScratchVec<T>& gxy = detail::scratch_row<T>(2 * Wo);
-    T *gx = gxy.data(), *gy = gx + Wo;
-    for (Index i = 0; i < Ho; ++i) {
-      const T* g = grid.data() + (n * HoWo + i * Wo) * 2;
-      detail::fill_taps(t, g, g + 1, 2, Wo, H, W, padding);
-      std::fill(gx, gx + 2 * Wo, T(0));
-      for (Index c0 = 0; c0 < C; c0 += detail::kMaxPlanes) {
-        detail::Planes<T> pl;
-        for (Index c = c0; c < std::min(C, c0 + detail::kMaxPlanes); ++c)
-          pl.add(img.data() + (n * C + c) * HW, nullptr, dOut.data() + (n * C + c) * HoWo + i * Wo,
-                 dImg ? dImg->data() + (n * C + c) * HW : nullptr);
-        detail::sample_row_backward(dGrid ? gx : nullptr, gy, pl, t, Wo);
-      }
-      if (!dGrid) continue;
-      T* dg = dGrid->data() + (n * HoWo + i * Wo) * 2;
-      for (Index j = 0; j < Wo; ++j) dg[2 * j] += gx[j], dg[2 * j + 1] += gy[j];
-    }
-  }, img.n() * HoWo * (C * 16 + 40));
+  const Index C = img.c(), H = img.h(), W = img.w(), HW = H * W, Ho = grid.dim(1), Wo = grid.dim(2),
+              HoWo = Ho * Wo;
+  parallel_for(
+      img.n(),
+      [&](Index n) {
+        detail::TapRow<T>& t = detail::scratch_taps<T>(Wo);
+        detail::ScratchVec<T>& gxy = detail::scratch_row<T>(2 * Wo);
+        T *gx = gxy.data(), *gy = gx + Wo;
+        for (Index i = 0; i < Ho; ++i) {
+          const T* g = grid.data() + (n * HoWo + i * Wo) * 2;
+          detail::fill_taps(t, g, g + 1, 2, Wo, H, W, padding);
+          std::fill(gx, gx + 2 * Wo, T(0));
+          for (Index c0 = 0; c0 < C; c0 += detail::kMaxPlanes) {
+            detail::Planes<T> pl;
+            for (Index c = c0; c < std::min(C, c0 + detail::kMaxPlanes); ++c)
+              pl.add(img.data() + (n * C + c) * HW, nullptr,
+                     dOut.data() + (n * C + c) * HoWo + i * Wo,
+                     dImg ? dImg->data() + (n * C + c) * HW : nullptr);
+            detail::sample_row_backward(dGrid ? gx : nullptr, gy, pl, t, Wo);
+          }
+          if (!dGrid) continue;
+          T* dg = dGrid->data() + (n * HoWo + i * Wo) * 2;
+          for (Index j = 0; j < Wo; ++j) dg[2 * j] += gx[j], dg[2 * j + 1] += gy[j];
+        }
+      },
+      img.n() * HoWo * (C * 16 + 40));
 }
 
 // ---- op --------------------------------------------------------------------------------------
@@ -450,7 +457,7 @@ Var<T> grid_sample(const Var<T>& img, const Var<T>& grid, Padding padding = Padd
 // ---- explicit instantiations -----------------------------------------------------------------
 // The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
 // src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
-#define TSFM_SAMPLER_KERNELS(EXTERN, T)                                                           \
+#define TSFM_SAMPLER_KERNELS(EXTERN, T)                                                            \
   EXTERN template void grid_sample_forward_naive<T>(Tensor<T>&, const Tensor<T>&,                  \
                                                     const Tensor<T>&, Padding);                    \
   EXTERN template void grid_sample_backward_naive<T>(Tensor<T>*, Tensor<T>*, const Tensor<T>&,     \

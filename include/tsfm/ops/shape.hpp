@@ -8,8 +8,7 @@ namespace tsfm {
 
 template <class T>
 Var<T> reshape(const Var<T>& x, const Shape& s) {
-  check(s.numel() == x.shape().numel(), "reshape: cannot view ", x.shape().str(), " as ",
-        s.str());
+  check(s.numel() == x.shape().numel(), "reshape: cannot view ", x.shape().str(), " as ", s.str());
   return detail::record<T>("reshape", x.value().reshaped(s), {x}, [](Node<T>& self) {
     detail::input_grad(self, 0)->vec() += self.grad.vec();
   });
@@ -19,7 +18,8 @@ Var<T> reshape(const Var<T>& x, const Shape& s) {
 template <class T>
 Var<T> concat_channels(const std::vector<Var<T>>& xs) {
   check(!xs.empty(), "concat_channels: no inputs");
-  for (std::size_t i = 0; i < xs.size(); ++i) check_rank4(xs[i].value(), "concat_channels", "input");
+  for (std::size_t i = 0; i < xs.size(); ++i)
+    check_rank4(xs[i].value(), "concat_channels", "input");
   const Shape& s0 = xs[0].shape();
   Index C = 0;
   for (const auto& x : xs) {
@@ -73,13 +73,13 @@ Var<T> slice(const Var<T>& x, int dim, Index start, Index length) {
                 out.data() + o * length * inner);
   return detail::record<T>("slice", std::move(out), {x},
                            [outer, inner, full, start, length](Node<T>& self) {
-    T* dx = detail::input_grad(self, 0)->data();
-    for (Index o = 0; o < outer; ++o) {
-      T* dst = dx + (o * full + start) * inner;
-      const T* g = self.grad.data() + o * length * inner;
-      for (Index i = 0; i < length * inner; ++i) dst[i] += g[i];
-    }
-  });
+                             T* dx = detail::input_grad(self, 0)->data();
+                             for (Index o = 0; o < outer; ++o) {
+                               T* dst = dx + (o * full + start) * inner;
+                               const T* g = self.grad.data() + o * length * inner;
+                               for (Index i = 0; i < length * inner; ++i) dst[i] += g[i];
+                             }
+                           });
 }
 
 }  // namespace tsfm

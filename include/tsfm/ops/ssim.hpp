@@ -240,8 +240,8 @@ template <class T>
 Var<T> box_mean3(const Var<T>& a) {
   const Shape& s = a.shape();
   const Var<T> k(Tensor<T>(Shape{1, 1, 3, 3}, T(1) / T(9)));
-  const Var<T> m = conv2d(reshape(a, Shape{s[0] * s[1], 1, s[2], s[3]}), k, Conv2dArgs{1, 0},
-                          ConvImpl::Naive);
+  const Var<T> m =
+      conv2d(reshape(a, Shape{s[0] * s[1], 1, s[2], s[3]}), k, Conv2dArgs{1, 0}, ConvImpl::Naive);
   return reshape(m, Shape{s[0], s[1], s[2] - 2, s[3] - 2});
 }
 
@@ -273,9 +273,9 @@ Var<T> ssim_loss(const Var<T>& x, const Var<T>& y, SsimImpl impl = SsimImpl::Fus
 // ---- explicit instantiations -----------------------------------------------------------------
 // The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
 // src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
-#define TSFM_SSIM_KERNELS(EXTERN, T)                                                              \
-  EXTERN template void detail::ssim_forward<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&);    \
-  EXTERN template void detail::ssim_backward<T>(Tensor<T>*, Tensor<T>*, const Tensor<T>&,          \
+#define TSFM_SSIM_KERNELS(EXTERN, T)                                                            \
+  EXTERN template void detail::ssim_forward<T>(Tensor<T>&, const Tensor<T>&, const Tensor<T>&); \
+  EXTERN template void detail::ssim_backward<T>(Tensor<T>*, Tensor<T>*, const Tensor<T>&,       \
                                                 const Tensor<T>&, const Tensor<T>&);
 #if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_SSIM)
 TSFM_SSIM_KERNELS(extern, float)

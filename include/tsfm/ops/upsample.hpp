@@ -9,26 +9,32 @@ namespace tsfm {
 template <class T>
 void upsample_nearest2_forward(Tensor<T>& out, const Tensor<T>& x) {
   const Index H = x.h(), W = x.w();
-  parallel_for(x.n() * x.c(), [&](Index nc) {
-    const T* src = x.data() + nc * H * W;
-    T* dst = out.data() + nc * 4 * H * W;
-    for (Index i = 0; i < 2 * H; ++i)
-      for (Index j = 0; j < 2 * W; ++j) dst[i * 2 * W + j] = src[(i / 2) * W + j / 2];
-  }, out.numel());
+  parallel_for(
+      x.n() * x.c(),
+      [&](Index nc) {
+        const T* src = x.data() + nc * H * W;
+        T* dst = out.data() + nc * 4 * H * W;
+        for (Index i = 0; i < 2 * H; ++i)
+          for (Index j = 0; j < 2 * W; ++j) dst[i * 2 * W + j] = src[(i / 2) * W + j / 2];
+      },
+      out.numel());
 }
 
 template <class T>
 void upsample_nearest2_backward(Tensor<T>& dX, const Tensor<T>& dOut) {
   const Index H = dX.h(), W = dX.w();
-  parallel_for(dX.n() * dX.c(), [&](Index nc) {
-    T* dst = dX.data() + nc * H * W;
-    const T* g = dOut.data() + nc * 4 * H * W;
-    for (Index i = 0; i < H; ++i)
-      for (Index j = 0; j < W; ++j) {
-        const T* g0 = g + (2 * i) * 2 * W + 2 * j;
-        dst[i * W + j] += g0[0] + g0[1] + g0[2 * W] + g0[2 * W + 1];
-      }
-  }, dOut.numel());
+  parallel_for(
+      dX.n() * dX.c(),
+      [&](Index nc) {
+        T* dst = dX.data() + nc * H * W;
+        const T* g = dOut.data() + nc * 4 * H * W;
+        for (Index i = 0; i < H; ++i)
+          for (Index j = 0; j < W; ++j) {
+            const T* g0 = g + (2 * i) * 2 * W + 2 * j;
+            dst[i * W + j] += g0[0] + g0[1] + g0[2 * W] + g0[2 * W + 1];
+          }
+      },
+      dOut.numel());
 }
 
 template <class T>

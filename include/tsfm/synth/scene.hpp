@@ -92,9 +92,9 @@ struct Path {
 struct Scene {
   SceneKind kind = SceneKind::Room;
   bool outdoor = false;
-  double ambient_c = 22;          // air temperature, °C
-  double sky_c = -25;             // apparent sky temperature, °C
-  double sun_heating = 0;         // °C added to faces turned to the sun (outdoors by day)
+  double ambient_c = 22;   // air temperature, °C
+  double sky_c = -25;      // apparent sky temperature, °C
+  double sun_heating = 0;  // °C added to faces turned to the sun (outdoors by day)
   // Amplitude (°C) of fine surface heterogeneity on every material: two octaves of value noise of
   // 0.5 m and 0.2 m wavelength (moisture, studs, wear, uneven heating). 0: only the smooth
   // metre-scale fields, which leave large surfaces nearly uniform to the camera.

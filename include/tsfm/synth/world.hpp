@@ -21,18 +21,18 @@
 
 #include "../core/error.hpp"
 #include "../core/rng.hpp"
+#include "../data/calib.hpp"
+#include "../data/layout.hpp"
+#include "../data/pose.hpp"
 #include "../io/detail/file.hpp"
 #include "../io/image.hpp"
 #include "../io/npy.hpp"
 #include "../thermal/colormap.hpp"
 #include "../thermal/representation.hpp"
-#include "../data/calib.hpp"
-#include "../data/layout.hpp"
-#include "../data/pose.hpp"
 #include "raycast.hpp"
+#include "scene.hpp"
 #include "sensor.hpp"
 #include "texture.hpp"
-#include "scene.hpp"
 
 namespace tsfm::synth {
 
@@ -50,7 +50,7 @@ struct SequenceSpec {
   Motion motion = Motion::Slow;
   int frames = 200;
   std::uint64_t seed = 1;
-  bool train = true;  // in the train split, or in val/test
+  bool train = true;          // in the train split, or in val/test
   double thermal_detail = 0;  // °C of fine surface heterogeneity (Scene::thermal_detail)
   double speed_scale = 1;     // multiplies the camera's speed along its path (speed())
 
@@ -89,8 +89,9 @@ inline Scene make_scene(const SequenceSpec& s) {
   const double len = speed(s) * s.frames + 2;
   const bool lit = s.lighting != Lighting::Dark;
   Scene sc = s.scene == SceneKind::Corridor ? make_corridor(s.seed, len, lit)
-             : s.scene == SceneKind::Street ? make_street(s.seed, len, s.lighting == Lighting::Night)
-                                            : make_room(s.seed, lit);
+             : s.scene == SceneKind::Street
+                 ? make_street(s.seed, len, s.lighting == Lighting::Night)
+                 : make_room(s.seed, lit);
   sc.thermal_detail = s.thermal_detail;
   return sc;
 }
@@ -209,7 +210,8 @@ inline std::vector<SequenceSpec> demo_sequences(const SynthOptions& o) {
       using MM = SynthOptions::MotionMix;
       if (g < 2 && o.indoor_scenes != SM::Mixed)
         k.scene = o.indoor_scenes == SM::Rooms ? SceneKind::Room : SceneKind::Corridor;
-      if (o.motion != MM::Mixed) k.motion = o.motion == MM::Slow ? Motion::Slow : Motion::Aggressive;
+      if (o.motion != MM::Mixed)
+        k.motion = o.motion == MM::Slow ? Motion::Slow : Motion::Aggressive;
       SequenceSpec s;
       s.scene = k.scene;
       s.lighting = k.light;

@@ -45,21 +45,25 @@ class Adam {
     const double bc2_sqrt = std::sqrt(1 - std::pow(opt_.beta2, double(step_)));
     const T b1 = T(opt_.beta1), b2 = T(opt_.beta2), wd = T(opt_.weight_decay), eps = T(opt_.eps);
     const T inv_bc2 = T(1 / bc2_sqrt);
-    parallel_for(Index(slots_.size()), [&](Index k) {
-      Slot& s = slots_[static_cast<std::size_t>(k)];
-      if (s.frozen || !s.param->has_grad()) return;
-      const T step_size = T(opt_.lr * s.lr_scale / bc1);  // lr · 1 is exact: unscaled steps as before
-      T* p = s.param->mutable_value().data();
-      const T* g0 = s.param->grad().data();
-      T* m = s.exp_avg.data();
-      T* v = s.exp_avg_sq.data();
-      for (Index i = 0; i < s.exp_avg.numel(); ++i) {
-        const T g = g0[i] + wd * p[i];
-        m[i] = m[i] * b1 + (T(1) - b1) * g;
-        v[i] = v[i] * b2 + (T(1) - b2) * g * g;
-        p[i] -= step_size * m[i] / (std::sqrt(v[i]) * inv_bc2 + eps);
-      }
-    }, Index(1) << 20);
+    parallel_for(
+        Index(slots_.size()),
+        [&](Index k) {
+          Slot& s = slots_[static_cast<std::size_t>(k)];
+          if (s.frozen || !s.param->has_grad()) return;
+          const T step_size =
+              T(opt_.lr * s.lr_scale / bc1);  // lr · 1 is exact: unscaled steps as before
+          T* p = s.param->mutable_value().data();
+          const T* g0 = s.param->grad().data();
+          T* m = s.exp_avg.data();
+          T* v = s.exp_avg_sq.data();
+          for (Index i = 0; i < s.exp_avg.numel(); ++i) {
+            const T g = g0[i] + wd * p[i];
+            m[i] = m[i] * b1 + (T(1) - b1) * g;
+            v[i] = v[i] * b2 + (T(1) - b2) * g * g;
+            p[i] -= step_size * m[i] / (std::sqrt(v[i]) * inv_bc2 + eps);
+          }
+        },
+        Index(1) << 20);
   }
 
   void zero_grad() {

@@ -7,8 +7,8 @@
 #include <string>
 
 #include "../io/safetensors.hpp"
-#include "../nn/weights.hpp"
 #include "../nn/module.hpp"
+#include "../nn/weights.hpp"
 #include "adam.hpp"
 
 namespace tsfm {
@@ -30,7 +30,8 @@ std::vector<std::pair<std::string, Var<T>*>> named_parameters(Model& model) {
 }
 
 template <class T, class Model>
-void save_checkpoint(const std::string& path, Model& model, const Adam<T>& opt, const TrainState& s) {
+void save_checkpoint(const std::string& path, Model& model, const Adam<T>& opt,
+                     const TrainState& s) {
   std::vector<io::WriteEntry> es = nn::state_entries<T>(model);
   for (const auto& slot : opt.slots()) {
     es.push_back(io::WriteEntry::of("adam.exp_avg." + slot.name, slot.exp_avg));
@@ -72,7 +73,8 @@ TrainState load_checkpoint(const std::string& path, Model& model, Adam<T>& opt) 
   auto moment = [&](const std::string& key, const Shape& shape) {
     check(st.has(key), path, ": checkpoint has no optimiser state '", key, "'");
     Tensor<T> t = st.tensor<T>(key);
-    check(t.shape() == shape, path, ": '", key, "' is ", t.shape().str(), ", expected ", shape.str());
+    check(t.shape() == shape, path, ": '", key, "' is ", t.shape().str(), ", expected ",
+          shape.str());
     return t;
   };
   std::vector<Tensor<T>> m, v;

@@ -128,8 +128,8 @@ inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch&
   {
     // The weights are fixed until opt.step(): each conv layer's transform is made once a step.
     const FixedConvWeights<float> fixed(nn::parameter_data<float>(m.disp, m.pose));
-    const loss::LossTerms<float> t = loss::multispectral_loss(predict(m, b, cfg.mode, cfg.num_scales),
-                                                              loss_inputs(b), cfg);
+    const loss::LossTerms<float> t =
+        loss::multispectral_loss(predict(m, b, cfg.mode, cfg.num_scales), loss_inputs(b), cfg);
     r.loss = double(t.total.value()[0]);
     r.rec_T = t.rec_T, r.gc_T = t.gc_T, r.rec_V = t.rec_V, r.gc_V = t.gc_V, r.smooth = t.smooth;
     r.valid_T = t.valid_T, r.valid_V = t.valid_V;
@@ -145,7 +145,8 @@ inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch&
     if (bad.empty() && s.is_param() && !s.param->grad().vec().allFinite()) bad = name;
   });
   m.visit("", [&](const std::string& name, nn::StateRef<float> s) {
-    if (bad.empty() && !s.is_param() && !s.tensor->vec().allFinite()) bad = name + " (running statistics)";
+    if (bad.empty() && !s.is_param() && !s.tensor->vec().allFinite())
+      bad = name + " (running statistics)";
   });
   if (!bad.empty()) {
     restore();

@@ -48,33 +48,33 @@ namespace tsfm::train {
 // Errors name a field as "TrainConfig.<field>" ("TrainConfig.loss.lambda_V"), the names that
 // settings() and run.json use.
 struct TrainConfig {
-  std::string data;                 // dataset root (prepared ViViD layout)
-  std::string name = "tsfm";        // run name: the folder under save_dir
+  std::string data;           // dataset root (prepared ViViD layout)
+  std::string name = "tsfm";  // run name: the folder under save_dir
   std::string save_dir = "checkpoints";
-  Scene scene = Scene::Indoor;      // the splits, τ and the GT depth cap (loss: its own preset)
+  Scene scene = Scene::Indoor;  // the splits, τ and the GT depth cap (loss: its own preset)
   loss::LossConfig loss;
   int epochs = 150;
-  Index epoch_size = 400;           // steps an epoch; 0: one pass over the training split
+  Index epoch_size = 400;  // steps an epoch; 0: one pass over the training split
   Index batch = 4;
   AdamOptions adam;
-  double pose_lr_scale = 1;         // the pose network's lr is this times adam.lr (paper: 1)
+  double pose_lr_scale = 1;  // the pose network's lr is this times adam.lr (paper: 1)
   double pose_scale = nn::PoseResNet<float>::kReferenceScale;  // its output scale (paper: 0.01)
   std::uint64_t seed = 0;
   int sequence_length = 3, interval = 1;
   int height = 256, width = 320;
   bool augment = true;
   int print_freq = 10;
-  bool with_gt = false;             // validate with GT depth and poses
-  Index val_frame_step = 5;         // with GT: every k-th validation frame
-  Index val_batches = 8;            // without GT: fixed validation batches
+  bool with_gt = false;      // validate with GT depth and poses
+  Index val_frame_step = 5;  // with GT: every k-th validation frame
+  Index val_batches = 8;     // without GT: fixed validation batches
   std::string pretrained_disp, pretrained_pose, pretrained_encoder;
-  bool resume = false;              // continue from save_dir/name/checkpoint.safetensors
-  Index max_steps = 0;              // stop after this many steps in all (0: epochs × epoch_size)
-  Index visible_warmup = 0;         // MS: steps with λV = 0 first
-  Index visible_ramp = 0;           // MS: then λV rises linearly over this many steps
-  double init_depth = 0;            // > 0: the depth net starts at this depth in m (disp bias)
-  Index depth_warmup = 0;           // steps in which the depth net is frozen (the pose learns first)
-  int max_bad_steps = 5;            // the NaN guard stops the run after this many in a row
+  bool resume = false;       // continue from save_dir/name/checkpoint.safetensors
+  Index max_steps = 0;       // stop after this many steps in all (0: epochs × epoch_size)
+  Index visible_warmup = 0;  // MS: steps with λV = 0 first
+  Index visible_ramp = 0;    // MS: then λV rises linearly over this many steps
+  double init_depth = 0;     // > 0: the depth net starts at this depth in m (disp bias)
+  Index depth_warmup = 0;    // steps in which the depth net is frozen (the pose learns first)
+  int max_bad_steps = 5;     // the NaN guard stops the run after this many in a row
   Recompute recompute = kDefaultRecompute;  // activations recomputed in backward: less memory
 
   std::string split(Split kind) const { return split_name(scene, kind); }
@@ -86,50 +86,50 @@ struct TrainConfig {
   nlohmann::ordered_json settings() const {
     const loss::LossConfig& l = loss;
     const ForwardWarpOptions& w = l.forward_warp;
-    return {{"loss.mode", loss::mode_name(l.mode)},
-            {"scene", scene_name(scene)},
-            {"batch", batch},
-            {"height", height},
-            {"width", width},
-            {"epoch_size", epoch_size},
-            {"seed", seed},
-            {"adam.lr", adam.lr},
-            {"adam.beta1", adam.beta1},
-            {"adam.beta2", adam.beta2},
-            {"adam.weight_decay", adam.weight_decay},
-            {"pose_lr_scale", pose_lr_scale},
-            {"pose_scale", pose_scale},
-            {"sequence_length", sequence_length},
-            {"interval", interval},
-            {"augment", augment},
-            {"loss.num_scales", l.num_scales},
-            {"loss.alpha", l.alpha},
-            {"loss.beta", l.beta},
-            {"loss.smooth", l.smooth},
-            {"loss.lambda_T", l.lambda_T},
-            {"loss.lambda_V", l.lambda_V},
-            {"loss.gamma_T", l.gamma_T},
-            {"loss.gamma_V", l.gamma_V},
-            {"loss.with_ssim", l.with_ssim},
-            {"loss.thr_mask", l.thr_mask},
-            {"loss.rgb_mask", l.rgb_mask},
-            {"loss.auto_mask", l.auto_mask},
-            {"loss.detach_weight_mask", l.detach_weight_mask},
-            {"loss.min_valid_fraction", l.min_valid_fraction},
-            {"loss.forward_warp.mask_holes", w.mask_holes},
-            {"loss.forward_warp.carried",
-             w.carried == CarriedDepth::Visible ? "visible" : "thermal"},
-            {"loss.forward_warp.depth_order", w.depth_order},
-            {"loss.forward_warp.depth_order_sigma", w.depth_order_sigma},
-            {"loss.forward_warp.detach_flow", w.detach_flow},
-            {"loss.visible_grad", loss::visible_grad_name(l.visible_grad)},
-            {"loss.depth_unit", l.depth_unit},
-            {"depth_warmup", depth_warmup},
-            {"visible_warmup", visible_warmup},
-            {"visible_ramp", visible_ramp},
-            {"with_gt", with_gt},
-            {"val_frame_step", val_frame_step},
-            {"val_batches", val_batches}};
+    return {
+        {"loss.mode", loss::mode_name(l.mode)},
+        {"scene", scene_name(scene)},
+        {"batch", batch},
+        {"height", height},
+        {"width", width},
+        {"epoch_size", epoch_size},
+        {"seed", seed},
+        {"adam.lr", adam.lr},
+        {"adam.beta1", adam.beta1},
+        {"adam.beta2", adam.beta2},
+        {"adam.weight_decay", adam.weight_decay},
+        {"pose_lr_scale", pose_lr_scale},
+        {"pose_scale", pose_scale},
+        {"sequence_length", sequence_length},
+        {"interval", interval},
+        {"augment", augment},
+        {"loss.num_scales", l.num_scales},
+        {"loss.alpha", l.alpha},
+        {"loss.beta", l.beta},
+        {"loss.smooth", l.smooth},
+        {"loss.lambda_T", l.lambda_T},
+        {"loss.lambda_V", l.lambda_V},
+        {"loss.gamma_T", l.gamma_T},
+        {"loss.gamma_V", l.gamma_V},
+        {"loss.with_ssim", l.with_ssim},
+        {"loss.thr_mask", l.thr_mask},
+        {"loss.rgb_mask", l.rgb_mask},
+        {"loss.auto_mask", l.auto_mask},
+        {"loss.detach_weight_mask", l.detach_weight_mask},
+        {"loss.min_valid_fraction", l.min_valid_fraction},
+        {"loss.forward_warp.mask_holes", w.mask_holes},
+        {"loss.forward_warp.carried", w.carried == CarriedDepth::Visible ? "visible" : "thermal"},
+        {"loss.forward_warp.depth_order", w.depth_order},
+        {"loss.forward_warp.depth_order_sigma", w.depth_order_sigma},
+        {"loss.forward_warp.detach_flow", w.detach_flow},
+        {"loss.visible_grad", loss::visible_grad_name(l.visible_grad)},
+        {"loss.depth_unit", l.depth_unit},
+        {"depth_warmup", depth_warmup},
+        {"visible_warmup", visible_warmup},
+        {"visible_ramp", visible_ramp},
+        {"with_gt", with_gt},
+        {"val_frame_step", val_frame_step},
+        {"val_batches", val_batches}};
   }
 };
 
@@ -310,8 +310,8 @@ class Trainer {
     val_opt_.split = cfg_.split(Split::Val);
     val_opt_.augment = false;
     val_opt_.load_depth = val_opt_.load_poses = cfg_.with_gt;
-    check(std::filesystem::exists(cfg_.data + "/" + val_opt_.split), cfg_.data, "/",
-          val_opt_.split, ": no validation split");
+    check(std::filesystem::exists(cfg_.data + "/" + val_opt_.split), cfg_.data, "/", val_opt_.split,
+          ": no validation split");
   }
 
   TrainModel& model() { return model_; }
@@ -342,15 +342,14 @@ class Trainer {
       say("resumed from " + ck + " at step " + std::to_string(st.step) + ", epoch " +
           std::to_string(st.epoch));
     } else {
-      const nlohmann::ordered_json j{{"settings", cfg_.settings()},
-                                     {"threads", max_threads()}};
+      const nlohmann::ordered_json j{{"settings", cfg_.settings()}, {"threads", max_threads()}};
       io::detail::write_file_atomic(settings, j.dump(1) + "\n");
     }
-    detail::CsvLog full(dir + "/progress_log_full.csv", detail::kFullHeader, cfg_.resume, st.step, 0);
+    detail::CsvLog full(dir + "/progress_log_full.csv", detail::kFullHeader, cfg_.resume, st.step,
+                        0);
     detail::CsvLog summary(dir + "/progress_log_summary.csv", detail::summary_header(cfg_.with_gt),
                            cfg_.resume, st.epoch, 0);
-    const Index total =
-        cfg_.max_steps > 0 ? cfg_.max_steps : Index(cfg_.epochs) * cfg_.epoch_size;
+    const Index total = cfg_.max_steps > 0 ? cfg_.max_steps : Index(cfg_.epochs) * cfg_.epoch_size;
     loader_->seek(std::uint64_t(st.step));
     NanGuard guard{cfg_.max_bad_steps};
     Index taken = 0;
@@ -487,9 +486,9 @@ class Trainer {
       const eval::EvalResult e = validate_with_gt();
       figure = e.depth.abs_rel;
       const auto& d = e.depth;
-      for (double v : {d.abs_rel, d.sq_rel, d.rms, d.rms_log, d.a1, d.a2, d.a3,
-                       e.has_pose ? e.pose.ate : 0.0, e.has_pose ? e.pose.re : 0.0,
-                       e.constant.abs_rel})
+      for (double v :
+           {d.abs_rel, d.sq_rel, d.rms, d.rms_log, d.a1, d.a2, d.a3, e.has_pose ? e.pose.ate : 0.0,
+            e.has_pose ? e.pose.re : 0.0, e.constant.abs_rel})
         row.push_back(detail::fmt(v));
       text = "AbsRel " + detail::fmt(d.abs_rel) + " (constant " + detail::fmt(e.constant.abs_rel) +
              ") δ1 " + detail::fmt(d.a1);

@@ -34,7 +34,7 @@
 #include <stb_image_write.h>
 // stb_image_write declares its zlib compressor only with the implementation.
 extern "C" unsigned char* stbi_zlib_compress(unsigned char* data, int data_len, int* out_len,
-                                              int quality);
+                                             int quality);
 #include <cstdlib>
 #define STBIW_FREE(p) free(p)  // what the implementation allocates with (its default, malloc)
 #else

@@ -84,74 +84,88 @@ using WinoKernels = Eigen::Matrix<T, 9, Eigen::Dynamic>;  // column ci: the 9 ta
 // U[(ξ·Cout + co)·Cin + ci] = (G g Gᵀ)_ξ, g = w(co, ci), w (Cout, Cin, 3, 3).
 template <class T>
 void wino_weights(T* U, const T* w, Index Cout, Index Cin) {
-  parallel_for(Cout, [&](Index co) {
-    alignas(64) T taps[9][kWinoBlock];
-    const Index s = Cout * Cin;  // ξ stride
-    for (Index c0 = 0; c0 < Cin; c0 += kWinoBlock) {
-      const Index nb = std::min(kWinoBlock, Cin - c0);
-      WinoTaps<T>(taps[0], 9, nb) = Eigen::Map<const WinoKernels<T>>(w + (co * Cin + c0) * 9, 9, nb);
-      T* u = U + co * Cin + c0;
+  parallel_for(
+      Cout,
+      [&](Index co) {
+        alignas(64) T taps[9][kWinoBlock];
+        const Index s = Cout * Cin;  // ξ stride
+        for (Index c0 = 0; c0 < Cin; c0 += kWinoBlock) {
+          const Index nb = std::min(kWinoBlock, Cin - c0);
+          WinoTaps<T>(taps[0], 9, nb) =
+              Eigen::Map<const WinoKernels<T>>(w + (co * Cin + c0) * 9, 9, nb);
+          T* u = U + co * Cin + c0;
 #pragma omp simd
-      for (Index j = 0; j < nb; ++j) {
-        T e[4][3];  // G g
-        for (int b = 0; b < 3; ++b) {
-          const T g0 = taps[b][j], g1 = taps[3 + b][j], g2 = taps[6 + b][j];
-          e[0][b] = g0;
-          e[1][b] = T(0.5) * (g0 + g1 + g2);
-          e[2][b] = T(0.5) * (g0 - g1 + g2);
-          e[3][b] = g2;
+          for (Index j = 0; j < nb; ++j) {
+            T e[4][3];  // G g
+            for (int b = 0; b < 3; ++b) {
+              const T g0 = taps[b][j], g1 = taps[3 + b][j], g2 = taps[6 + b][j];
+              e[0][b] = g0;
+              e[1][b] = T(0.5) * (g0 + g1 + g2);
+              e[2][b] = T(0.5) * (g0 - g1 + g2);
+              e[3][b] = g2;
+            }
+            for (int a = 0; a < 4; ++a) {
+              u[(a * 4 + 0) * s + j] = e[a][0];
+              u[(a * 4 + 1) * s + j] = T(0.5) * (e[a][0] + e[a][1] + e[a][2]);
+              u[(a * 4 + 2) * s + j] = T(0.5) * (e[a][0] - e[a][1] + e[a][2]);
+              u[(a * 4 + 3) * s + j] = e[a][2];
+            }
+          }
         }
-        for (int a = 0; a < 4; ++a) {
-          u[(a * 4 + 0) * s + j] = e[a][0];
-          u[(a * 4 + 1) * s + j] = T(0.5) * (e[a][0] + e[a][1] + e[a][2]);
-          u[(a * 4 + 2) * s + j] = T(0.5) * (e[a][0] - e[a][1] + e[a][2]);
-          u[(a * 4 + 3) * s + j] = e[a][2];
-        }
-      }
-    }
-  }, Cout * Cin * 64);
+      },
+      Cout * Cin * 64);
 }
 
 // The position of the 4×4 transform that P moves ξ to: rows and columns 0 and 3 swapped.
 constexpr Index wino_flip(Index xi) {
-  return (xi / 4 == 0 ? 3 : xi / 4 == 3 ? 0 : xi / 4) * 4 + (xi % 4 == 0 ? 3 : xi % 4 == 3 ? 0 : xi % 4);
+  return (xi / 4 == 0   ? 3
+          : xi / 4 == 3 ? 0
+                        : xi / 4) *
+             4 +
+         (xi % 4 == 0   ? 3
+          : xi % 4 == 3 ? 0
+                        : xi % 4);
 }
 
 // dW(co, ci) += Gᵀ dU_ξ(ci, co) G, dU[(ξ·Cout + co)·Cin + ci] (Cin × Cout column-major per ξ).
 template <class T>
 void wino_weights_adjoint(T* dW, const T* dU, Index Cout, Index Cin) {
-  parallel_for(Cout, [&](Index co) {
-    alignas(64) T taps[9][kWinoBlock];
-    const Index s = Cout * Cin;  // ξ stride
-    for (Index c0 = 0; c0 < Cin; c0 += kWinoBlock) {
-      const Index nb = std::min(kWinoBlock, Cin - c0);
-      const T* u = dU + co * Cin + c0;
+  parallel_for(
+      Cout,
+      [&](Index co) {
+        alignas(64) T taps[9][kWinoBlock];
+        const Index s = Cout * Cin;  // ξ stride
+        for (Index c0 = 0; c0 < Cin; c0 += kWinoBlock) {
+          const Index nb = std::min(kWinoBlock, Cin - c0);
+          const T* u = dU + co * Cin + c0;
 #pragma omp simd
-      for (Index j = 0; j < nb; ++j) {
-        T e[3][4];  // Gᵀ u
-        for (int b = 0; b < 4; ++b) {
-          const T u0 = u[(0 + b) * s + j], u1 = u[(4 + b) * s + j], u2 = u[(8 + b) * s + j],
-                  u3 = u[(12 + b) * s + j];
-          e[0][b] = u0 + T(0.5) * (u1 + u2);
-          e[1][b] = T(0.5) * (u1 - u2);
-          e[2][b] = T(0.5) * (u1 + u2) + u3;
+          for (Index j = 0; j < nb; ++j) {
+            T e[3][4];  // Gᵀ u
+            for (int b = 0; b < 4; ++b) {
+              const T u0 = u[(0 + b) * s + j], u1 = u[(4 + b) * s + j], u2 = u[(8 + b) * s + j],
+                      u3 = u[(12 + b) * s + j];
+              e[0][b] = u0 + T(0.5) * (u1 + u2);
+              e[1][b] = T(0.5) * (u1 - u2);
+              e[2][b] = T(0.5) * (u1 + u2) + u3;
+            }
+            for (int a = 0; a < 3; ++a) {
+              taps[a * 3 + 0][j] = e[a][0] + T(0.5) * (e[a][1] + e[a][2]);
+              taps[a * 3 + 1][j] = T(0.5) * (e[a][1] - e[a][2]);
+              taps[a * 3 + 2][j] = T(0.5) * (e[a][1] + e[a][2]) + e[a][3];
+            }
+          }
+          Eigen::Map<WinoKernels<T>>(dW + (co * Cin + c0) * 9, 9, nb) +=
+              WinoTaps<T>(taps[0], 9, nb);
         }
-        for (int a = 0; a < 3; ++a) {
-          taps[a * 3 + 0][j] = e[a][0] + T(0.5) * (e[a][1] + e[a][2]);
-          taps[a * 3 + 1][j] = T(0.5) * (e[a][1] - e[a][2]);
-          taps[a * 3 + 2][j] = T(0.5) * (e[a][1] + e[a][2]) + e[a][3];
-        }
-      }
-      Eigen::Map<WinoKernels<T>>(dW + (co * Cin + c0) * 9, 9, nb) += WinoTaps<T>(taps[0], 9, nb);
-    }
-  }, Cout * Cin * 64);
+      },
+      Cout * Cin * 64);
 }
 
 // Row k of one image plane, padded by pad zeros and split into its even and odd columns:
 // ev[m] = row(2m - pad), od[m] = row(2m + 1 - pad), m in [0, len), zero outside [0, W).
 template <class T>
-void wino_split_row(T* __restrict ev, T* __restrict od, const T* __restrict row, Index W,
-                    Index pad, Index len) {
+void wino_split_row(T* __restrict ev, T* __restrict od, const T* __restrict row, Index W, Index pad,
+                    Index len) {
   // Both columns inside [0, W) for m in [lo, hi).
   const Index lo = std::min(len, (pad + 1) / 2);
   const Index hi = row ? std::max(lo, std::min(len, (W + pad) / 2)) : lo;
@@ -181,7 +195,7 @@ void wino_input(T* V, const T* x, Index C, Index H, Index W, Index pad, const Wi
   const Index tw = tl.tw, L = 2 * (tw + 1), Tc = (r1 - r0) * tw, s = C * Tc;
   // e_a over [0, L): columns j - pad inside [0, W) for j in [pad, hi), zero elsewhere.
   const Index hi = std::min(L, W + pad);
-  T* e = rows;            // 4 rows of L
+  T* e = rows;             // 4 rows of L
   T* zero = rows + 4 * L;  // a zero image row, W <= L - pad
   std::fill(zero, zero + W, T(0));
   for (Index a = 0; a < 4; ++a) {
@@ -199,12 +213,10 @@ void wino_input(T* V, const T* x, Index C, Index H, Index W, Index pad, const Wi
         d[a] = i >= 0 && i < H ? plane + i * W : zero;
       }
       {
-        const T *__restrict d0 = d[0], *__restrict d1 = d[1], *__restrict d2 = d[2],
-                *__restrict d3 = d[3];
-        T *__restrict e0 = e + pad, *__restrict e1 = e0 + L, *__restrict e2 = e1 + L,
-          *__restrict e3 = e2 + L;
+        const T* __restrict d0 = d[0], * __restrict d1 = d[1], * __restrict d2 = d[2], * __restrict d3 = d[3];
+        T* __restrict e0 = e + pad, * __restrict e1 = e0 + L, * __restrict e2 = e1 + L, * __restrict e3 = e2 + L;
         const Index n_in = hi - pad;
-        #pragma omp simd
+#pragma omp simd
         for (Index j = 0; j < n_in; ++j) {
           e0[j] = d0[j] - d2[j];
           e1[j] = d1[j] + d2[j];
@@ -218,7 +230,7 @@ void wino_input(T* V, const T* x, Index C, Index H, Index W, Index pad, const Wi
         T* __restrict v1 = v0 + s;
         T* __restrict v2 = v1 + s;
         T* __restrict v3 = v2 + s;
-        #pragma omp simd
+#pragma omp simd
         for (Index tj = 0; tj < tw; ++tj) {
           const T q0 = ea[2 * tj], q1 = ea[2 * tj + 1], q2 = ea[2 * tj + 2], q3 = ea[2 * tj + 3];
           v0[tj] = q0 - q2;
@@ -255,7 +267,7 @@ void wino_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const Wino
         T* __restrict v1 = v0 + s;
         T* __restrict v2 = v1 + s;
         T* __restrict v3 = v2 + s;
-        #pragma omp simd
+#pragma omp simd
         for (Index tj = 0; tj < tw; ++tj) {
           const T e = sa * q0e[tj] + sb * q1e[tj], o = sa * q0o[tj] + sb * q1o[tj];
           v0[tj] = e;
@@ -271,9 +283,8 @@ void wino_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const Wino
 // out(n, co, 2ti + a, 2tj + b) = bias(co) + (Aᵀ m A)(a, b), or += without the bias when
 // accumulating; m from M[(ξ·Cout + co)·Tc + t], out (N, Cout, Ho, Wo). rows: scratch of 4·tw.
 template <class T>
-void wino_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout, Index Ho,
-                 Index Wo, const WinoTiling& tl, Index r0, Index r1, T* rows, Index c0 = 0,
-                 Index c1 = -1) {
+void wino_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout, Index Ho, Index Wo,
+                 const WinoTiling& tl, Index r0, Index r1, T* rows, Index c0 = 0, Index c1 = -1) {
   const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = Cout * Tc;
   if (c1 < 0) c1 = Cout;
   for (Index r = r0; r < r1; ++r) {
@@ -282,7 +293,7 @@ void wino_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout,
     for (Index co = c0; co < c1; ++co) {
       const T* m = M + co * Tc + t0;
       T* __restrict o = rows;  // (a, b) at o[(2a + b)·tw + tj]
-      #pragma omp simd
+#pragma omp simd
       for (Index tj = 0; tj < tw; ++tj) {
         T e[2][4];  // Aᵀ m
         for (int b = 0; b < 4; ++b) {
@@ -302,14 +313,14 @@ void wino_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout,
         const T *oe = o + 2 * a * tw, *oo = oe + tw;
         const Index full = Wo / 2;
         if (accumulate) {
-          #pragma omp simd
+#pragma omp simd
           for (Index tj = 0; tj < full; ++tj) {
             y[2 * tj] += oe[tj];
             y[2 * tj + 1] += oo[tj];
           }
           if (Wo % 2) y[Wo - 1] += oe[full];
         } else {
-          #pragma omp simd
+#pragma omp simd
           for (Index tj = 0; tj < full; ++tj) {
             y[2 * tj] = oe[tj] + b0;
             y[2 * tj + 1] = oo[tj] + b0;
@@ -353,7 +364,8 @@ void winograd_conv(T* out, const T* x, const T* U, bool flipped, const T* bias, 
     Eigen::Map<Mat> Mx(M + xi * g.Cout * Tc, Tc, g.Cout);
     const Eigen::Map<const Mat> Vx(V + xi * g.Cin * Tc, Tc, g.Cin);
     if (flipped)
-      Mx.noalias() = Vx * Eigen::Map<const Mat>(U + wino_flip(xi) * g.Cout * g.Cin, g.Cout, g.Cin).transpose();
+      Mx.noalias() =
+          Vx * Eigen::Map<const Mat>(U + wino_flip(xi) * g.Cout * g.Cin, g.Cout, g.Cin).transpose();
     else
       Mx.noalias() = Vx * Eigen::Map<const Mat>(U + xi * g.Cout * g.Cin, g.Cin, g.Cout);
   };
@@ -363,7 +375,8 @@ void winograd_conv(T* out, const T* x, const T* U, bool flipped, const T* bias, 
         R(static_cast<std::size_t>(16 * (tl.tw + 1) * threads));
     const std::size_t rs = static_cast<std::size_t>(16 * (tl.tw + 1));
     wino_split(g.Cin, threads, [&](Index c0, Index c1) {
-      wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, 0, tl.rows, R.data() + rs * thread_id(), c0, c1);
+      wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, 0, tl.rows, R.data() + rs * thread_id(),
+                 c0, c1);
     });
     wino_split(16, threads, [&](Index x0, Index x1) {
       for (Index xi = x0; xi < x1; ++xi) gemm(V.data(), M.data(), Tmax, xi);
@@ -412,10 +425,12 @@ void winograd_conv_dw(T* dW, const T* x, const T* dy, Index N, const ConvGeom& g
         R(static_cast<std::size_t>(16 * (tl.tw + 1) * threads));
     const std::size_t rs = static_cast<std::size_t>(16 * (tl.tw + 1));
     wino_split(g.Cin, threads, [&](Index c0, Index c1) {
-      wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, 0, tl.rows, R.data() + rs * thread_id(), c0, c1);
+      wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, 0, tl.rows, R.data() + rs * thread_id(),
+                 c0, c1);
     });
     wino_split(g.Cout, threads, [&](Index c0, Index c1) {
-      wino_grad_output(Y.data(), dy, g.Cout, g.Ho, g.Wo, tl, 0, tl.rows, R.data() + rs * thread_id(), c0, c1);
+      wino_grad_output(Y.data(), dy, g.Cout, g.Ho, g.Wo, tl, 0, tl.rows,
+                       R.data() + rs * thread_id(), c0, c1);
     });
     wino_split(16, threads, [&](Index x0, Index x1) {
       for (Index xi = x0; xi < x1; ++xi) gemm(dU.data(), V.data(), Y.data(), Tmax, xi, false);
@@ -515,8 +530,8 @@ void winograd_backward(T* dX, T* dW, const T* dy, const T* x, const T* w, Index 
   if (dX) {
     const ConvGeom gb{g.Cout, g.Ho, g.Wo, g.Cin, 3, 3, 1, 2 - g.pad, g.H, g.W};
     WinoBuf<T> own;
-    winograd_conv(dX, dy, wino_weights_of(own, w, g), true, static_cast<const T*>(nullptr), true,
-                  N, gb);
+    winograd_conv(dX, dy, wino_weights_of(own, w, g), true, static_cast<const T*>(nullptr), true, N,
+                  gb);
   }
   if (dW) winograd_conv_dw(dW, x, dy, N, g);
 }
