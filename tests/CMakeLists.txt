@@ -25,21 +25,22 @@ set(train_eval_batch 2)
 add_library(tsfm_test_main OBJECT test_main.cpp)
 target_link_libraries(tsfm_test_main PRIVATE doctest::doctest)
 
-# Threads: ctest runs two tests at a time on a 2-core machine, so each test process runs one
-# OpenMP thread unless it sets its own count (the tests of thread-count independence do):
-# oversubscribed OpenMP barriers would make the heavy tests several times slower.
-function(tsfm_test_common target)
-  target_link_libraries(${target} PRIVATE tsfm::tsfm tsfm_compiled doctest::doctest)
-  # GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 intrinsics.
-  target_compile_options(${target} PRIVATE -Wall -Wextra -Wno-maybe-uninitialized)
+# Where the tests find the shipped sample and the PyTorch fixtures.
+function(tsfm_test_data target)
   target_compile_definitions(${target} PRIVATE TSFM_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
                              TSFM_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/data/fixtures")
 endfunction()
 
+# Threads: ctest runs two tests at a time on a 2-core machine, so each test process runs one
+# OpenMP thread unless it sets its own count (the tests of thread-count independence do):
+# oversubscribed OpenMP barriers would make the heavy tests several times slower.
 foreach(layer IN LISTS TSFM_TEST_LAYERS)
   set(target tsfm_test_${layer})
   add_executable(${target} ${${layer}_tests} $<TARGET_OBJECTS:tsfm_test_main>)
-  tsfm_test_common(${target})
+  target_link_libraries(${target} PRIVATE tsfm_compiled doctest::doctest)
+  # GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 intrinsics.
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Wno-maybe-uninitialized)
+  tsfm_test_data(${target})
   set_target_properties(${target} PROPERTIES UNITY_BUILD ${TSFM_UNITY_TESTS}
                         UNITY_BUILD_BATCH_SIZE ${${layer}_batch})
   doctest_discover_tests(${target} PROPERTIES LABELS ${layer} ENVIRONMENT OMP_NUM_THREADS=1)
@@ -53,8 +54,7 @@ target_link_libraries(tsfm_io_asan PRIVATE tsfm::tsfm doctest::doctest)
 target_compile_options(tsfm_io_asan PRIVATE -O0 -g -fno-omit-frame-pointer
                        -fsanitize=address,undefined -fno-sanitize-recover=all -Wno-maybe-uninitialized)
 target_link_options(tsfm_io_asan PRIVATE -fsanitize=address,undefined)
-target_compile_definitions(tsfm_io_asan PRIVATE TSFM_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
-                           TSFM_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/data/fixtures")
+tsfm_test_data(tsfm_io_asan)
 set_target_properties(tsfm_io_asan PROPERTIES UNITY_BUILD ${TSFM_UNITY_TESTS} UNITY_BUILD_BATCH_SIZE 4)
 doctest_discover_tests(tsfm_io_asan TEST_PREFIX "asan: " PROPERTIES LABELS asan
                        ENVIRONMENT OMP_NUM_THREADS=1)
