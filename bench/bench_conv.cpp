@@ -2,7 +2,8 @@
 // backward (dX and dW) and both, for the fast kernel (Winograd for 3×3 stride 1, else im2col +
 // GEMM), the GEMM kernel where Winograd applies, and the naive reference at the headline shape.
 // Counter GFLOP/s counts the direct convolution's 2·N·Cout·Cin·kh·kw·Ho·Wo per pass (3 passes
-// for forward+backward), whatever the kernel does. Before timing, each shape checks fast against
+// for forward+backward; 2 at the stem, whose input, the image, needs no gradient), whatever the
+// kernel does. Before timing, each shape checks fast against
 // naive on one image.
 #include <benchmark/benchmark.h>
 
@@ -10,30 +11,14 @@
 #include <cstdlib>
 #include <tsfm/tsfm.hpp>
 
+#include "conv_shapes.hpp"
+
 using namespace tsfm;
 
 namespace {
-struct ConvShape {
-  const char* name;
-  Index cin, cout, h, w, k, stride;
-};
-// Input spatial size of each conv at a 256×320 input.
-const ConvShape kShapes[] = {
-    {"enc.conv1 7x7/2 1->64 256x320", 1, 64, 256, 320, 7, 2},
-    {"enc.layer1 3x3 64->64 64x80", 64, 64, 64, 80, 3, 1},
-    {"enc.layer2 3x3/2 64->128 64x80", 64, 128, 64, 80, 3, 2},
-    {"enc.layer2 3x3 128->128 32x40", 128, 128, 32, 40, 3, 1},
-    {"enc.layer3 3x3 256->256 16x20", 256, 256, 16, 20, 3, 1},
-    {"enc.layer4 3x3 512->512 8x10", 512, 512, 8, 10, 3, 1},
-    {"dec.upconv4 3x3 512->256 8x10", 512, 256, 8, 10, 3, 1},
-    {"dec.iconv4 3x3 512->256 16x20", 512, 256, 16, 20, 3, 1},
-    {"dec.iconv3 3x3 256->128 32x40", 256, 128, 32, 40, 3, 1},
-    {"dec.iconv2 3x3 128->64 64x80", 128, 64, 64, 80, 3, 1},
-    {"dec.iconv1 3x3 96->32 128x160", 96, 32, 128, 160, 3, 1},
-    {"dec.iconv0 3x3 32->16 256x320", 32, 16, 256, 320, 3, 1},
-    {"dec.disp0 3x3 16->1 256x320", 16, 1, 256, 320, 3, 1},
-};
-constexpr Index kBatch = 4;
+using bench::ConvShape;
+using bench::kBatch;
+const auto& kShapes = bench::kConvShapes;
 
 double flops(const ConvShape& s) {
   const Index pad = s.k / 2, ho = (s.h + 2 * pad - s.k) / s.stride + 1,
@@ -72,7 +57,9 @@ void bench(benchmark::State& state, ConvShape s, Pass pass, ConvImpl impl) {
     out = conv2d(x, w, a).value();
     gout = Tensor<float>::normal(out.shape(), rng);
   }
+  // The networks' stem reads the image, which needs no gradient: no dX there (as oneDNN's anchor).
   Tensor<float> dx(x.shape()), dw(w.shape());
+  Tensor<float>* dxp = s.cin > 1 ? &dx : nullptr;
   for (auto _ : state) {
     if (pass != Pass::Backward) {
       if (impl == ConvImpl::Fast)
@@ -84,18 +71,19 @@ void bench(benchmark::State& state, ConvShape s, Pass pass, ConvImpl impl) {
     }
     if (pass != Pass::Forward) {
       if (impl == ConvImpl::Fast)
-        conv2d_backward_fast<float>(&dx, &dw, nullptr, gout, x.value(), w.value(), a.stride, a.pad);
+        conv2d_backward_fast<float>(dxp, &dw, nullptr, gout, x.value(), w.value(), a.stride, a.pad);
       else if (impl == ConvImpl::Gemm)
-        conv2d_backward_gemm<float>(&dx, &dw, nullptr, gout, x.value(), w.value(), a.stride, a.pad);
+        conv2d_backward_gemm<float>(dxp, &dw, nullptr, gout, x.value(), w.value(), a.stride, a.pad);
       else
-        conv2d_backward_naive<float>(&dx, &dw, nullptr, gout, x.value(), w.value(), a.stride,
+        conv2d_backward_naive<float>(dxp, &dw, nullptr, gout, x.value(), w.value(), a.stride,
                                      a.pad);
     }
     benchmark::DoNotOptimize(out.data());
     benchmark::DoNotOptimize(dx.data());
     benchmark::ClobberMemory();
   }
-  const double passes = pass == Pass::Forward ? 1 : pass == Pass::Backward ? 2 : 3;
+  const double bwd = s.cin > 1 ? 2 : 1;
+  const double passes = pass == Pass::Forward ? 1 : pass == Pass::Backward ? bwd : 1 + bwd;
   state.counters["GFLOP/s"] = benchmark::Counter(passes * flops(s) * double(N) / kBatch * 1e-9,
                                                  benchmark::Counter::kIsIterationInvariantRate);
 }

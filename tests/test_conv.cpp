@@ -234,6 +234,62 @@ TEST_CASE("conv2d: results do not depend on the run") {
   }
 }
 
+// The packed GEMM under the convolutions, against the triple loop: every transpose, accumulate or
+// not, leading dimensions past the rows, and shapes that cut the register tiles, the kc blocks and
+// the thread split at odd places.
+TEST_CASE("gemm: equals the triple loop for every transpose and edge") {
+  Rng rng(7);
+  const Index shapes[][3] = {{1, 1, 1},     {47, 9, 5},    {48, 8, 320},  {49, 7, 321},
+                             {97, 17, 641}, {300, 64, 33}, {5, 200, 700}, {260, 3100, 3}};
+  for (const auto& sh : shapes)
+    for (int mode = 0; mode < 8; ++mode) {
+      const Index m = sh[0], n = sh[1], k = sh[2];
+      const bool ta = mode & 1, tb = mode & 2, acc = mode & 4;
+      const Index lda = (ta ? k : m) + 3, ldb = (tb ? n : k) + 1, ldc = m + 2;
+      CAPTURE(m);
+      CAPTURE(n);
+      CAPTURE(k);
+      CAPTURE(mode);
+      std::vector<float> A(static_cast<std::size_t>(lda * (ta ? m : k))),
+          B(static_cast<std::size_t>(ldb * (tb ? k : n))), C(static_cast<std::size_t>(ldc * n));
+      for (auto* v : {&A, &B, &C})
+        for (float& e : *v) e = static_cast<float>(rng.uniform(-1, 1));
+      std::vector<float> ref = C;
+      detail::gemm(m, n, k, A.data(), lda, ta, B.data(), ldb, tb, C.data(), ldc, acc);
+      detail::gemm_naive(m, n, k, A.data(), lda, ta, B.data(), ldb, tb, ref.data(), ldc, acc);
+      double worst = 0;
+      for (Index j = 0; j < n; ++j)
+        for (Index i = 0; i < ldc; ++i) {
+          const std::size_t e = static_cast<std::size_t>(i + j * ldc);
+          if (i >= m) {  // past the rows: untouched
+            CHECK(C[e] == ref[e]);
+            continue;
+          }
+          worst = std::max(worst, std::abs(double(C[e]) - double(ref[e])));
+        }
+      // float rounding of a k-term sum of products of magnitude <= 1
+      CHECK(worst <= 4e-7 * std::sqrt(double(k)) * 8 + 1e-6);
+    }
+}
+
+TEST_CASE("gemm: the same bits whatever the thread count") {
+  Rng rng(8);
+  const Index m = 333, n = 130, k = 700;
+  std::vector<float> A(static_cast<std::size_t>(m * k)), B(static_cast<std::size_t>(k * n));
+  for (auto* v : {&A, &B})
+    for (float& e : *v) e = static_cast<float>(rng.uniform(-1, 1));
+  std::vector<float> C1(static_cast<std::size_t>(m * n)), C2 = C1, C3 = C1;
+  const int threads = max_threads();
+  set_threads(1);
+  detail::gemm(m, n, k, A.data(), m, false, B.data(), k, false, C1.data(), m, false);
+  set_threads(2);
+  detail::gemm(m, n, k, A.data(), m, false, B.data(), k, false, C2.data(), m, false);
+  detail::gemm(m, n, k, A.data(), m, false, B.data(), k, false, C3.data(), m, false);
+  set_threads(threads);
+  CHECK(C1 == C2);
+  CHECK(C2 == C3);
+}
+
 TEST_CASE("conv2d: errors name the op and the shapes") {
   V x(Tensor<double>({2, 3, 8, 8})), w(Tensor<double>({4, 5, 3, 3}));
   CHECK_THROWS_WITH_AS(

@@ -6,20 +6,23 @@
 // - gemm: im2col over a band of output rows (sized for L2), then one GEMM per band.
 //   Per image, with col (K, P), w (Cout, K) and out (Cout, P) row-major:
 //     out = w·col,  dcol = wᵀ·dout (then col2im),  dw += dout·colᵀ,  db += Σ_p dout.
-//   Eigen sees the transposes: row-major (Cout, P) is column-major (P, Cout).
+//   The GEMM (detail/gemm.hpp, column-major) sees the transposes: row-major (Cout, P) is
+//   column-major (P, Cout).
 //   Small images (the deep layers) instead stack the whole batch: col (K, N·P), one GEMM each
 //   for out, dcol and dW, so the GEMM's inner dimension is N·P rather than P.
 // - fast: Winograd F(2×2, 3×3) (detail/winograd.hpp) for the 3×3 stride-1 convolutions with at
 //   least 8 channels in and out, which are most of the networks' arithmetic; gemm for the rest.
 // Threading (gemm): forward splits (image, band) tasks between threads; backward splits images,
 // each thread adding dW into its own buffer, and the buffers are summed in thread order. With
-// fewer images than threads, and on the stacked path, Eigen's GEMM uses the threads instead.
+// fewer images than threads, and on the stacked path, the GEMM splits its columns between the
+// threads instead.
 #pragma once
 #include <Eigen/Core>
 #include <vector>
 
 #include "../core/parallel.hpp"
 #include "../core/tape.hpp"
+#include "detail/gemm.hpp"
 #include "detail/im2col.hpp"
 #include "detail/winograd.hpp"
 
@@ -146,9 +149,7 @@ void conv2d_forward_stacked(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>&
         im2col(col.data() + n * P, x.data() + n * g.Cin * g.H * g.W, g, 0, g.Ho, NP);
       },
       NP * K);
-  Eigen::Map<MatC<T>> R(res.data(), NP, g.Cout);
-  R.noalias() =
-      Eigen::Map<const MatC<T>>(col.data(), NP, K) * Eigen::Map<const MatC<T>>(w.data(), K, g.Cout);
+  gemm(NP, g.Cout, K, col.data(), NP, false, w.data(), K, false, res.data(), NP, false);
   parallel_for(
       N,
       [&](Index n) {
@@ -176,7 +177,6 @@ void conv2d_backward_stacked(Tensor<T>* dX, Tensor<T>* dW, const Tensor<T>& dOut
           std::copy_n(dOut.data() + (n * g.Cout + co) * P, P, G.data() + co * NP + n * P);
       },
       NP * g.Cout);
-  const Eigen::Map<const MatC<T>> Gm(G.data(), NP, g.Cout);
   if (dW) {
     parallel_for(
         N,
@@ -184,12 +184,10 @@ void conv2d_backward_stacked(Tensor<T>* dX, Tensor<T>* dW, const Tensor<T>& dOut
           im2col(col.data() + n * P, x.data() + n * g.Cin * g.H * g.W, g, 0, g.Ho, NP);
         },
         NP * K);
-    Eigen::Map<MatC<T>>(dW->data(), K, g.Cout).noalias() +=
-        Eigen::Map<const MatC<T>>(col.data(), NP, K).transpose() * Gm;
+    gemm(K, g.Cout, NP, col.data(), NP, true, G.data(), NP, false, dW->data(), K, true);
   }
   if (dX) {
-    Eigen::Map<MatC<T>>(col.data(), NP, K).noalias() =
-        Gm * Eigen::Map<const MatC<T>>(w.data(), K, g.Cout).transpose();
+    gemm(NP, K, g.Cout, G.data(), NP, false, w.data(), K, true, col.data(), NP, false);
     parallel_for(
         N,
         [&](Index n) {
@@ -209,7 +207,6 @@ void conv2d_forward_gemm(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w,
   const Index K = g.K(), HoWo = g.Ho * g.Wo, rows = band_rows(g);
   const Index bands = (g.Ho + rows - 1) / rows, tasks = x.n() * bands;
   const bool pointwise = is_pointwise(g);
-  const Eigen::Map<const MatC<T>> Wt(w.data(), K, g.Cout);  // wᵀ (K, Cout)
   const int threads = max_threads();
   const bool outer = tasks >= threads;  // else: serial tasks, threaded GEMM
   std::vector<std::vector<T, detail::TrackedAllocator<T>>> cols(
@@ -218,19 +215,21 @@ void conv2d_forward_gemm(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w,
     const Index n = t / bands, r0 = (t % bands) * rows, r1 = std::min(g.Ho, r0 + rows);
     const Index P = (r1 - r0) * g.Wo;
     const T* xn = x.data() + n * g.Cin * g.H * g.W;
-    Eigen::Map<MatC<T>, 0, Stride> Ot(out.data() + n * g.Cout * HoWo + r0 * g.Wo, P, g.Cout,
-                                      Stride(HoWo));
+    T* on = out.data() + n * g.Cout * HoWo + r0 * g.Wo;  // outᵀ (P, Cout), leading dim HoWo
     if (pointwise) {
-      Eigen::Map<const MatC<T>, 0, Stride> Xt(xn + r0 * g.Wo, P, K, Stride(HoWo));
-      Ot.noalias() = Xt * Wt;
+      gemm(P, g.Cout, K, xn + r0 * g.Wo, HoWo, false, w.data(), K, false, on, HoWo, false);
     } else {
       auto& col = cols[static_cast<std::size_t>(tid)];
       col.resize(static_cast<std::size_t>(K * P));
       im2col(col.data(), xn, g, r0, r1);
-      Ot.noalias() = Eigen::Map<const MatC<T>>(col.data(), P, K) * Wt;
+      gemm(P, g.Cout, K, col.data(), P, false, w.data(), K, false, on, HoWo, false);
     }
     if (b)
-      for (Index co = 0; co < g.Cout; ++co) Ot.col(co).array() += (*b)[co];
+      for (Index co = 0; co < g.Cout; ++co) {
+        T* o = on + co * HoWo;
+        const T bias = (*b)[co];
+        for (Index p = 0; p < P; ++p) o[p] += bias;
+      }
   };
   if (outer) {
 #pragma omp parallel for schedule(static) if (threads > 1)
@@ -252,7 +251,6 @@ void conv2d_backward_gemm(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Ten
     return;
   }
   const bool pointwise = is_pointwise(g);
-  const Eigen::Map<const MatC<T>> Wt(w.data(), K, g.Cout);
   const int threads = max_threads();
   const bool outer = N >= threads;
   const int slots = outer ? threads : 1;
@@ -260,11 +258,7 @@ void conv2d_backward_gemm(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Ten
   // allocator's cache too: fresh pages for several MB a layer cost more than zeroing reused ones.
   std::vector<std::vector<T, detail::TrackedAllocator<T>>> parts(
       static_cast<std::size_t>(dW ? slots : 0));
-  std::vector<Eigen::Map<MatC<T>>> dWt;
-  for (auto& part : parts) {
-    part.assign(static_cast<std::size_t>(K * g.Cout), T(0));
-    dWt.emplace_back(part.data(), K, g.Cout);
-  }
+  for (auto& part : parts) part.assign(static_cast<std::size_t>(K * g.Cout), T(0));
   std::vector<std::vector<T, detail::TrackedAllocator<T>>> cols(static_cast<std::size_t>(slots)),
       dcols(static_cast<std::size_t>(slots));
   auto image = [&](Index n, int tid) {
@@ -274,26 +268,23 @@ void conv2d_backward_gemm(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Ten
     auto& dcol = dcols[static_cast<std::size_t>(tid)];
     for (Index r0 = 0; r0 < g.Ho; r0 += rows) {
       const Index r1 = std::min(g.Ho, r0 + rows), P = (r1 - r0) * g.Wo;
-      Eigen::Map<const MatC<T>, 0, Stride> Gt(dOut.data() + n * g.Cout * HoWo + r0 * g.Wo, P,
-                                              g.Cout, Stride(HoWo));
+      // doutᵀ (P, Cout) and, pointwise, xᵀ and dxᵀ (P, K), all with leading dim HoWo.
+      const T* Gt = dOut.data() + n * g.Cout * HoWo + r0 * g.Wo;
+      T* dWt = dW ? parts[static_cast<std::size_t>(tid)].data() : nullptr;  // dWᵀ (K, Cout)
       if (pointwise) {
-        Eigen::Map<const MatC<T>, 0, Stride> Xt(xn + r0 * g.Wo, P, K, Stride(HoWo));
-        if (dW) dWt[static_cast<std::size_t>(tid)].noalias() += Xt.transpose() * Gt;
-        if (dxn) {
-          Eigen::Map<MatC<T>, 0, Stride> dXt(dxn + r0 * g.Wo, P, K, Stride(HoWo));
-          dXt.noalias() += Gt * Wt.transpose();
-        }
+        if (dW) gemm(K, g.Cout, P, xn + r0 * g.Wo, HoWo, true, Gt, HoWo, false, dWt, K, true);
+        if (dxn)
+          gemm(P, K, g.Cout, Gt, HoWo, false, w.data(), K, true, dxn + r0 * g.Wo, HoWo, true);
         continue;
       }
       if (dW) {
         col.resize(static_cast<std::size_t>(K * P));
         im2col(col.data(), xn, g, r0, r1);
-        dWt[static_cast<std::size_t>(tid)].noalias() +=
-            Eigen::Map<const MatC<T>>(col.data(), P, K).transpose() * Gt;
+        gemm(K, g.Cout, P, col.data(), P, true, Gt, HoWo, false, dWt, K, true);
       }
       if (dxn) {
         dcol.resize(static_cast<std::size_t>(K * P));
-        Eigen::Map<MatC<T>>(dcol.data(), P, K).noalias() = Gt * Wt.transpose();
+        gemm(P, K, g.Cout, Gt, HoWo, false, w.data(), K, true, dcol.data(), P, false);
         col2im_add(dxn, dcol.data(), g, r0, r1);
       }
     }
@@ -306,7 +297,7 @@ void conv2d_backward_gemm(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Ten
   }
   if (dW) {
     Eigen::Map<MatC<T>> dWmap(dW->data(), K, g.Cout);
-    for (const auto& part : dWt) dWmap += part;
+    for (const auto& part : parts) dWmap += Eigen::Map<const MatC<T>>(part.data(), K, g.Cout);
   }
   if (dB) conv2d_backward_bias(*dB, dOut, g);
 }

@@ -32,6 +32,7 @@
 #include <vector>
 
 #include "../../core/parallel.hpp"
+#include "gemm.hpp"
 #include "im2col.hpp"
 
 namespace tsfm::detail {
@@ -356,18 +357,18 @@ void wino_split(Index n, int threads, F&& f) {
 template <class T>
 void winograd_conv(T* out, const T* x, const T* U, bool flipped, const T* bias, bool accumulate,
                    Index N, const ConvGeom& g) {
-  using Mat = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic>;
   const int threads = max_threads();
   const WinoTiling tl = wino_tiling(g, N, threads);
   const Index Tmax = tl.chunk_rows * tl.tw;
+  // M_ξ (Tc, Cout) = V_ξ (Tc, Cin) · U_ξ (Cin, Cout), or · U_P(ξ)ᵀ with U_P(ξ) (Cout, Cin).
   auto gemm = [&](const T* V, T* M, Index Tc, Index xi) {
-    Eigen::Map<Mat> Mx(M + xi * g.Cout * Tc, Tc, g.Cout);
-    const Eigen::Map<const Mat> Vx(V + xi * g.Cin * Tc, Tc, g.Cin);
     if (flipped)
-      Mx.noalias() =
-          Vx * Eigen::Map<const Mat>(U + wino_flip(xi) * g.Cout * g.Cin, g.Cout, g.Cin).transpose();
+      detail::gemm(Tc, g.Cout, g.Cin, V + xi * g.Cin * Tc, Tc, false,
+                   U + wino_flip(xi) * g.Cout * g.Cin, g.Cout, true, M + xi * g.Cout * Tc, Tc,
+                   false);
     else
-      Mx.noalias() = Vx * Eigen::Map<const Mat>(U + xi * g.Cout * g.Cin, g.Cin, g.Cout);
+      detail::gemm(Tc, g.Cout, g.Cin, V + xi * g.Cin * Tc, Tc, false, U + xi * g.Cout * g.Cin,
+                   g.Cin, false, M + xi * g.Cout * Tc, Tc, false);
   };
   if (tl.wide) {
     WinoBuf<T> V(static_cast<std::size_t>(16 * g.Cin * Tmax)),
@@ -406,18 +407,13 @@ void winograd_conv(T* out, const T* x, const T* U, bool flipped, const T* bias, 
 // (N, Cout, Ho, Wo).
 template <class T>
 void winograd_conv_dw(T* dW, const T* x, const T* dy, Index N, const ConvGeom& g) {
-  using Mat = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic>;
   const int threads = max_threads();
   const WinoTiling tl = wino_tiling(g, N, threads);
   const Index Tmax = tl.chunk_rows * tl.tw, UU = 16 * g.Cout * g.Cin;
+  // dU_ξ (Cin, Cout) (+)= V_ξᵀ · Ŷ_ξ, V_ξ (Tc, Cin) and Ŷ_ξ (Tc, Cout).
   auto gemm = [&](T* dU, const T* V, const T* Y, Index Tc, Index xi, bool add) {
-    Eigen::Map<Mat> D(dU + xi * g.Cout * g.Cin, g.Cin, g.Cout);
-    const auto P = Eigen::Map<const Mat>(V + xi * g.Cin * Tc, Tc, g.Cin).transpose() *
-                   Eigen::Map<const Mat>(Y + xi * g.Cout * Tc, Tc, g.Cout);
-    if (add)
-      D.noalias() += P;
-    else
-      D.noalias() = P;
+    detail::gemm(g.Cin, g.Cout, Tc, V + xi * g.Cin * Tc, Tc, true, Y + xi * g.Cout * Tc, Tc, false,
+                 dU + xi * g.Cout * g.Cin, g.Cin, add);
   };
   if (tl.wide) {
     WinoBuf<T> V(static_cast<std::size_t>(16 * g.Cin * Tmax)),

@@ -1,0 +1,299 @@
+// Single-precision GEMM for the convolutions: C (m × n) = or += op(A) · op(B), all column-major,
+// op(X) = X or Xᵀ. The conv kernels call it on their GEMM shapes (Winograd's 16 batched GEMMs, the
+// im2col ones and their transposes in backward).
+//
+// The layout of the classic packed GEMM (Goto & van de Geijn 2008, as in BLIS):
+//   for each block of kc terms of the sum, each block of nc columns of B:
+//     pack op(B)[kc × nc] into panels of nr columns, each stored k-major (nr values a term);
+//     for each block of mc rows of op(A):
+//       pack op(A)[mc × kc] into panels of mr rows, each stored k-major (mr values a term);
+//       for each B panel, each A panel: the micro-kernel adds the mr × nr product of the two
+//       panels into C, from registers.
+// Packing absorbs the transposes and the edges (panels are padded with zeros), so one micro-kernel
+// serves every case. The micro-kernel keeps an mr × nr tile of C in registers: AVX-512 48 × 8
+// (24 zmm accumulators), AVX2 + FMA 24 × 4 (12 ymm), else a portable 8 × 4 of plain loops.
+//
+// Each element of C is the sum over the kc blocks, in order, of a block's sum of products in order
+// of k, fused multiply-adds from zero: the same operations whatever the thread count or the split,
+// so results are bit-identical run to run and across thread counts. Threads split C's columns (or
+// its rows, where C is narrow) into fixed parts; inside an OpenMP region the GEMM runs on one thread.
+// Double precision goes through Eigen's GEMM (the tests' and gradient checks' precision).
+#pragma once
+#include <Eigen/Core>
+#include <algorithm>
+#include <cstring>
+#include <vector>
+
+#include "../../core/parallel.hpp"
+#include "../../core/tensor.hpp"
+#if defined(__AVX512F__) || defined(__AVX2__)
+#include <immintrin.h>
+#endif
+
+namespace tsfm::detail {
+
+// Which micro-kernel this build uses, for benchmarks and notes.
+inline const char* gemm_kernel_name() {
+#if defined(__AVX512F__)
+  return "avx512 48x8";
+#elif defined(__AVX2__) && defined(__FMA__)
+  return "avx2 24x4";
+#else
+  return "portable 8x4";
+#endif
+}
+
+namespace gemm_impl {
+// NR = 8 and 4 divide every channel count of the networks (the GEMMs' n), so the tiles of the
+// conv shapes are whole.
+#if defined(__AVX512F__)
+constexpr Index MR = 48, NR = 8;
+#elif defined(__AVX2__) && defined(__FMA__)
+constexpr Index MR = 24, NR = 4;
+#else
+constexpr Index MR = 8, NR = 4;
+#endif
+// kc terms: a B panel (nr × kc) within L1; mc rows: an A block (mc × kc) within L2; nc: B's block.
+constexpr Index KC = 320, MC = 256, NC = 3072;
+
+// The mr × nr product of panels a (kc × MR) and b (kc × NR), k-major, into c (ldc): c = or +=.
+// The tile is MR / V vectors of V floats by NR columns, all in registers.
+#if defined(__AVX512F__)
+using Vec = __m512;
+constexpr int V = 16;
+inline Vec vload(const float* p) { return _mm512_loadu_ps(p); }
+inline void vstore(float* p, Vec v) { _mm512_storeu_ps(p, v); }
+inline Vec vzero() { return _mm512_setzero_ps(); }
+inline Vec vbcast(const float* p) { return _mm512_set1_ps(*p); }
+inline Vec vfma(Vec a, Vec b, Vec c) { return _mm512_fmadd_ps(a, b, c); }
+inline Vec vadd(Vec a, Vec b) { return _mm512_add_ps(a, b); }
+#elif defined(__AVX2__) && defined(__FMA__)
+using Vec = __m256;
+constexpr int V = 8;
+inline Vec vload(const float* p) { return _mm256_loadu_ps(p); }
+inline void vstore(float* p, Vec v) { _mm256_storeu_ps(p, v); }
+inline Vec vzero() { return _mm256_setzero_ps(); }
+inline Vec vbcast(const float* p) { return _mm256_broadcast_ss(p); }
+inline Vec vfma(Vec a, Vec b, Vec c) { return _mm256_fmadd_ps(a, b, c); }
+inline Vec vadd(Vec a, Vec b) { return _mm256_add_ps(a, b); }
+#endif
+
+inline void micro_kernel(Index kc, const float* __restrict a, const float* __restrict b,
+                         float* __restrict c, Index ldc, bool add) {
+#if defined(__AVX512F__) || (defined(__AVX2__) && defined(__FMA__))
+  constexpr int RV = MR / V;  // vectors a column of the tile
+  Vec acc[NR][RV];
+#pragma GCC unroll 8
+  for (int j = 0; j < NR; ++j)
+#pragma GCC unroll 3
+    for (int r = 0; r < RV; ++r) acc[j][r] = vzero();
+  for (Index p = 0; p < kc; ++p) {
+    Vec av[RV];
+#pragma GCC unroll 3
+    for (int r = 0; r < RV; ++r) av[r] = vload(a + r * V);
+#pragma GCC unroll 8
+    for (int j = 0; j < NR; ++j) {
+      const Vec bj = vbcast(b + j);
+#pragma GCC unroll 3
+      for (int r = 0; r < RV; ++r) acc[j][r] = vfma(av[r], bj, acc[j][r]);
+    }
+    a += MR;
+    b += NR;
+  }
+#pragma GCC unroll 8
+  for (int j = 0; j < NR; ++j) {
+    float* cj = c + j * ldc;
+#pragma GCC unroll 3
+    for (int r = 0; r < RV; ++r)
+      vstore(cj + r * V, add ? vadd(vload(cj + r * V), acc[j][r]) : acc[j][r]);
+  }
+#else
+  float acc[NR][MR] = {};
+  for (Index p = 0; p < kc; ++p) {
+    for (int j = 0; j < NR; ++j)
+      for (int i = 0; i < MR; ++i) acc[j][i] = std::fma(a[i], b[j], acc[j][i]);
+    a += MR;
+    b += NR;
+  }
+  for (int j = 0; j < NR; ++j)
+    for (int i = 0; i < MR; ++i) c[j * ldc + i] = add ? c[j * ldc + i] + acc[j][i] : acc[j][i];
+#endif
+}
+
+// A panel of op(A) rows [i0, i0 + mr) and terms [p0, p0 + kc) into dst (kc × MR, k-major), rows
+// past mr zero. op(A)(i, p) = A[i + p·lda], or A[p + i·lda] when transposed.
+inline void pack_a(float* __restrict dst, const float* A, Index lda, bool trans, Index i0, Index mr,
+                   Index p0, Index kc) {
+  if (!trans) {
+    for (Index p = 0; p < kc; ++p) {
+      const float* src = A + i0 + (p0 + p) * lda;
+      float* d = dst + p * MR;
+      if (mr == MR) {
+        std::memcpy(d, src, sizeof(float) * MR);
+      } else {
+        std::memcpy(d, src, sizeof(float) * static_cast<std::size_t>(mr));
+        std::fill(d + mr, d + MR, 0.f);
+      }
+    }
+    return;
+  }
+  // Transposed: row i of op(A) is column i of A, contiguous in p.
+  for (Index i = 0; i < MR; ++i) {
+    if (i >= mr) {
+      for (Index p = 0; p < kc; ++p) dst[p * MR + i] = 0.f;
+      continue;
+    }
+    const float* src = A + p0 + (i0 + i) * lda;
+    for (Index p = 0; p < kc; ++p) dst[p * MR + i] = src[p];
+  }
+}
+
+// A panel of op(B) columns [j0, j0 + nr) and terms [p0, p0 + kc) into dst (kc × NR, k-major),
+// columns past nr zero. op(B)(p, j) = B[p + j·ldb], or B[j + p·ldb] when transposed.
+inline void pack_b(float* __restrict dst, const float* B, Index ldb, bool trans, Index j0, Index nr,
+                   Index p0, Index kc) {
+  if (trans) {
+    for (Index p = 0; p < kc; ++p) {
+      const float* src = B + j0 + (p0 + p) * ldb;
+      float* d = dst + p * NR;
+      for (Index j = 0; j < nr; ++j) d[j] = src[j];
+      for (Index j = nr; j < NR; ++j) d[j] = 0.f;
+    }
+    return;
+  }
+  for (Index j = 0; j < NR; ++j) {
+    if (j >= nr) {
+      for (Index p = 0; p < kc; ++p) dst[p * NR + j] = 0.f;
+      continue;
+    }
+    const float* src = B + p0 + (j0 + j) * ldb;
+    for (Index p = 0; p < kc; ++p) dst[p * NR + j] = src[p];
+  }
+}
+
+// The GEMM over rows [i0, i1) and columns [j0, j1) of C, on the calling thread, with its own
+// packing buffers (pa: MC × KC, pb: KC × NC, both rounded up to whole panels).
+inline void gemm_part(Index i0, Index i1, Index j0, Index j1, Index k, const float* A, Index lda,
+                      bool ta, const float* B, Index ldb, bool tb, float* C, Index ldc,
+                      bool accumulate, float* pa, float* pb) {
+  alignas(64) float edge[MR * NR];
+  for (Index jc = j0; jc < j1; jc += NC) {
+    const Index nc = std::min(NC, j1 - jc);
+    for (Index pc = 0; pc < k; pc += KC) {
+      const Index kc = std::min(KC, k - pc);
+      const bool add = accumulate || pc > 0;
+      for (Index jr = 0; jr < nc; jr += NR)
+        pack_b(pb + jr * kc, B, ldb, tb, jc + jr, std::min(NR, nc - jr), pc, kc);
+      for (Index ic = i0; ic < i1; ic += MC) {
+        const Index mc = std::min(MC, i1 - ic);
+        for (Index ir = 0; ir < mc; ir += MR)
+          pack_a(pa + ir * kc, A, lda, ta, ic + ir, std::min(MR, mc - ir), pc, kc);
+        for (Index jr = 0; jr < nc; jr += NR) {
+          const Index nr = std::min(NR, nc - jr);
+          for (Index ir = 0; ir < mc; ir += MR) {
+            const Index mr = std::min(MR, mc - ir);
+            float* c = C + (ic + ir) + (jc + jr) * ldc;
+            if (mr == MR && nr == NR) {
+              micro_kernel(kc, pa + ir * kc, pb + jr * kc, c, ldc, add);
+            } else {
+              micro_kernel(kc, pa + ir * kc, pb + jr * kc, edge, MR, false);
+              for (Index j = 0; j < nr; ++j)
+                for (Index i = 0; i < mr; ++i)
+                  c[i + j * ldc] = add ? c[i + j * ldc] + edge[i + j * MR] : edge[i + j * MR];
+            }
+          }
+        }
+      }
+    }
+  }
+}
+
+inline Index round_up(Index v, Index to) { return (v + to - 1) / to * to; }
+}  // namespace gemm_impl
+
+// C (m × n, ldc) = op(A) · op(B), or += when accumulate; op(A) m × k, op(B) k × n, column-major
+// with leading dimensions lda, ldb; ta / tb: A / B stored transposed. Outside an OpenMP region it
+// splits C between max_threads() threads.
+inline void gemm(Index m, Index n, Index k, const float* A, Index lda, bool ta, const float* B,
+                 Index ldb, bool tb, float* C, Index ldc, bool accumulate) {
+  using namespace gemm_impl;
+  if (m <= 0 || n <= 0) return;
+  if (k <= 0) {
+    if (!accumulate)
+      for (Index j = 0; j < n; ++j) std::fill(C + j * ldc, C + j * ldc + m, 0.f);
+    return;
+  }
+  // Split the columns in whole panels where there are enough, else the rows.
+  const Index flops = m * n * k;
+  int threads = flops >= (Index(1) << 21) ? max_threads() : 1;
+  const Index npan = (n + NR - 1) / NR, mpan = (m + MR - 1) / MR;
+  const bool by_cols = npan >= 4 * threads || npan >= mpan;
+  threads = static_cast<int>(std::min<Index>(threads, by_cols ? npan : mpan));
+  const std::size_t pa_size = static_cast<std::size_t>(round_up(std::min(MC, m), MR) * KC);
+  const std::size_t pb_size = static_cast<std::size_t>(round_up(std::min(NC, n), NR) * KC);
+  // Packing buffers, one pair a thread, kept for the next call (outside the tensor accounting).
+  thread_local std::vector<float> pa_buf, pb_buf;
+  auto part = [&](int t) {
+    Index i0 = 0, i1 = m, j0 = 0, j1 = n;
+    if (by_cols) {
+      j0 = std::min(n, npan * t / threads * NR), j1 = std::min(n, npan * (t + 1) / threads * NR);
+    } else {
+      i0 = std::min(m, mpan * t / threads * MR), i1 = std::min(m, mpan * (t + 1) / threads * MR);
+    }
+    if (i0 >= i1 || j0 >= j1) return;
+    if (pa_buf.size() < pa_size) pa_buf.resize(pa_size);
+    if (pb_buf.size() < pb_size) pb_buf.resize(pb_size);
+    gemm_part(i0, i1, j0, j1, k, A, lda, ta, B, ldb, tb, C, ldc, accumulate, pa_buf.data(),
+              pb_buf.data());
+  };
+  if (threads > 1) {
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int t = 0; t < threads; ++t) part(t);
+  } else {
+    part(0);
+  }
+}
+
+// Double precision: Eigen's GEMM, same contract.
+inline void gemm(Index m, Index n, Index k, const double* A, Index lda, bool ta, const double* B,
+                 Index ldb, bool tb, double* C, Index ldc, bool accumulate) {
+  using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic>;
+  using Map = Eigen::Map<const Mat, 0, Eigen::OuterStride<>>;
+  Eigen::Map<Mat, 0, Eigen::OuterStride<>> Cm(C, m, n, Eigen::OuterStride<>(ldc));
+  if (k <= 0) {
+    if (!accumulate) Cm.setZero();
+    return;
+  }
+  const Map Am(A, ta ? k : m, ta ? m : k, Eigen::OuterStride<>(lda));
+  const Map Bm(B, tb ? n : k, tb ? k : n, Eigen::OuterStride<>(ldb));
+  auto run = [&](const auto& a, const auto& b) {
+    if (accumulate)
+      Cm.noalias() += a * b;
+    else
+      Cm.noalias() = a * b;
+  };
+  if (ta && tb)
+    run(Am.transpose(), Bm.transpose());
+  else if (ta)
+    run(Am.transpose(), Bm);
+  else if (tb)
+    run(Am, Bm.transpose());
+  else
+    run(Am, Bm);
+}
+
+// The plain triple loop, the reference the tests hold gemm to (accumulating in double).
+template <class T>
+void gemm_naive(Index m, Index n, Index k, const T* A, Index lda, bool ta, const T* B, Index ldb,
+                bool tb, T* C, Index ldc, bool accumulate) {
+  for (Index j = 0; j < n; ++j)
+    for (Index i = 0; i < m; ++i) {
+      double s = 0;
+      for (Index p = 0; p < k; ++p)
+        s += double(ta ? A[p + i * lda] : A[i + p * lda]) *
+             double(tb ? B[j + p * ldb] : B[p + j * ldb]);
+      C[i + j * ldc] = accumulate ? T(C[i + j * ldc] + s) : T(s);
+    }
+}
+
+}  // namespace tsfm::detail
