@@ -62,8 +62,11 @@ struct DispResNet {
   }
 
   // x (N, in_ch, H, W) -> disparities (N, 1, H / 2^s, W / 2^s) for s = 0..3
-  std::vector<Var<T>> operator()(const Var<T>& x) {
-    const std::array<Var<T>, 5> f = encoder(x, mode);
+  std::vector<Var<T>> operator()(const Var<T>& x) { return decode(decoder, encoder(x, mode)); }
+
+  // The decoder on the encoder's five features f -> the disparities at scales 0..3.
+  static std::vector<Var<T>> decode(const std::vector<Conv3x3Reflect<T>>& decoder,
+                                    const std::array<Var<T>, 5>& f) {
     std::vector<Var<T>> disp(4);
     Var<T> y = f[4];
     for (int k = 0, i = 4; i >= 0; ++k, --i) {

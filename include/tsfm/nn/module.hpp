@@ -65,8 +65,9 @@ struct Conv2d {
 
 template <class T>
 struct BatchNorm2d {
-  Var<T> weight, bias;                  // (C): γ = 1, β = 0 at init
-  Tensor<T> running_mean, running_var;  // (C): 0 and 1 at init
+  static constexpr double kMomentum = 0.1, kEps = 1e-5;  // PyTorch's defaults
+  Var<T> weight, bias;                                   // (C): γ = 1, β = 0 at init
+  Tensor<T> running_mean, running_var;                   // (C): 0 and 1 at init
 
   BatchNorm2d() = default;
   explicit BatchNorm2d(Index c)
@@ -75,7 +76,7 @@ struct BatchNorm2d {
         running_mean({c}, T(0)),
         running_var({c}, T(1)) {}
   Var<T> operator()(const Var<T>& x, Mode mode) {
-    return batch_norm2d(x, weight, bias, running_mean, running_var, mode, 0.1, 1e-5);
+    return batch_norm2d(x, weight, bias, running_mean, running_var, mode, kMomentum, kEps);
   }
 
   template <class F>

@@ -43,12 +43,17 @@ struct PoseResNet {
   Var<T> operator()(const Var<T>& tgt, const Var<T>& ref) {
     check(tgt.shape() == ref.shape(), "PoseResNet: target ", tgt.shape().str(), " and reference ",
           ref.shape().str(), " differ");
-    Var<T> f = encoder(concat_channels(std::vector<Var<T>>{tgt, ref}), mode)[4];
+    return head(net, encoder(concat_channels(std::vector<Var<T>>{tgt, ref}), mode)[4],
+                output_scale);
+  }
+
+  // The decoder on the encoder's last feature f (N, 512, H/32, W/32) -> (N, 6).
+  static Var<T> head(const std::vector<Conv2d<T>>& net, const Var<T>& f, double output_scale) {
     Var<T> o = relu(net[0](f));
     o = relu(net[1](o));
     o = relu(net[2](o));
     o = mean_hw(net[3](o)) * T(output_scale);
-    return reshape(o, {tgt.value().n(), 6});
+    return reshape(o, {f.value().n(), 6});
   }
 
   // Rescales the last conv so that the output is unchanged, and uses scale s from now on.

@@ -18,12 +18,23 @@ namespace tsfm::nn {
 // relu(bn(x)) and relu(bn(x) + identity), with BatchNorm2d's momentum and eps.
 template <class T>
 Var<T> bn_relu(BatchNorm2d<T>& bn, const Var<T>& x, Mode mode) {
-  return batch_norm2d_relu(x, bn.weight, bn.bias, bn.running_mean, bn.running_var, mode, 0.1, 1e-5);
+  return batch_norm2d_relu(x, bn.weight, bn.bias, bn.running_mean, bn.running_var, mode,
+                           BatchNorm2d<T>::kMomentum, BatchNorm2d<T>::kEps);
 }
 template <class T>
 Var<T> bn_add_relu(BatchNorm2d<T>& bn, const Var<T>& x, const Var<T>& identity, Mode mode) {
   return batch_norm2d_add_relu(x, identity, bn.weight, bn.bias, bn.running_mean, bn.running_var,
-                               mode, 0.1, 1e-5);
+                               mode, BatchNorm2d<T>::kMomentum, BatchNorm2d<T>::kEps);
+}
+
+// The encoder's input: (N, in_channels, H, W) with H and W positive multiples of 32.
+template <class T>
+void check_encoder_input(const char* op, const Tensor<T>& x, Index in_channels) {
+  check_rank4(x, op, "input");
+  check(x.c() == in_channels, op, ": input ", x.shape().str(), " has ", x.c(),
+        " channels, the encoder takes ", in_channels);
+  check(x.h() % 32 == 0 && x.w() % 32 == 0 && x.h() > 0 && x.w() > 0, op, ": input ",
+        x.shape().str(), " must have H and W that are multiples of 32");
 }
 
 template <class T>
@@ -88,13 +99,7 @@ struct ResNet18Encoder {
 
   // x (N, in_channels, H, W), H and W multiples of 32 -> five features
   std::array<Var<T>, 5> operator()(const Var<T>& x, Mode mode) {
-    check_rank4(x.value(), "ResNet18Encoder", "input");
-    check(x.value().c() == in_channels, "ResNet18Encoder: input ", x.shape().str(), " has ",
-          x.value().c(), " channels, the encoder takes ", in_channels);
-    check(x.value().h() % 32 == 0 && x.value().w() % 32 == 0 && x.value().h() > 0 &&
-              x.value().w() > 0,
-          "ResNet18Encoder: input ", x.shape().str(),
-          " must have H and W that are multiples of 32");
+    check_encoder_input("ResNet18Encoder", x.value(), in_channels);
     std::array<Var<T>, 5> f;
     f[0] = bn_relu(bn1, conv1(x), mode);
     Var<T> h = max_pool2d(f[0], 3, 2, 1);
