@@ -110,14 +110,18 @@ int run(int argc, char** argv) {
         if (show) std::fprintf(stderr, "\r  %lld / %lld frames", (long long)done, (long long)total);
       });
   if (show) std::fprintf(stderr, "\n");
-  if (!quiet)
+  if (!quiet) {
     std::printf(
-        "tsfm-infer: %lld frame%s, %d x %d %d-bit -> network %d x %d, %.2f s (%.3f s/frame, %d "
-        "thread%s), %g-%g °C; %zu files in %s%s\n",
+        "tsfm-infer: %lld frame%s, %d x %d %d-bit -> network %d x %d (batch norm folded), %d "
+        "thread%s, %g-%g °C; %zu files in %s%s\n",
         (long long)res.frames, res.frames == 1 ? "" : "s", res.input_height, res.input_width,
-        res.input_bits, o.height, o.width, res.seconds, res.seconds / double(res.frames),
-        tsfm::max_threads(), tsfm::max_threads() == 1 ? "" : "s", o.range.min_c, o.range.max_c,
-        res.files.size(), out.c_str(), pose ? " (with trajectory)" : "");
+        res.input_bits, o.height, o.width, tsfm::max_threads(), tsfm::max_threads() == 1 ? "" : "s",
+        o.range.min_c, o.range.max_c, res.files.size(), out.c_str(),
+        pose ? " (with trajectory)" : "");
+    std::printf("tsfm-infer: %lld frame%s in %.2f s: %.2f frames/s (decode+net%s+write)\n",
+                (long long)res.frames, res.frames == 1 ? "" : "s", res.frame_seconds,
+                res.frames_per_second(), pose ? "+pose" : "");
+  }
   return 0;
 }
 

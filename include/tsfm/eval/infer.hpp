@@ -19,7 +19,8 @@
 //                      point_cloud.ply (the first frame back-projected, X = D·K⁻¹[u, v, 1]ᵀ in
 //                      camera coordinates, coloured by its N_CC jet thermal image)
 // Every file is written atomically. Frames run through the networks a batch at a time under
-// NoGradGuard, the networks in eval mode.
+// NoGradGuard, the networks in eval mode with batch norm folded into the convs (nn/fold_bn.hpp:
+// the same function up to float rounding, one pass fewer a batch norm).
 #pragma once
 #include <Eigen/Core>
 #include <Eigen/LU>
@@ -31,6 +32,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <functional>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -45,6 +47,7 @@
 #include "../io/image.hpp"
 #include "../io/npy.hpp"
 #include "../nn/disp_resnet.hpp"
+#include "../nn/fold_bn.hpp"
 #include "../nn/module.hpp"
 #include "../nn/pose_resnet.hpp"
 #include "../ops/conv.hpp"
@@ -302,7 +305,10 @@ struct InferResult {
   // Camera-to-world, one a frame; empty without a pose net.
   std::vector<Eigen::Matrix4d> trajectory;
   std::vector<std::string> files;  // written, relative to the output folder
-  double seconds = 0;
+  double seconds = 0;              // the whole call
+  double frame_seconds = 0;        // from the first frame's read to the last file's write
+  // Frames a second, decoding, the networks and writing included.
+  double frames_per_second() const { return frame_seconds > 0 ? frames / frame_seconds : 0; }
 };
 
 namespace detail {
@@ -316,7 +322,7 @@ inline Tensor<float> slice_n(const Tensor<float>& x, Index lo, Index hi) {
 
 // The motions frame i-1 -> frame i for a batch x (m, 1, H, W) of consecutive frames, starting at
 // frame `first` of the batch; frame -1 is prev (1, 1, H, W), the previous batch's last.
-inline void append_motions(nn::PoseResNet<float>& pose, const Tensor<float>& prev,
+inline void append_motions(const nn::FoldedPoseResNet<float>& pose, const Tensor<float>& prev,
                            const Tensor<float>& x, Index first,
                            std::vector<Eigen::Matrix4d>& relative) {
   const Index m = x.n(), p = m - first, hw = x.h() * x.w();
@@ -339,10 +345,11 @@ inline std::string frame_name(Index i) {
 }  // namespace detail
 
 // Runs the networks over the frames of folder `input` and writes the outputs under `out`
-// (created). pose may be null. progress(done, total) is called after each batch.
+// (created). pose may be null. The networks are left as they are (their mode too): the run uses
+// their folded copies. progress(done, total) is called after each batch.
 inline InferResult infer_folder(const std::string& input, const std::string& out,
-                                nn::DispResNet<float>& disp, nn::PoseResNet<float>* pose,
-                                const InferOptions& opt,
+                                const nn::DispResNet<float>& disp,
+                                const nn::PoseResNet<float>* pose, const InferOptions& opt,
                                 const std::function<void(Index, Index)>& progress = {}) {
   namespace fs = std::filesystem;
   const auto t0 = std::chrono::steady_clock::now();
@@ -394,10 +401,13 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
   std::vector<std::pair<io::Image8, io::Image8>> sheet;
 
   NoGradGuard no_grad;
-  const FixedConvWeights<float> fixed(pose ? nn::parameter_data<float>(disp, *pose)
-                                           : nn::parameter_data<float>(disp));
-  const nn::ModeGuard eval_mode(Mode::Eval, &disp, pose);
+  nn::FoldedDispResNet<float> fdisp = nn::fold_batch_norm(disp);
+  std::optional<nn::FoldedPoseResNet<float>> fpose;
+  if (pose) fpose = nn::fold_batch_norm(*pose);
+  const FixedConvWeights<float> fixed(fpose ? nn::parameter_data<float>(fdisp, *fpose)
+                                            : nn::parameter_data<float>(fdisp));
   const Index hw = static_cast<Index>(H) * W;
+  const auto t_first_read = std::chrono::steady_clock::now();
   std::vector<Eigen::Matrix4d> relative;
   Tensor<float> prev;  // (1, 1, H, W) the previous batch's last input
   for (Index b0 = 0; b0 < n; b0 += opt.batch) {
@@ -417,7 +427,7 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
     Tensor<float> x = clipped;  // (m, 1, H, W) the network input
     thermal::normalise(x.data(), x.numel());
 
-    const Tensor<float> d = disp(Var<float>(x))[0].value();  // (m, 1, H, W)
+    const Tensor<float> d = fdisp(Var<float>(x))[0].value();  // (m, 1, H, W)
     for (Index j = 0; j < m; ++j) {
       const std::string name = detail::frame_name(index[b0 + j]);
       std::vector<float> depth(d.data() + j * hw, d.data() + (j + 1) * hw);
@@ -432,8 +442,8 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
         write_point_cloud(path("point_cloud.ply"), depth.data(), jet_image(clipped.data(), H, W),
                           K);
     }
-    if (pose) {
-      detail::append_motions(*pose, prev, x, b0 == 0 ? 1 : 0, relative);
+    if (fpose) {
+      detail::append_motions(*fpose, prev, x, b0 == 0 ? 1 : 0, relative);
       prev = detail::slice_n(x, m - 1, m);
     }
     if (progress) progress(b1, n);
@@ -448,7 +458,9 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
     write_trajectory_tum(path("trajectory_tum.txt"), res.trajectory, stamps);
     io::write_png(path("trajectory.png"), plot_trajectory(res.trajectory, opt.plot));
   }
-  res.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const auto t1 = std::chrono::steady_clock::now();
+  res.frame_seconds = std::chrono::duration<double>(t1 - t_first_read).count();
+  res.seconds = std::chrono::duration<double>(t1 - t0).count();
   return res;
 }
 
