@@ -2,11 +2,16 @@
 // training mode (batch statistics), float. Counters: peak tensor memory of one iteration (MB,
 // from the engine's allocator) and the process's peak RSS so far (MB). For the process figure of
 // one benchmark alone, run it by itself under /usr/bin/time -v with --benchmark_filter.
+// disp_eval_b1: DispResNet forward at B = 1, 256×320 (one thermal frame), in eval mode as a robot
+// runs it (and tsfm-infer): no tape, the conv weights fixed (FixedConvWeights), unfolded and with
+// batch norm folded into the convs (nn/fold_bn.hpp), the folded output checked against the
+// unfolded one before it is timed (counter rel_err). Counter frames_per_s: frames over real time.
 #include <benchmark/benchmark.h>
 #include <sys/resource.h>
 
 #include <optional>
 #include <tsfm/nn/disp_resnet.hpp>
+#include <tsfm/nn/fold_bn.hpp>
 #include <tsfm/nn/pose_resnet.hpp>
 
 using namespace tsfm;
@@ -43,6 +48,41 @@ void disp_fwd(benchmark::State& state, bool record) {
   });
 }
 
+// A DispResNet whose running statistics one training-mode forward on random frames has moved
+// off their initial 0 and 1, so that folding changes every conv.
+nn::DispResNet<float> disp_net_with_statistics() {
+  nn::DispResNet<float> net(1, 1);
+  Rng rng(4);
+  NoGradGuard ng;
+  net(Var<float>(Tensor<float>::uniform({2, 1, kH, kW}, rng)));
+  net.mode = Mode::Eval;
+  return net;
+}
+
+void disp_eval_b1(benchmark::State& state, bool folded) {
+  nn::DispResNet<float> net = disp_net_with_statistics();
+  nn::FoldedDispResNet<float> fnet = nn::fold_batch_norm(net);
+  Rng rng(2);
+  const Var<float> x(Tensor<float>::uniform({1, 1, kH, kW}, rng));
+  NoGradGuard ng;
+  const FixedConvWeights<float> fixed(folded ? nn::parameter_data<float>(fnet)
+                                             : nn::parameter_data<float>(net));
+  const auto forward = [&] { return folded ? fnet(x) : net(x); };
+  if (folded) {  // max |folded - unfolded| / max |unfolded| over the full-resolution disparity
+    const Tensor<float> a = fnet(x)[0].value(), b = net(x)[0].value();
+    const double err = ((a.vec() - b.vec()).abs().maxCoeff()) / b.vec().abs().maxCoeff();
+    state.counters["rel_err"] = err;
+    if (!(err < 1e-4)) state.SkipWithError("folded forward differs from the unfolded one");
+  }
+  run(state, [&] {
+    const std::vector<Var<float>> d = forward();
+    benchmark::DoNotOptimize(d[0].value().data());
+  });
+  // One frame an iteration, over the real time (UseRealTime).
+  state.counters["frames_per_s"] =
+      benchmark::Counter(double(state.iterations()), benchmark::Counter::kIsRate);
+}
+
 void disp_fwd_bwd(benchmark::State& state) {
   nn::DispResNet<float> net(1, 1);
   Rng rng(2);
@@ -72,6 +112,14 @@ void pose_fwd_bwd(benchmark::State& state) {
 
 BENCHMARK_CAPTURE(disp_fwd, tape, true)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(3);
 BENCHMARK_CAPTURE(disp_fwd, inference, false)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->MinTime(3);
+BENCHMARK_CAPTURE(disp_eval_b1, unfolded, false)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->MinTime(3);
+BENCHMARK_CAPTURE(disp_eval_b1, folded, true)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->MinTime(3);
