@@ -26,7 +26,7 @@
 
 #include "../../core/parallel.hpp"
 #include "../../core/tensor.hpp"
-#if defined(__AVX512F__) || defined(__AVX2__)
+#if defined(__AVX__)
 #include <immintrin.h>
 #endif
 
@@ -78,10 +78,14 @@ inline Vec vfma(Vec a, Vec b, Vec c) { return _mm256_fmadd_ps(a, b, c); }
 inline Vec vadd(Vec a, Vec b) { return _mm256_add_ps(a, b); }
 #endif
 
-inline void micro_kernel(Index kc, const float* __restrict a, const float* __restrict b,
-                         float* __restrict c, Index ldc, bool add) {
+// The first RV·V rows of the tile: the full tile, or the fewer vectors an edge panel needs.
+// a: term p's rows at a + p·as; b: term p, column j at b + p·bp + j·bj (packed: as = MR, bp = NR,
+// bj = 1; read in place from A or B otherwise).
+template <int RV>
+inline void micro_kernel_rows(Index kc, const float* __restrict a, Index as,
+                              const float* __restrict b, Index bp, Index bj, float* __restrict c,
+                              Index ldc, bool add) {
 #if defined(__AVX512F__) || (defined(__AVX2__) && defined(__FMA__))
-  constexpr int RV = MR / V;  // vectors a column of the tile
   Vec acc[NR][RV];
 #pragma GCC unroll 8
   for (int j = 0; j < NR; ++j)
@@ -93,12 +97,12 @@ inline void micro_kernel(Index kc, const float* __restrict a, const float* __res
     for (int r = 0; r < RV; ++r) av[r] = vload(a + r * V);
 #pragma GCC unroll 8
     for (int j = 0; j < NR; ++j) {
-      const Vec bj = vbcast(b + j);
+      const Vec bv = vbcast(b + j * bj);
 #pragma GCC unroll 3
-      for (int r = 0; r < RV; ++r) acc[j][r] = vfma(av[r], bj, acc[j][r]);
+      for (int r = 0; r < RV; ++r) acc[j][r] = vfma(av[r], bv, acc[j][r]);
     }
-    a += MR;
-    b += NR;
+    a += as;
+    b += bp;
   }
 #pragma GCC unroll 8
   for (int j = 0; j < NR; ++j) {
@@ -111,13 +115,30 @@ inline void micro_kernel(Index kc, const float* __restrict a, const float* __res
   float acc[NR][MR] = {};
   for (Index p = 0; p < kc; ++p) {
     for (int j = 0; j < NR; ++j)
-      for (int i = 0; i < MR; ++i) acc[j][i] = std::fma(a[i], b[j], acc[j][i]);
-    a += MR;
-    b += NR;
+      for (int i = 0; i < MR; ++i) acc[j][i] = std::fma(a[i], b[j * bj], acc[j][i]);
+    a += as;
+    b += bp;
   }
   for (int j = 0; j < NR; ++j)
     for (int i = 0; i < MR; ++i) c[j * ldc + i] = add ? c[j * ldc + i] + acc[j][i] : acc[j][i];
 #endif
+}
+
+#if defined(__AVX512F__) || (defined(__AVX2__) && defined(__FMA__))
+constexpr int RV = MR / V;  // vectors a column of the tile
+#else
+constexpr int V = MR, RV = 1;
+#endif
+
+// The first rv·V rows (rv <= RV) of the tile.
+inline void micro_kernel(int rv, Index kc, const float* a, Index as, const float* b, Index bp,
+                         Index bj, float* c, Index ldc, bool add) {
+  static_assert(RV <= 3, "micro_kernel: dispatch covers up to 3 vectors");
+  if constexpr (RV >= 3)
+    if (rv == 3) return micro_kernel_rows < RV >= 3 ? 3 : 1 > (kc, a, as, b, bp, bj, c, ldc, add);
+  if constexpr (RV >= 2)
+    if (rv == 2) return micro_kernel_rows < RV >= 2 ? 2 : 1 > (kc, a, as, b, bp, bj, c, ldc, add);
+  micro_kernel_rows<1>(kc, a, as, b, bp, bj, c, ldc, add);
 }
 
 // A panel of op(A) rows [i0, i0 + mr) and terms [p0, p0 + kc) into dst (kc × MR, k-major), rows
@@ -137,14 +158,44 @@ inline void pack_a(float* __restrict dst, const float* A, Index lda, bool trans,
     }
     return;
   }
-  // Transposed: row i of op(A) is column i of A, contiguous in p.
-  for (Index i = 0; i < MR; ++i) {
-    if (i >= mr) {
-      for (Index p = 0; p < kc; ++p) dst[p * MR + i] = 0.f;
-      continue;
+  // Transposed: row i of op(A) is column i of A, contiguous in p. In blocks of 8 terms × 8 rows,
+  // transposed in registers where AVX has them; the rest one by one.
+  constexpr Index PB = 8;
+  const Index pfull = kc / PB * PB;
+#if defined(__AVX__)
+  const Index ifull = mr / 8 * 8;
+  for (Index pb = 0; pb < pfull; pb += PB)
+    for (Index ib = 0; ib < ifull; ib += 8) {
+      const float* src = A + p0 + pb + (i0 + ib) * lda;
+      __m256 r[8], t[8];
+      for (int q = 0; q < 8; ++q) r[q] = _mm256_loadu_ps(src + q * lda);
+      for (int q = 0; q < 8; q += 2) {
+        t[q] = _mm256_unpacklo_ps(r[q], r[q + 1]);
+        t[q + 1] = _mm256_unpackhi_ps(r[q], r[q + 1]);
+      }
+      for (int q = 0; q < 8; q += 4) {
+        r[q] = _mm256_shuffle_ps(t[q], t[q + 2], _MM_SHUFFLE(1, 0, 1, 0));
+        r[q + 1] = _mm256_shuffle_ps(t[q], t[q + 2], _MM_SHUFFLE(3, 2, 3, 2));
+        r[q + 2] = _mm256_shuffle_ps(t[q + 1], t[q + 3], _MM_SHUFFLE(1, 0, 1, 0));
+        r[q + 3] = _mm256_shuffle_ps(t[q + 1], t[q + 3], _MM_SHUFFLE(3, 2, 3, 2));
+      }
+      float* d = dst + pb * MR + ib;
+      for (int q = 0; q < 4; ++q) {
+        _mm256_storeu_ps(d + q * MR, _mm256_permute2f128_ps(r[q], r[q + 4], 0x20));
+        _mm256_storeu_ps(d + (q + 4) * MR, _mm256_permute2f128_ps(r[q], r[q + 4], 0x31));
+      }
     }
-    const float* src = A + p0 + (i0 + i) * lda;
-    for (Index p = 0; p < kc; ++p) dst[p * MR + i] = src[p];
+#else
+  const Index ifull = 0;
+#endif
+  for (Index pb = 0; pb < kc; pb += PB) {
+    const Index pe = std::min(kc, pb + PB);
+    for (Index i = pb < pfull ? ifull : 0; i < mr; ++i) {
+      const float* src = A + p0 + (i0 + i) * lda;
+      for (Index p = pb; p < pe; ++p) dst[p * MR + i] = src[p];
+    }
+    for (Index p = pb; p < pe; ++p)
+      for (Index i = mr; i < MR; ++i) dst[p * MR + i] = 0.f;
   }
 }
 
@@ -177,26 +228,57 @@ inline void gemm_part(Index i0, Index i1, Index j0, Index j1, Index k, const flo
                       bool ta, const float* B, Index ldb, bool tb, float* C, Index ldc,
                       bool accumulate, float* pa, float* pb) {
   alignas(64) float edge[MR * NR];
+  // Panels read in place where the micro-kernel can: op(A)'s whole-vector row panels when A is
+  // not transposed (its rows are contiguous), op(B)'s full-width column panels. The others, and
+  // with them every edge, are packed.
+  struct APanel {
+    const float* p;
+    Index step;
+  };
+  struct BPanel {
+    const float* p;
+    Index pstep, jstep;
+  };
+  APanel ap[(MC + MR - 1) / MR];
+  BPanel bpn[(NC + NR - 1) / NR];
   for (Index jc = j0; jc < j1; jc += NC) {
     const Index nc = std::min(NC, j1 - jc);
     for (Index pc = 0; pc < k; pc += KC) {
       const Index kc = std::min(KC, k - pc);
       const bool add = accumulate || pc > 0;
-      for (Index jr = 0; jr < nc; jr += NR)
-        pack_b(pb + jr * kc, B, ldb, tb, jc + jr, std::min(NR, nc - jr), pc, kc);
+      for (Index jr = 0; jr < nc; jr += NR) {
+        const Index nr = std::min(NR, nc - jr), col = jc + jr;
+        BPanel& b = bpn[jr / NR];
+        if (nr < NR) {
+          pack_b(pb + jr * kc, B, ldb, tb, col, nr, pc, kc);
+          b = {pb + jr * kc, NR, 1};
+        } else {
+          b = tb ? BPanel{B + col + pc * ldb, ldb, 1} : BPanel{B + pc + col * ldb, 1, ldb};
+        }
+      }
       for (Index ic = i0; ic < i1; ic += MC) {
         const Index mc = std::min(MC, i1 - ic);
-        for (Index ir = 0; ir < mc; ir += MR)
-          pack_a(pa + ir * kc, A, lda, ta, ic + ir, std::min(MR, mc - ir), pc, kc);
+        for (Index ir = 0; ir < mc; ir += MR) {
+          const Index mr = std::min(MR, mc - ir);
+          if (!ta && mr % V == 0) {
+            ap[ir / MR] = {A + ic + ir + pc * lda, lda};
+          } else {
+            pack_a(pa + ir * kc, A, lda, ta, ic + ir, mr, pc, kc);
+            ap[ir / MR] = {pa + ir * kc, MR};
+          }
+        }
         for (Index jr = 0; jr < nc; jr += NR) {
           const Index nr = std::min(NR, nc - jr);
+          const BPanel& b = bpn[jr / NR];
           for (Index ir = 0; ir < mc; ir += MR) {
             const Index mr = std::min(MR, mc - ir);
+            const int rv = static_cast<int>((mr + V - 1) / V);
+            const APanel& a = ap[ir / MR];
             float* c = C + (ic + ir) + (jc + jr) * ldc;
-            if (mr == MR && nr == NR) {
-              micro_kernel(kc, pa + ir * kc, pb + jr * kc, c, ldc, add);
+            if (mr == rv * V && nr == NR) {
+              micro_kernel(rv, kc, a.p, a.step, b.p, b.pstep, b.jstep, c, ldc, add);
             } else {
-              micro_kernel(kc, pa + ir * kc, pb + jr * kc, edge, MR, false);
+              micro_kernel(rv, kc, a.p, a.step, b.p, b.pstep, b.jstep, edge, MR, false);
               for (Index j = 0; j < nr; ++j)
                 for (Index i = 0; i < mr; ++i)
                   c[i + j * ldc] = add ? c[i + j * ldc] + edge[i + j * MR] : edge[i + j * MR];
