@@ -7,6 +7,9 @@
 // Leaves with requires_grad (parameters, inputs under test) keep their gradient, which
 // accumulates across backward calls until zero_grad(). Under NoGradGuard, ops record nothing and
 // save nothing: results are plain values.
+//
+// With a profiler attached to the thread (core/profile.hpp), record() charges each op's forward
+// and backward() each node's backward to it.
 #pragma once
 #include <functional>
 #include <memory>
@@ -14,6 +17,7 @@
 #include <utility>
 #include <vector>
 
+#include "profile.hpp"
 #include "tensor.hpp"
 
 namespace tsfm {
@@ -102,6 +106,9 @@ namespace detail {
 // input needs a gradient; otherwise the result is a plain value and `backward` is discarded.
 template <class T, class F>
 Var<T> record(const char* op, Tensor<T> value, std::vector<Var<T>> inputs, F&& backward) {
+  if (profile::Profiler* p = profile::active())
+    p->record(op, profile::forward_flops(op, value.shape(),
+                                         inputs.size() > 1 ? &inputs[1].shape() : nullptr));
   auto node = std::make_shared<Node<T>>();
   node->value = std::move(value);
   node->op = op;
@@ -176,10 +183,15 @@ void backward(const std::vector<Var<T>>& outputs, const std::vector<Tensor<T>>& 
     if (!outputs[i].requires_grad()) continue;
     outputs[i].node()->grad_buffer().vec() += seeds[i].vec();
   }
+  profile::Profiler* const prof = profile::active();
   for (auto it = order.rbegin(); it != order.rend(); ++it) {
     Node<T>& n = **it;
     if (!n.backward) continue;  // a leaf: keep its gradient
-    if (n.grad.shape() == n.value.shape()) n.backward(n);
+    if (n.grad.shape() == n.value.shape()) {
+      const profile::Scope timed(prof, n.op, profile::Pass::Backward,
+                                 prof ? profile::backward_flops(n) : 0);
+      n.backward(n);
+    }
     // Done with this node: free its links, saved state and gradient.
     n.backward = nullptr;
     n.inputs.clear();
