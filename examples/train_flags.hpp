@@ -22,6 +22,7 @@ struct Command {
   train::TrainConfig train;
   int threads = 0;
   bool quiet = false;
+  Index profile = 0;  // > 0: time this many steps, print where the time goes, and exit
 };
 
 struct Flag;
@@ -291,6 +292,11 @@ inline std::vector<Flag> train_flags() {
              {"none", "pose", "all"}, recompute, recompute_str),
       flag("--no-augment", TSFM_FIELD(augment), false, "No flip or zoom-crop augmentation"),
       flag("--quiet", TSFM_TOOL(quiet), true, "Print only epoch summaries and errors"),
+      option("--profile", TSFM_TOOL(profile),
+             "Time N training steps, print their self time by op and pass (the top 15, share of "
+             "the step, GFLOP/s of the convolutions) and exit; writes nothing")
+          .check(CLI::Range(Index(1), Index(1000000)))
+          .no_default(),
   };
 }
 

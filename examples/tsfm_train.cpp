@@ -4,11 +4,13 @@
 // [γT, γV, λT, λV] applies unless a flag overrides it.
 //   tsfm-train DATA --name ours_ms --mode MS --scene-type indoor --epochs 10 --with-gt
 //   tsfm-train DATA --name ours_ms --resume           continue after an interruption
+//   tsfm-train DATA --mode MS --profile 3             where a step's time goes, then exit
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <tsfm/core/parallel.hpp>
+#include <tsfm/core/profile.hpp>
 #include <tsfm/train/trainer.hpp>
 
 #include "train_flags.hpp"
@@ -38,6 +40,12 @@ int main(int argc, char** argv) {
   tool::apply_preset(cmd, flags, opts);
   train::TrainConfig& cfg = cmd.train;
   const bool quiet = cmd.quiet;
+  if (cmd.profile > 0 && cfg.resume) {
+    std::fprintf(stderr,
+                 "tsfm-train: --profile times the steps of a new run (or of --pretrained-* "
+                 "weights) and reads no checkpoint; give it without --resume\n");
+    return 1;
+  }
 
   try {
     tool::check_table(flags);
@@ -80,13 +88,24 @@ int main(int argc, char** argv) {
           cfg.data.c_str(), loss::mode_name(c.loss.mode), scene_name(c.scene), c.loss.gamma_T,
           c.loss.gamma_V, c.loss.lambda_T, c.loss.lambda_V, c.height, c.width, (long long)c.batch,
           c.epochs, c.epochs == 1 ? "" : "s", (long long)c.epoch_size, max_threads(),
-          max_threads() == 1 ? "" : "s", c.run_dir().c_str());
+          max_threads() == 1 ? "" : "s",
+          cmd.profile > 0 ? "a profile, nothing written" : c.run_dir().c_str());
     if (!quiet && (c.pose_scale != nn::PoseResNet<float>::kReferenceScale || c.pose_lr_scale != 1))
       std::printf(
           "tsfm-train: beyond the paper: pose output scale %g (paper 0.01), pose lr %g x "
           "--lr (paper 1)\n",
           c.pose_scale, c.pose_lr_scale);
     std::fflush(stdout);  // the header shows in a log before the first step's line
+    if (cmd.profile > 0) {
+      const profile::Profiler p = t.profile(cmd.profile);
+      std::printf(
+          "%sprofile: %lld step%s, %.3f s a step, %d thread%s; self time by op and pass "
+          "(core/profile.hpp)\n\n%s",
+          tty ? "\r\033[K" : "", (long long)p.sessions(), p.sessions() == 1 ? "" : "s",
+          p.seconds() / double(p.sessions()), max_threads(), max_threads() == 1 ? "" : "s",
+          p.table(15).c_str());
+      return 0;
+    }
     t.run();
     std::printf("%sdone: %s\n", tty ? "\r\033[K" : "", c.run_dir().c_str());
     return 0;

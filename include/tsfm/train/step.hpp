@@ -6,11 +6,14 @@
 // With recomputation on, a network's activations are not kept through the loss: each call runs
 // again during backward (core/recompute.hpp), trading a second forward for peak memory. The
 // numbers are the same either way.
+// Under a profiler (core/profile.hpp), Adam's update is the entry ("adam", step); the guard's
+// copies and checks count as time outside ops.
 #pragma once
 #include <cmath>
 #include <string>
 #include <vector>
 
+#include "../core/profile.hpp"
 #include "../core/recompute.hpp"
 #include "../data/dataset.hpp"
 #include "../loss/multispectral.hpp"
@@ -124,6 +127,7 @@ inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch&
   };
   m.set_mode(Mode::Train);
   opt.zero_grad();
+  profile::mark();  // the copies above are not the first op's forward
   StepResult r;
   {
     // The weights are fixed until opt.step(): each conv layer's transform is made once a step.
@@ -154,7 +158,10 @@ inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch&
     r.problem = "a non-finite gradient in " + bad;
     return r;
   }
-  opt.step();
+  {
+    const profile::Scope timed("adam");
+    opt.step();
+  }
   r.applied = true;
   return r;
 }

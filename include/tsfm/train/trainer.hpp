@@ -359,11 +359,8 @@ class Trainer {
     const auto t0 = std::chrono::steady_clock::now();
     while (st.step < total && st.epoch < cfg_.epochs) {
       const data::Batch b = loader_->next();
-      loss::LossConfig lc = cfg_.loss;
-      lc.lambda_V = lambda_V(st.step);
-      if (lc.mode == loss::LossMode::MS && lc.lambda_V == 0) lc.mode = loss::LossMode::T;
-      opt_->freeze("disp.", st.step < cfg_.depth_warmup);
-      const StepResult r = train_step(model_, *opt_, b, lc);
+      const double lambda = lambda_V(st.step);
+      const StepResult r = take_step(st.step, b);
       const Index iter = st.step % cfg_.epoch_size;
       ++st.step, ++taken;
       if (r.applied) {
@@ -376,7 +373,7 @@ class Trainer {
       full.row({std::to_string(st.step), std::to_string(st.epoch), std::to_string(iter + 1),
                 detail::fmt(r.loss), detail::fmt(r.rec_T), detail::fmt(r.gc_T),
                 detail::fmt(r.rec_V), detail::fmt(r.gc_V), detail::fmt(r.smooth),
-                detail::fmt(r.valid_T), detail::fmt(r.valid_V), detail::fmt(lc.lambda_V),
+                detail::fmt(r.valid_T), detail::fmt(r.valid_V), detail::fmt(lambda),
                 r.applied ? "0" : "1"});
       if (ev_.on_step)
         ev_.on_step(st.step, st.epoch, iter + 1, cfg_.epoch_size, r,
@@ -391,6 +388,25 @@ class Trainer {
       }
     }
     return taken;
+  }
+
+  // Times n steps as run() takes a run's first n, each one profile::Session of the profiler
+  // returned (the batch's loading, on the loader's thread, is outside them), and writes nothing:
+  // no run folder, log or checkpoint. The model and Adam's state are left n steps on.
+  profile::Profiler profile(Index n) {
+    check(n >= 1, "Trainer::profile: needs at least 1 step, got ", n);
+    profile::Profiler p;
+    loader_->seek(0);
+    for (Index step = 0; step < n; ++step) {
+      const data::Batch b = loader_->next();
+      StepResult r;
+      {
+        const profile::Session timed(p);
+        r = take_step(step, b);
+      }
+      if (!r.applied) say("step " + std::to_string(step + 1) + " skipped: " + r.problem);
+    }
+    return p;
   }
 
   // Validation without GT: the mean loss over the first val_batches validation batches, nets in
@@ -430,6 +446,15 @@ class Trainer {
  private:
   void say(const std::string& s) {
     if (ev_.on_message) ev_.on_message(s);
+  }
+
+  // The step at index `step` of a run on batch b: λV's schedule, the depth net's warm-up.
+  StepResult take_step(Index step, const data::Batch& b) {
+    loss::LossConfig lc = cfg_.loss;
+    lc.lambda_V = lambda_V(step);
+    if (lc.mode == loss::LossMode::MS && lc.lambda_V == 0) lc.mode = loss::LossMode::T;
+    opt_->freeze("disp.", step < cfg_.depth_warmup);
+    return train_step(model_, *opt_, b, lc);
   }
 
   // Refuses a resume with settings other than the run's (run.json); says so when the thread count
