@@ -5,12 +5,16 @@
 // The batch comes from a small synthetic dataset rendered into a temporary folder first.
 // Counters: peak tensor memory of a step (MB, the engine's allocator) and the process's peak RSS
 // (MB); for one benchmark's process figure run it alone under
-// /usr/bin/time -v with --benchmark_filter.
+// /usr/bin/time -v with --benchmark_filter. And where a step's time goes, as tsfm-train --profile
+// prints it (core/profile.hpp): seconds a step of the top op·passes by self time, named
+// "op/pass" ("conv2d_act/backward"), of the rest together ("more_ops"), outside ops ("other"),
+// and the convolutions' GFLOP/s ("conv2d_act/backward_GFLOPs").
 #include <benchmark/benchmark.h>
 #include <sys/resource.h>
 #include <unistd.h>
 
 #include <filesystem>
+#include <tsfm/core/profile.hpp>
 #include <tsfm/synth/world.hpp>
 #include <tsfm/train/checkpoint.hpp>
 #include <tsfm/train/step.hpp>
@@ -20,6 +24,7 @@ using namespace tsfm;
 namespace {
 constexpr Index kB = 4;
 constexpr int kH = 256, kW = 320;
+constexpr std::size_t kTopCounters = 10;  // op·passes reported by name
 
 double rss_mb() {
   rusage u{};
@@ -57,9 +62,20 @@ void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc) {
   train::StepResult r = train::train_step(m, opt, b, cfg);  // warm-up: first-touch allocations
   reset_peak_tensor_bytes();
   const std::int64_t base = live_tensor_bytes();
+  profile::Profiler prof;
   for (auto _ : state) {
-    r = train::train_step(m, opt, b, cfg);
+    {
+      const profile::Session timed(prof);
+      r = train::train_step(m, opt, b, cfg);
+    }
     if (!r.applied) state.SkipWithError(r.problem.c_str());
+  }
+  for (const profile::Row& row : prof.rows(kTopCounters)) {
+    if (row.op == "total") continue;
+    const std::string name =
+        row.pass.empty() ? (row.op == "other" ? "other" : "more_ops") : row.op + "/" + row.pass;
+    state.counters[name] = row.seconds;
+    if (row.gflops > 0) state.counters[name + "_GFLOPs"] = row.gflops;
   }
   state.counters["loss"] = r.loss;
   state.counters["peak_tensor_MB"] = double(peak_tensor_bytes() - base) / 1e6;
