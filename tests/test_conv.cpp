@@ -1,3 +1,5 @@
+#include <cstring>
+#include <limits>
 #include <tsfm/ops/conv.hpp>
 #include <tsfm/ops/elementwise.hpp>
 #include <tsfm/ops/reduce.hpp>
@@ -288,6 +290,74 @@ TEST_CASE("gemm: the same bits whatever the thread count") {
   set_threads(threads);
   CHECK(C1 == C2);
   CHECK(C2 == C3);
+}
+
+TEST_CASE("bfloat16: round to nearest even, NaN and infinity kept") {
+  using detail::from_bf16;
+  using detail::to_bf16;
+  CHECK(to_bf16(1.f) == 0x3f80);
+  CHECK(to_bf16(-2.f) == 0xc000);
+  CHECK(to_bf16(1.f + 0x1p-8f) == 0x3f80);             // halfway, to the even neighbour below
+  CHECK(to_bf16(1.f + 3 * 0x1p-8f) == 0x3f82);         // halfway, to the even neighbour above
+  CHECK(to_bf16(1.f + 0x1p-8f + 0x1p-20f) == 0x3f81);  // past halfway: up
+  CHECK(from_bf16(to_bf16(3.140625f)) == 3.140625f);   // exact in bfloat16
+  CHECK(std::isinf(from_bf16(to_bf16(std::numeric_limits<float>::infinity()))));
+  CHECK(std::isnan(from_bf16(to_bf16(std::numeric_limits<float>::quiet_NaN()))));
+  const std::uint32_t snan_bits = 0x7f800001u;  // a NaN that naive rounding would make infinite
+  float snan;
+  std::memcpy(&snan, &snan_bits, sizeof snan);
+  CHECK(std::isnan(from_bf16(to_bf16(snan))));
+}
+
+// The bfloat16 GEMM is the float sum of products of the operands rounded to bfloat16: against
+// the triple loop on rounded operands it differs by float rounding only.
+TEST_CASE("gemm_bf16: equals the triple loop on operands rounded to bfloat16") {
+  if (!detail::bf16_supported()) {
+    MESSAGE("no AVX512_BF16 on this CPU or in this build: the bfloat16 GEMM is not tested here");
+    CHECK_THROWS_WITH_AS(set_matmul_precision(MatmulPrecision::BFloat16),
+                         doctest::Contains("precision bf16: needs a CPU with AVX512_BF16"),
+                         tsfm::Error);
+    return;
+  }
+  Rng rng(9);
+  const Index shapes[][3] = {{1, 1, 1},     {47, 9, 5},    {48, 8, 384},  {49, 7, 385},
+                             {97, 17, 769}, {300, 64, 33}, {5, 200, 700}, {260, 3100, 3}};
+  for (const auto& sh : shapes)
+    for (int mode = 0; mode < 8; ++mode) {
+      const Index m = sh[0], n = sh[1], k = sh[2];
+      const bool ta = mode & 1, tb = mode & 2, acc = mode & 4;
+      const Index lda = (ta ? k : m) + 3, ldb = (tb ? n : k) + 1, ldc = m + 2;
+      CAPTURE(m);
+      CAPTURE(n);
+      CAPTURE(k);
+      CAPTURE(mode);
+      std::vector<float> A(static_cast<std::size_t>(lda * (ta ? m : k))),
+          B(static_cast<std::size_t>(ldb * (tb ? k : n))), C(static_cast<std::size_t>(ldc * n));
+      for (auto* v : {&A, &B, &C})
+        for (float& e : *v) e = static_cast<float>(rng.uniform(-1, 1));
+      std::vector<float> ref = C, Ar = A, Br = B, via = C;
+      for (float& e : Ar) e = detail::from_bf16(detail::to_bf16(e));
+      for (float& e : Br) e = detail::from_bf16(detail::to_bf16(e));
+      detail::gemm_bf16(m, n, k, A.data(), lda, ta, B.data(), ldb, tb, C.data(), ldc, acc);
+      detail::gemm_naive(m, n, k, Ar.data(), lda, ta, Br.data(), ldb, tb, ref.data(), ldc, acc);
+      {
+        MatmulPrecisionGuard bf16(MatmulPrecision::BFloat16);  // gemm() dispatches to it
+        detail::gemm(m, n, k, A.data(), lda, ta, B.data(), ldb, tb, via.data(), ldc, acc);
+      }
+      CHECK(matmul_precision() == MatmulPrecision::Float32);
+      double worst = 0;
+      for (Index j = 0; j < n; ++j)
+        for (Index i = 0; i < ldc; ++i) {
+          const std::size_t e = static_cast<std::size_t>(i + j * ldc);
+          if (i >= m) {
+            CHECK(C[e] == ref[e]);
+            continue;
+          }
+          worst = std::max(worst, std::abs(double(C[e]) - double(ref[e])));
+        }
+      CHECK(worst <= 4e-7 * std::sqrt(double(k)) * 8 + 1e-6);
+      CHECK(via == C);
+    }
 }
 
 TEST_CASE("conv2d: errors name the op and the shapes") {

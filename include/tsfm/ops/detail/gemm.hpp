@@ -17,7 +17,7 @@
 // of k, fused multiply-adds from zero: the same operations whatever the thread count or the split,
 // so results are bit-identical run to run and across thread counts. Threads split C's columns (or
 // its rows, where C is narrow) into fixed parts; inside an OpenMP region the GEMM runs on one thread.
-// Double precision goes through Eigen's GEMM (the tests' and gradient checks' precision).
+// Double precision, and matrix-vector products, go through Eigen.
 #pragma once
 #include <Eigen/Core>
 #include <algorithm>
@@ -26,9 +26,50 @@
 
 #include "../../core/parallel.hpp"
 #include "../../core/tensor.hpp"
+#include "gemm_bf16.hpp"
 #if defined(__AVX__)
 #include <immintrin.h>
 #endif
+
+namespace tsfm {
+
+// The precision of the convolutions' float GEMMs, for the whole process: Float32 (the default) or
+// BFloat16 (operands rounded to bfloat16, products summed in float; see gemm_bf16.hpp), where
+// the CPU has AVX512_BF16. Set it before the work starts, not while GEMMs run.
+enum class MatmulPrecision { Float32, BFloat16 };
+
+namespace detail {
+inline MatmulPrecision& matmul_precision_state() {
+  static MatmulPrecision p = MatmulPrecision::Float32;
+  return p;
+}
+}  // namespace detail
+
+inline MatmulPrecision matmul_precision() { return detail::matmul_precision_state(); }
+
+inline void set_matmul_precision(MatmulPrecision p) {
+  check(p != MatmulPrecision::BFloat16 || detail::bf16_supported(),
+        "precision bf16: needs a CPU with AVX512_BF16 and a build for it (-march=native on such a "
+        "CPU); this ",
+        TSFM_HAVE_BF16 ? "CPU lacks AVX512_BF16" : "build has no bfloat16 kernel");
+  detail::matmul_precision_state() = p;
+}
+
+// While alive, the GEMMs run at the given precision; the previous one afterwards.
+class MatmulPrecisionGuard {
+ public:
+  explicit MatmulPrecisionGuard(MatmulPrecision p) : prev_(matmul_precision()) {
+    set_matmul_precision(p);
+  }
+  ~MatmulPrecisionGuard() { detail::matmul_precision_state() = prev_; }
+  MatmulPrecisionGuard(const MatmulPrecisionGuard&) = delete;
+  MatmulPrecisionGuard& operator=(const MatmulPrecisionGuard&) = delete;
+
+ private:
+  MatmulPrecision prev_;
+};
+
+}  // namespace tsfm
 
 namespace tsfm::detail {
 
@@ -293,6 +334,35 @@ inline void gemm_part(Index i0, Index i1, Index j0, Index j1, Index k, const flo
 inline Index round_up(Index v, Index to) { return (v + to - 1) / to * to; }
 }  // namespace gemm_impl
 
+// Eigen's GEMM (or GEMV), same contract.
+template <class T>
+void gemm_eigen(Index m, Index n, Index k, const T* A, Index lda, bool ta, const T* B, Index ldb,
+                bool tb, T* C, Index ldc, bool accumulate) {
+  using Mat = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic>;
+  using Map = Eigen::Map<const Mat, 0, Eigen::OuterStride<>>;
+  Eigen::Map<Mat, 0, Eigen::OuterStride<>> Cm(C, m, n, Eigen::OuterStride<>(ldc));
+  if (k <= 0) {
+    if (!accumulate) Cm.setZero();
+    return;
+  }
+  const Map Am(A, ta ? k : m, ta ? m : k, Eigen::OuterStride<>(lda));
+  const Map Bm(B, tb ? n : k, tb ? k : n, Eigen::OuterStride<>(ldb));
+  auto run = [&](const auto& a, const auto& b) {
+    if (accumulate)
+      Cm.noalias() += a * b;
+    else
+      Cm.noalias() = a * b;
+  };
+  if (ta && tb)
+    run(Am.transpose(), Bm.transpose());
+  else if (ta)
+    run(Am.transpose(), Bm);
+  else if (tb)
+    run(Am, Bm.transpose());
+  else
+    run(Am, Bm);
+}
+
 // C (m × n, ldc) = op(A) · op(B), or += when accumulate; op(A) m × k, op(B) k × n, column-major
 // with leading dimensions lda, ldb; ta / tb: A / B stored transposed. Outside an OpenMP region it
 // splits C between max_threads() threads.
@@ -300,6 +370,10 @@ inline void gemm(Index m, Index n, Index k, const float* A, Index lda, bool ta, 
                  Index ldb, bool tb, float* C, Index ldc, bool accumulate) {
   using namespace gemm_impl;
   if (m <= 0 || n <= 0) return;
+  if (matmul_precision() == MatmulPrecision::BFloat16)
+    return gemm_bf16(m, n, k, A, lda, ta, B, ldb, tb, C, ldc, accumulate);
+  // A matrix-vector product (the 1-channel heads): Eigen's GEMV, one thread, is made for it.
+  if (n == 1) return gemm_eigen(m, n, k, A, lda, ta, B, ldb, tb, C, ldc, accumulate);
   if (k <= 0) {
     if (!accumulate)
       for (Index j = 0; j < n; ++j) std::fill(C + j * ldc, C + j * ldc + m, 0.f);
@@ -336,32 +410,10 @@ inline void gemm(Index m, Index n, Index k, const float* A, Index lda, bool ta, 
   }
 }
 
-// Double precision: Eigen's GEMM, same contract.
+// Double precision: Eigen's GEMM (the tests' and gradient checks' precision).
 inline void gemm(Index m, Index n, Index k, const double* A, Index lda, bool ta, const double* B,
                  Index ldb, bool tb, double* C, Index ldc, bool accumulate) {
-  using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic>;
-  using Map = Eigen::Map<const Mat, 0, Eigen::OuterStride<>>;
-  Eigen::Map<Mat, 0, Eigen::OuterStride<>> Cm(C, m, n, Eigen::OuterStride<>(ldc));
-  if (k <= 0) {
-    if (!accumulate) Cm.setZero();
-    return;
-  }
-  const Map Am(A, ta ? k : m, ta ? m : k, Eigen::OuterStride<>(lda));
-  const Map Bm(B, tb ? n : k, tb ? k : n, Eigen::OuterStride<>(ldb));
-  auto run = [&](const auto& a, const auto& b) {
-    if (accumulate)
-      Cm.noalias() += a * b;
-    else
-      Cm.noalias() = a * b;
-  };
-  if (ta && tb)
-    run(Am.transpose(), Bm.transpose());
-  else if (ta)
-    run(Am.transpose(), Bm);
-  else if (tb)
-    run(Am, Bm.transpose());
-  else
-    run(Am, Bm);
+  gemm_eigen(m, n, k, A, lda, ta, B, ldb, tb, C, ldc, accumulate);
 }
 
 // The plain triple loop, the reference the tests hold gemm to (accumulating in double).
