@@ -273,6 +273,65 @@ void check_net_fixture(const std::string& name, bool pose_net, double tol, doubl
 }
 }  // namespace
 
+// --precision bf16 rounds the conv GEMMs' operands to bfloat16, 8 bits of mantissa where float
+// has 24. A training forward and backward of DispResNet, against double:
+// - the outputs stay within 1 % of their norm;
+// - each parameter's gradient stays within 4 × 2^16 times float's own error (the ratio of the
+//   two unit roundoffs), plus 1 %. Float's error is itself 10-100 times its unit roundoff in the
+//   encoder's gradients, where batch norm's backward subtracts nearly equal terms, so bfloat16's
+//   is tens of percent there and a plain bound would say nothing;
+// - the whole gradient points the same way: cosine above 0.95.
+TEST_CASE("networks: DispResNet forward and backward in bfloat16 against float and double") {
+  if (!detail::bf16_supported()) {
+    MESSAGE("no AVX512_BF16 on this CPU or in this build: bfloat16 is not tested here");
+    return;
+  }
+  Rng rng(12);
+  const Tensor<double> x0 = Tensor<double>::normal({2, 1, 64, 96}, rng);
+  std::vector<Tensor<double>> seeds;
+  for (int s = 0; s < 4; ++s)
+    seeds.push_back(Tensor<double>::normal({2, 1, 64 >> s, 96 >> s}, rng));
+  // Outputs, then parameter gradients, in double; the same initial weights in every precision.
+  auto run = [&](auto zero, MatmulPrecision p) {
+    using T = decltype(zero);
+    MatmulPrecisionGuard guard(p);
+    DispResNet<T> net(1, 3);
+    const std::vector<Var<T>> ds = net(Var<T>(x0.cast<T>()));
+    std::vector<Tensor<T>> sd;
+    for (const auto& s : seeds) sd.push_back(s.cast<T>());
+    backward(ds, sd);
+    std::vector<Tensor<double>> r;
+    for (const auto& d : ds) r.push_back(d.value().template cast<double>());
+    for (Var<T>* v : nn::parameters<T>(net)) r.push_back(v->grad().template cast<double>());
+    return r;
+  };
+  const auto d64 = run(0.0, MatmulPrecision::Float32);
+  const auto f32 = run(0.f, MatmulPrecision::Float32);
+  const auto b16 = run(0.f, MatmulPrecision::BFloat16);
+  auto rel = [](const Tensor<double>& a, const Tensor<double>& b) {
+    return (a.vec() - b.vec()).matrix().norm() / (b.vec().matrix().norm() + 1e-300);
+  };
+  double worst_out = 0, worst_ratio = 0, dot = 0, n16 = 0, n64 = 0;
+  for (std::size_t i = 0; i < d64.size(); ++i) {
+    const double e16 = rel(b16[i], d64[i]), e32 = rel(f32[i], d64[i]);
+    if (i < 4) {
+      worst_out = std::max(worst_out, e16);
+      continue;
+    }
+    CAPTURE(i);
+    CHECK(e16 <= 4 * 65536 * e32 + 1e-2);
+    worst_ratio = std::max(worst_ratio, e16 / (e32 + 1e-300));
+    dot += (b16[i].vec() * d64[i].vec()).sum();
+    n16 += b16[i].vec().square().sum();
+    n64 += d64[i].vec().square().sum();
+  }
+  const double cosine = dot / std::sqrt(n16 * n64);
+  MESSAGE("bfloat16: outputs within ", worst_out, " of double; gradients' error up to ",
+          worst_ratio, " times float's; cosine ", cosine);
+  CHECK(worst_out <= 1e-2);
+  CHECK(cosine >= 0.95);
+}
+
 TEST_CASE("whole networks match the PyTorch formula-weight fixtures") {
   for (const char* mode : {"train", "eval"}) {
     const std::string m = mode;
