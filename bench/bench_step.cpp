@@ -1,6 +1,6 @@
 // One training step as tsfm-train takes it: B = 4, 256×320, 3 views, mode MS (both networks on
 // every view, the full multi-spectral loss with forward depth warping, backward, Adam), and mode
-// T for comparison. The default recomputes the pose net's activations during backward; MS is
+// T for comparison, and MS with --precision bf16 (where the CPU has AVX512_BF16). The default recomputes the pose net's activations during backward; MS is
 // also run with no recomputation and with both nets' (the same numbers, other memory and time).
 // The batch comes from a small synthetic dataset rendered into a temporary folder first.
 // Counters: peak tensor memory of a step (MB, the engine's allocator) and the process's peak RSS
@@ -53,7 +53,17 @@ const data::Batch& batch() {
   return b;
 }
 
-void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc) {
+void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc,
+          MatmulPrecision precision = MatmulPrecision::Float32) {
+  if (precision == MatmulPrecision::BFloat16 && !bf16_matmul_supported()) {
+    state.SkipWithError("no AVX512_BF16 on this CPU or in this build");
+    return;
+  }
+  // Arg: the thread count (0: OpenMP's default).
+  const int threads = state.range(0) > 0 ? static_cast<int>(state.range(0)) : max_threads();
+  const int threads_before = max_threads();
+  set_threads(threads);
+  const MatmulPrecisionGuard guard(precision);
   const data::Batch& b = batch();
   train::TrainModel m(1, 0);
   m.recompute = rc;
@@ -80,6 +90,8 @@ void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc) {
   state.counters["loss"] = r.loss;
   state.counters["peak_tensor_MB"] = double(peak_tensor_bytes() - base) / 1e6;
   state.counters["peak_rss_MB"] = rss_mb();
+  state.counters["threads"] = threads;
+  set_threads(threads_before);
 }
 
 void BM_StepMS(benchmark::State& s) { step(s, loss::LossMode::MS, train::kDefaultRecompute); }
@@ -90,10 +102,18 @@ void BM_StepMS_RecomputeAll(benchmark::State& s) {
   step(s, loss::LossMode::MS, train::Recompute::All);
 }
 void BM_StepT(benchmark::State& s) { step(s, loss::LossMode::T, train::kDefaultRecompute); }
+void BM_StepMS_BF16(benchmark::State& s) {
+  step(s, loss::LossMode::MS, train::kDefaultRecompute, MatmulPrecision::BFloat16);
+}
 }  // namespace
 
-BENCHMARK(BM_StepMS)->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime();
-BENCHMARK(BM_StepMS_NoRecompute)->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime();
-BENCHMARK(BM_StepMS_RecomputeAll)->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime();
-BENCHMARK(BM_StepT)->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime();
+// Arg: threads; 0 is OpenMP's default (OMP_NUM_THREADS or every core). BM_StepMS also at 1 and
+// 2 threads, for the scaling.
+#define TSFM_STEP_BENCH(f) \
+  BENCHMARK(f)->ArgName("threads")->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime()
+TSFM_STEP_BENCH(BM_StepMS)->Arg(0)->Arg(1)->Arg(2);
+TSFM_STEP_BENCH(BM_StepMS_BF16)->Arg(0);
+TSFM_STEP_BENCH(BM_StepMS_NoRecompute)->Arg(0);
+TSFM_STEP_BENCH(BM_StepMS_RecomputeAll)->Arg(0);
+TSFM_STEP_BENCH(BM_StepT)->Arg(0);
 BENCHMARK_MAIN();

@@ -145,6 +145,8 @@ inline std::vector<Flag> train_flags() {
   const auto recompute_str = [](train::Recompute r) {
     return std::string(train::recompute_name(r));
   };
+  const auto precision = [](const std::string& s) { return parse_precision(s); };
+  const auto precision_str = [](MatmulPrecision p) { return std::string(precision_name(p)); };
   const Index max_epoch_size = Index(1) << 40;
   return {
       option("data", TSFM_FIELD(data), "Dataset root (prepared ViViD layout)").required(),
@@ -290,6 +292,10 @@ inline std::vector<Flag> train_flags() {
              "Recompute activations in backward for less memory: none, pose or all (same "
              "numbers, slower)",
              {"none", "pose", "all"}, recompute, recompute_str),
+      choice("--precision", TSFM_FIELD(precision),
+             "The training steps' conv GEMMs: f32, or bf16 (bfloat16 operands, float sums and "
+             "float weights; needs a CPU with AVX512_BF16)",
+             {"f32", "bf16"}, precision, precision_str),
       flag("--no-augment", TSFM_FIELD(augment), false, "No flip or zoom-crop augmentation"),
       flag("--quiet", TSFM_TOOL(quiet), true, "Print only epoch summaries and errors"),
       option("--profile", TSFM_TOOL(profile),

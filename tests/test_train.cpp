@@ -175,6 +175,44 @@ TEST_CASE("train_step: recomputing the networks' activations gives the same step
                        Error);
 }
 
+TEST_CASE("train_step in bfloat16: the same numbers run after run, near float's; its names") {
+  CHECK(parse_precision("bf16") == MatmulPrecision::BFloat16);
+  CHECK(std::string(precision_name(MatmulPrecision::Float32)) == "f32");
+  CHECK_THROWS_WITH_AS(parse_precision("fp16"), "precision: expected f32 or bf16, got 'fp16'",
+                       Error);
+  train::TrainConfig c;
+  CHECK(c.settings()["precision"] == "f32");  // run.json keeps it: it changes the numbers
+  c.precision = MatmulPrecision::BFloat16;
+  CHECK(c.settings()["precision"] == "bf16");
+  if (!bf16_matmul_supported()) {
+    MESSAGE("no AVX512_BF16 on this CPU or in this build: bfloat16 steps are not tested here");
+    return;
+  }
+  const data::Batch b = sample_batch("train_indoor.txt", false);
+  const loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  const auto run = [&](MatmulPrecision p, std::vector<double>& losses) {
+    const MatmulPrecisionGuard guard(p);
+    train::TrainModel m(1, 5);
+    Adam<float> opt(named_parameters<float>(m), AdamOptions{});
+    for (int i = 0; i < 3; ++i) {
+      const train::StepResult r = train::train_step(m, opt, b, cfg);
+      CHECK(r.applied);
+      losses.push_back(r.loss);
+    }
+  };
+  std::vector<double> f32, b16, again;
+  run(MatmulPrecision::Float32, f32);
+  run(MatmulPrecision::BFloat16, b16);
+  run(MatmulPrecision::BFloat16, again);
+  CHECK(b16 == again);
+  for (std::size_t i = 0; i < f32.size(); ++i) {
+    CAPTURE(i);
+    CHECK(std::isfinite(b16[i]));
+    CHECK(b16[i] != f32[i]);                                      // bfloat16 did run
+    CHECK(std::abs(b16[i] - f32[i]) <= 2e-2 * std::abs(f32[i]));  // and stays near
+  }
+}
+
 TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats the run exactly") {
   namespace fs = std::filesystem;
   const std::string dir = test::fresh_dir("train");

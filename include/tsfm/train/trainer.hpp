@@ -40,6 +40,7 @@
 #include "../io/detail/file.hpp"
 #include "../nn/module.hpp"
 #include "../nn/weights.hpp"
+#include "../ops/conv.hpp"  // MatmulPrecision
 #include "checkpoint.hpp"
 #include "step.hpp"
 
@@ -76,6 +77,9 @@ struct TrainConfig {
   Index depth_warmup = 0;    // steps in which the depth net is frozen (the pose learns first)
   int max_bad_steps = 5;     // the NaN guard stops the run after this many in a row
   Recompute recompute = kDefaultRecompute;  // activations recomputed in backward: less memory
+  // The training steps' conv GEMMs: float, or bfloat16 operands with float sums and float master
+  // weights (needs AVX512_BF16). Validation runs in float.
+  MatmulPrecision precision = MatmulPrecision::Float32;
 
   std::string split(Split kind) const { return split_name(scene, kind); }
   std::string run_dir() const { return save_dir + "/" + name; }
@@ -129,7 +133,8 @@ struct TrainConfig {
         {"visible_ramp", visible_ramp},
         {"with_gt", with_gt},
         {"val_frame_step", val_frame_step},
-        {"val_batches", val_batches}};
+        {"val_batches", val_batches},
+        {"precision", precision_name(precision)}};
   }
 };
 
@@ -278,6 +283,10 @@ class Trainer {
     check(cfg_.init_depth <= 0 || cfg_.pretrained_disp.empty(),
           "TrainConfig.init_depth and TrainConfig.pretrained_disp both set the depth net; give "
           "one");
+    check(cfg_.precision != MatmulPrecision::BFloat16 || bf16_matmul_supported(),
+          "TrainConfig.precision bf16 needs a CPU with AVX512_BF16 and a build for it "
+          "(-march=native on such a CPU); this ",
+          TSFM_HAVE_BF16 ? "CPU lacks AVX512_BF16" : "build has no bfloat16 kernel", ". Use f32.");
     const Index ch = cfg_.loss.mode == loss::LossMode::RGB ? 3 : 1;
     model_ = TrainModel(ch, cfg_.seed);
     model_.recompute = cfg_.recompute;
@@ -454,6 +463,7 @@ class Trainer {
     lc.lambda_V = lambda_V(step);
     if (lc.mode == loss::LossMode::MS && lc.lambda_V == 0) lc.mode = loss::LossMode::T;
     opt_->freeze("disp.", step < cfg_.depth_warmup);
+    const MatmulPrecisionGuard precision(cfg_.precision);
     return train_step(model_, *opt_, b, lc);
   }
 

@@ -22,6 +22,7 @@
 #include <Eigen/Core>
 #include <algorithm>
 #include <cstring>
+#include <string>
 #include <vector>
 
 #include "../../core/parallel.hpp"
@@ -47,12 +48,25 @@ inline MatmulPrecision& matmul_precision_state() {
 
 inline MatmulPrecision matmul_precision() { return detail::matmul_precision_state(); }
 
+// Whether MatmulPrecision::BFloat16 can run here: a build with the kernel, a CPU with AVX512_BF16.
+inline bool bf16_matmul_supported() { return detail::bf16_supported(); }
+
 inline void set_matmul_precision(MatmulPrecision p) {
-  check(p != MatmulPrecision::BFloat16 || detail::bf16_supported(),
+  check(p != MatmulPrecision::BFloat16 || bf16_matmul_supported(),
         "precision bf16: needs a CPU with AVX512_BF16 and a build for it (-march=native on such a "
         "CPU); this ",
         TSFM_HAVE_BF16 ? "CPU lacks AVX512_BF16" : "build has no bfloat16 kernel");
   detail::matmul_precision_state() = p;
+}
+
+// "f32" and "bf16", as the command lines and run.json spell them.
+inline const char* precision_name(MatmulPrecision p) {
+  return p == MatmulPrecision::BFloat16 ? "bf16" : "f32";
+}
+inline MatmulPrecision parse_precision(const std::string& s) {
+  if (s == "f32") return MatmulPrecision::Float32;
+  if (s == "bf16") return MatmulPrecision::BFloat16;
+  throw Error("precision: expected f32 or bf16, got '" + s + "'");
 }
 
 // While alive, the GEMMs run at the given precision; the previous one afterwards.
