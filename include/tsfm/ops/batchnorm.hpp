@@ -21,11 +21,38 @@ struct BatchNormSaved {
   std::vector<T> mean, invstd;  // (C): the statistics the output was normalised with
 };
 
+namespace detail {
+// Per-channel sums over (N, H, W) in double, as 8 interleaved partial sums added in a fixed order
+// at the end: the loop vectorises (a single running sum would wait on each add), and the result
+// is the same for a shape whatever the build's vector width or the thread count.
+constexpr int kBnLanes = 8;
+struct BnSum {
+  double lane[kBnLanes] = {};
+  double total() const {
+    double t = 0;
+    for (double v : lane) t += v;
+    return t;
+  }
+};
+// Adds f(i) for i in [0, n) (one image plane of a channel) into the lanes, i into lane i mod 8.
+template <class F>
+void bn_accumulate(BnSum& s, Index n, F&& f) {
+  Index i = 0;
+  for (; i + kBnLanes <= n; i += kBnLanes)
+#pragma omp simd
+    for (int l = 0; l < kBnLanes; ++l) s.lane[l] += f(i + l);
+  for (int l = 0; i < n; ++i, ++l) s.lane[l] += f(i);
+}
+}  // namespace detail
+
 // x (N, C, H, W); gamma, beta (C); running_mean, running_var (C), updated in training.
+// With an epilogue: out = relu(bn(x) [+ identity]) when relu (identity (N, C, H, W) or null),
+// in the same pass, the same operations in the same order as bn then the elementwise ops.
 template <class T>
 void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T>& x,
                         const Tensor<T>& gamma, const Tensor<T>& beta, Tensor<T>& running_mean,
-                        Tensor<T>& running_var, Mode mode, double momentum, double eps) {
+                        Tensor<T>& running_var, Mode mode, double momentum, double eps,
+                        const T* identity = nullptr, bool relu = false) {
   const Index N = x.n(), C = x.c(), HW = x.h() * x.w(), M = N * HW;
   saved.mean.assign(static_cast<std::size_t>(C), T(0));
   saved.invstd.assign(static_cast<std::size_t>(C), T(0));
@@ -35,17 +62,21 @@ void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T
       [&](Index c) {
         double mu, var;
         if (mode == Mode::Train) {
-          double s = 0;
+          detail::BnSum s;
           for (Index n = 0; n < N; ++n) {
             const T* p = x.data() + (n * C + c) * HW;
-            for (Index i = 0; i < HW; ++i) s += p[i];
+            detail::bn_accumulate(s, HW, [p](Index i) { return double(p[i]); });
           }
-          mu = s / M;
-          double ss = 0;
+          mu = s.total() / M;
+          detail::BnSum sq;
           for (Index n = 0; n < N; ++n) {
             const T* p = x.data() + (n * C + c) * HW;
-            for (Index i = 0; i < HW; ++i) ss += (p[i] - mu) * (p[i] - mu);
+            detail::bn_accumulate(sq, HW, [p, mu](Index i) {
+              const double d = p[i] - mu;
+              return d * d;
+            });
           }
+          const double ss = sq.total();
           var = ss / M;
           if (update) {
             running_mean[c] = T((1 - momentum) * running_mean[c] + momentum * mu);
@@ -60,9 +91,25 @@ void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T
         saved.invstd[static_cast<std::size_t>(c)] = T(inv);
         const T scale = T(gamma[c] * inv), shift = T(beta[c] - mu * inv * gamma[c]);
         for (Index n = 0; n < N; ++n) {
-          const T* p = x.data() + (n * C + c) * HW;
-          T* q = out.data() + (n * C + c) * HW;
-          for (Index i = 0; i < HW; ++i) q[i] = p[i] * scale + shift;
+          const T* __restrict p = x.data() + (n * C + c) * HW;
+          T* __restrict q = out.data() + (n * C + c) * HW;
+          if (!relu) {
+#pragma omp simd
+            for (Index i = 0; i < HW; ++i) q[i] = p[i] * scale + shift;
+          } else if (identity) {
+            const T* __restrict id = identity + (n * C + c) * HW;
+#pragma omp simd
+            for (Index i = 0; i < HW; ++i) {
+              const T y = p[i] * scale + shift, z = y + id[i];
+              q[i] = z > 0 ? z : T(0);
+            }
+          } else {
+#pragma omp simd
+            for (Index i = 0; i < HW; ++i) {
+              const T y = p[i] * scale + shift;
+              q[i] = y > 0 ? y : T(0);
+            }
+          }
         }
       },
       x.numel() * 3);
@@ -72,39 +119,69 @@ void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T
 //   dβ += Σ g,  dγ += Σ g·x̂;
 //   training (μ, σ² depend on x): dx += γ·invstd/M · (M·g - Σ g - x̂·Σ g·x̂);
 //   eval: dx += γ·invstd·g.
+// With the forward's relu epilogue, z its output (null: none): g is dOut·[z > 0], and the
+// identity's gradient dIdentity (or null) gains it too.
 template <class T>
 void batch_norm_backward(Tensor<T>* dX, Tensor<T>* dGamma, Tensor<T>* dBeta, const Tensor<T>& dOut,
                          const BatchNormSaved<T>& saved, const Tensor<T>& x, const Tensor<T>& gamma,
-                         Mode mode) {
+                         Mode mode, const T* z = nullptr, T* dIdentity = nullptr) {
   const Index N = x.n(), C = x.c(), HW = x.h() * x.w(), M = N * HW;
   parallel_for(
       C,
       [&](Index c) {
         const double mu = saved.mean[static_cast<std::size_t>(c)];
         const double inv = saved.invstd[static_cast<std::size_t>(c)];
-        double sg = 0, sgx = 0;
+        detail::BnSum sg_s, sgx_s;
         for (Index n = 0; n < N; ++n) {
           const T* p = x.data() + (n * C + c) * HW;
           const T* g = dOut.data() + (n * C + c) * HW;
-          for (Index i = 0; i < HW; ++i) {
-            sg += g[i];
-            sgx += g[i] * ((p[i] - mu) * inv);
+          const T* zz = z ? z + (n * C + c) * HW : nullptr;
+          if (zz) {
+            detail::bn_accumulate(sg_s, HW,
+                                  [g, zz](Index i) { return double(zz[i] > 0 ? g[i] : T(0)); });
+            detail::bn_accumulate(sgx_s, HW, [g, zz, p, mu, inv](Index i) {
+              return double(zz[i] > 0 ? g[i] : T(0)) * ((p[i] - mu) * inv);
+            });
+          } else {
+            detail::bn_accumulate(sg_s, HW, [g](Index i) { return double(g[i]); });
+            detail::bn_accumulate(
+                sgx_s, HW, [g, p, mu, inv](Index i) { return double(g[i]) * ((p[i] - mu) * inv); });
           }
         }
+        const double sg = sg_s.total(), sgx = sgx_s.total();
         if (dBeta) (*dBeta)[c] += T(sg);
         if (dGamma) (*dGamma)[c] += T(sgx);
-        if (!dX) return;
         const double k = gamma[c] * inv;
         for (Index n = 0; n < N; ++n) {
-          const T* p = x.data() + (n * C + c) * HW;
-          const T* g = dOut.data() + (n * C + c) * HW;
-          T* d = dX->data() + (n * C + c) * HW;
+          const T* __restrict p = x.data() + (n * C + c) * HW;
+          const T* __restrict g = dOut.data() + (n * C + c) * HW;
+          const T* __restrict zz = z ? z + (n * C + c) * HW : nullptr;
+          if (dIdentity && zz) {
+            T* __restrict di = dIdentity + (n * C + c) * HW;
+#pragma omp simd
+            for (Index i = 0; i < HW; ++i) di[i] += zz[i] > 0 ? g[i] : T(0);
+          }
+          if (!dX) continue;
+          T* __restrict d = dX->data() + (n * C + c) * HW;
           if (mode == Mode::Train) {
             const T a = T(k), b = T(k * sg / M), cc = T(k * inv * sgx / M);
             const T m = T(mu);
-            for (Index i = 0; i < HW; ++i) d[i] += a * g[i] - b - (p[i] - m) * cc;
+            if (zz) {
+#pragma omp simd
+              for (Index i = 0; i < HW; ++i)
+                d[i] += a * (zz[i] > 0 ? g[i] : T(0)) - b - (p[i] - m) * cc;
+            } else {
+#pragma omp simd
+              for (Index i = 0; i < HW; ++i) d[i] += a * g[i] - b - (p[i] - m) * cc;
+            }
           } else {
-            for (Index i = 0; i < HW; ++i) d[i] += T(k) * g[i];
+            if (zz) {
+#pragma omp simd
+              for (Index i = 0; i < HW; ++i) d[i] += T(k) * (zz[i] > 0 ? g[i] : T(0));
+            } else {
+#pragma omp simd
+              for (Index i = 0; i < HW; ++i) d[i] += T(k) * g[i];
+            }
           }
         }
       },
@@ -142,13 +219,13 @@ Var<T> batch_norm2d(const Var<T>& x, const Var<T>& gamma, const Var<T>& beta,
 // ---- explicit instantiations -----------------------------------------------------------------
 // The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
 // src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
-#define TSFM_BATCHNORM_KERNELS(EXTERN, T)                                                      \
-  EXTERN template void batch_norm_forward<T>(Tensor<T>&, BatchNormSaved<T>&, const Tensor<T>&, \
-                                             const Tensor<T>&, const Tensor<T>&, Tensor<T>&,   \
-                                             Tensor<T>&, Mode, double, double);                \
-  EXTERN template void batch_norm_backward<T>(Tensor<T>*, Tensor<T>*, Tensor<T>*,              \
-                                              const Tensor<T>&, const BatchNormSaved<T>&,      \
-                                              const Tensor<T>&, const Tensor<T>&, Mode);
+#define TSFM_BATCHNORM_KERNELS(EXTERN, T)                                                       \
+  EXTERN template void batch_norm_forward<T>(Tensor<T>&, BatchNormSaved<T>&, const Tensor<T>&,  \
+                                             const Tensor<T>&, const Tensor<T>&, Tensor<T>&,    \
+                                             Tensor<T>&, Mode, double, double, const T*, bool); \
+  EXTERN template void batch_norm_backward<T>(                                                  \
+      Tensor<T>*, Tensor<T>*, Tensor<T>*, const Tensor<T>&, const BatchNormSaved<T>&,           \
+      const Tensor<T>&, const Tensor<T>&, Mode, const T*, T*);
 #if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_BATCHNORM)
 TSFM_BATCHNORM_KERNELS(extern, float)
 TSFM_BATCHNORM_KERNELS(extern, double)

@@ -95,32 +95,25 @@ template <class T>
 Var<T> batch_norm_relu_op(const char* op, const Var<T>& x, const Var<T>& gamma, const Var<T>& beta,
                           const Var<T>* identity, Tensor<T>& running_mean, Tensor<T>& running_var,
                           Mode mode, double momentum, double eps) {
+  // One pass: the batch norm's kernel with the relu (and the identity's add) as its epilogue.
   Tensor<T> out = Tensor<T>::uninitialized(x.shape());  // (N, C, H, W), written in full
   BatchNormSaved<T> saved;
   batch_norm_forward(out, saved, x.value(), gamma.value(), beta.value(), running_mean, running_var,
-                     mode, momentum, eps);
-  T* z = out.data();
+                     mode, momentum, eps, identity ? identity->value().data() : nullptr, true);
   std::vector<Var<T>> inputs{x, gamma, beta};
-  if (identity) {
-    const T* id = identity->value().data();
-    for_chunks(out.numel(), [&](Index i) {
-      const T s = z[i] + id[i];
-      z[i] = s > 0 ? s : T(0);
-    });
-    inputs.push_back(*identity);
-  } else {
-    for_chunks(out.numel(), [&](Index i) { z[i] = z[i] > 0 ? z[i] : T(0); });
-  }
+  if (identity) inputs.push_back(*identity);
   // With g the upstream gradient and z the output: g' = g·[z > 0] is the gradient of the
   // batch-norm output (and, with an identity, of the identity: d(a + b)/db = 1); the batch-norm
-  // backward then recomputes x̂ = (x - μ)·invstd from x and the saved statistics.
+  // backward applies the mask as it reads g, and recomputes x̂ = (x - μ)·invstd from x and the
+  // saved statistics.
   return detail::record<T>(
       op, std::move(out), std::move(inputs), [saved = std::move(saved), mode](Node<T>& self) {
-        activation_backward(self.grad, self.value, Activation::Relu, T(0));
+        T* dId = nullptr;
         if (self.inputs.size() > 3)
-          if (Tensor<T>* dId = input_grad(self, 3)) dId->vec() += self.grad.vec();
+          if (Tensor<T>* g = input_grad(self, 3)) dId = g->data();
         batch_norm_backward(input_grad(self, 0), input_grad(self, 1), input_grad(self, 2),
-                            self.grad, saved, input_value(self, 0), input_value(self, 1), mode);
+                            self.grad, saved, input_value(self, 0), input_value(self, 1), mode,
+                            self.value.data(), dId);
       });
 }
 
