@@ -37,11 +37,36 @@ struct BnSum {
 // Adds f(i) for i in [0, n) (one image plane of a channel) into the lanes, i into lane i mod 8.
 template <class F>
 void bn_accumulate(BnSum& s, Index n, F&& f) {
+  double a[kBnLanes];  // a local copy: the loop vectorises over it
+  for (int l = 0; l < kBnLanes; ++l) a[l] = s.lane[l];
   Index i = 0;
   for (; i + kBnLanes <= n; i += kBnLanes)
 #pragma omp simd
-    for (int l = 0; l < kBnLanes; ++l) s.lane[l] += f(i + l);
-  for (int l = 0; i < n; ++i, ++l) s.lane[l] += f(i);
+    for (int l = 0; l < kBnLanes; ++l) a[l] += f(i + l);
+  for (int l = 0; i < n; ++i, ++l) a[l] += f(i);
+  for (int l = 0; l < kBnLanes; ++l) s.lane[l] = a[l];
+}
+
+// Σ g and Σ g·x̂ over one plane into the lanes, in one pass.
+template <class T>
+void bn_grad_sums(BnSum& sg, BnSum& sgx, const T* __restrict g, const T* __restrict p, Index n,
+                  double mu, double inv) {
+  double a[kBnLanes], b[kBnLanes];  // local copies: the loop vectorises over them
+  for (int l = 0; l < kBnLanes; ++l) a[l] = sg.lane[l], b[l] = sgx.lane[l];
+  Index i = 0;
+  for (; i + kBnLanes <= n; i += kBnLanes)
+#pragma omp simd
+    for (int l = 0; l < kBnLanes; ++l) {
+      const double v = g[i + l];
+      a[l] += v;
+      b[l] += v * ((p[i + l] - mu) * inv);
+    }
+  for (int l = 0; i < n; ++i, ++l) {
+    const double v = g[i];
+    a[l] += v;
+    b[l] += v * ((p[i] - mu) * inv);
+  }
+  for (int l = 0; l < kBnLanes; ++l) sg.lane[l] = a[l], sgx.lane[l] = b[l];
 }
 }  // namespace detail
 
@@ -131,57 +156,57 @@ void batch_norm_backward(Tensor<T>* dX, Tensor<T>* dGamma, Tensor<T>* dBeta, con
       [&](Index c) {
         const double mu = saved.mean[static_cast<std::size_t>(c)];
         const double inv = saved.invstd[static_cast<std::size_t>(c)];
-        detail::BnSum sg_s, sgx_s;
-        for (Index n = 0; n < N; ++n) {
-          const T* p = x.data() + (n * C + c) * HW;
-          const T* g = dOut.data() + (n * C + c) * HW;
-          const T* zz = z ? z + (n * C + c) * HW : nullptr;
-          if (zz) {
-            detail::bn_accumulate(sg_s, HW,
-                                  [g, zz](Index i) { return double(zz[i] > 0 ? g[i] : T(0)); });
-            detail::bn_accumulate(sgx_s, HW, [g, zz, p, mu, inv](Index i) {
-              return double(zz[i] > 0 ? g[i] : T(0)) * ((p[i] - mu) * inv);
-            });
-          } else {
-            detail::bn_accumulate(sg_s, HW, [g](Index i) { return double(g[i]); });
-            detail::bn_accumulate(
-                sgx_s, HW, [g, p, mu, inv](Index i) { return double(g[i]) * ((p[i] - mu) * inv); });
+        // With the relu mask, g' of the channel's planes first, into a buffer of this thread
+        // (a channel is at most a few hundred KB: it stays in cache for the passes below).
+        thread_local std::vector<T> masked;
+        const T* gc[64];  // plane n's g' (N <= 64 here; larger batches mask plane by plane)
+        const bool buffered = z && N <= 64;
+        if (buffered) {
+          masked.resize(static_cast<std::size_t>(N * HW));
+          for (Index n = 0; n < N; ++n) {
+            const T* __restrict g = dOut.data() + (n * C + c) * HW;
+            const T* __restrict zz = z + (n * C + c) * HW;
+            T* __restrict m = masked.data() + n * HW;
+#pragma omp simd
+            for (Index i = 0; i < HW; ++i) m[i] = zz[i] > 0 ? g[i] : T(0);
+            gc[n] = m;
           }
         }
+        auto plane_grad = [&](Index n, T* scratch) -> const T* {
+          const T* g = dOut.data() + (n * C + c) * HW;
+          if (!z) return g;
+          if (buffered) return gc[n];
+          const T* zz = z + (n * C + c) * HW;
+          for (Index i = 0; i < HW; ++i) scratch[i] = zz[i] > 0 ? g[i] : T(0);
+          return scratch;
+        };
+        std::vector<T> scratch(buffered || !z ? 0 : static_cast<std::size_t>(HW));
+        detail::BnSum sg_s, sgx_s;
+        for (Index n = 0; n < N; ++n)
+          detail::bn_grad_sums(sg_s, sgx_s, plane_grad(n, scratch.data()),
+                               x.data() + (n * C + c) * HW, HW, mu, inv);
         const double sg = sg_s.total(), sgx = sgx_s.total();
         if (dBeta) (*dBeta)[c] += T(sg);
         if (dGamma) (*dGamma)[c] += T(sgx);
         const double k = gamma[c] * inv;
         for (Index n = 0; n < N; ++n) {
           const T* __restrict p = x.data() + (n * C + c) * HW;
-          const T* __restrict g = dOut.data() + (n * C + c) * HW;
-          const T* __restrict zz = z ? z + (n * C + c) * HW : nullptr;
-          if (dIdentity && zz) {
+          const T* __restrict g = plane_grad(n, scratch.data());
+          if (dIdentity && z) {
             T* __restrict di = dIdentity + (n * C + c) * HW;
 #pragma omp simd
-            for (Index i = 0; i < HW; ++i) di[i] += zz[i] > 0 ? g[i] : T(0);
+            for (Index i = 0; i < HW; ++i) di[i] += g[i];
           }
           if (!dX) continue;
           T* __restrict d = dX->data() + (n * C + c) * HW;
           if (mode == Mode::Train) {
             const T a = T(k), b = T(k * sg / M), cc = T(k * inv * sgx / M);
             const T m = T(mu);
-            if (zz) {
 #pragma omp simd
-              for (Index i = 0; i < HW; ++i)
-                d[i] += a * (zz[i] > 0 ? g[i] : T(0)) - b - (p[i] - m) * cc;
-            } else {
-#pragma omp simd
-              for (Index i = 0; i < HW; ++i) d[i] += a * g[i] - b - (p[i] - m) * cc;
-            }
+            for (Index i = 0; i < HW; ++i) d[i] += a * g[i] - b - (p[i] - m) * cc;
           } else {
-            if (zz) {
 #pragma omp simd
-              for (Index i = 0; i < HW; ++i) d[i] += T(k) * (zz[i] > 0 ? g[i] : T(0));
-            } else {
-#pragma omp simd
-              for (Index i = 0; i < HW; ++i) d[i] += T(k) * g[i];
-            }
+            for (Index i = 0; i < HW; ++i) d[i] += T(k) * g[i];
           }
         }
       },
