@@ -88,14 +88,15 @@ inline std::atomic<std::int64_t>& peak_bytes_counter() {
 
 // Freed large blocks, kept by exact size for the next allocation of that size. Training repeats
 // the same shapes every step, and on many machines first touching fresh pages from the system
-// costs more than the arithmetic done on them. At most kMaxCached bytes are kept; the rest go
+// costs more than the arithmetic done on them. At most kMaxCached bytes (4 GB: more than a
+// 256 x 320 training step holds at once, so its tensors come back from the cache) are kept; the rest go
 // back to the system. A miss first hands cached blocks back until live + cached bytes stay within
 // the most ever live, so the cache never makes the footprint exceed the peak of live tensors.
 // Thread-safe.
 class BlockCache {
  public:
   static constexpr std::size_t kMinBlock = std::size_t(1) << 16;
-  static constexpr std::size_t kMaxCached = std::size_t(1) << 30;
+  static constexpr std::size_t kMaxCached = std::size_t(1) << 32;
   static BlockCache& instance() {
     static BlockCache cache;
     return cache;
