@@ -236,6 +236,49 @@ TEST_CASE("conv2d: results do not depend on the run") {
   }
 }
 
+// One GEMM test case: random operands in [-1, 1] for a shape (m, n, k) and mode bits (1: A stored
+// transposed, 2: B stored transposed, 4: accumulate), with leading dimensions past the rows.
+struct GemmCase {
+  Index m, n, k;
+  bool ta, tb, acc;
+  Index lda, ldb, ldc;
+  std::vector<float> A, B, C;
+  GemmCase(const Index (&sh)[3], int mode, Rng& rng)
+      : m(sh[0]), n(sh[1]), k(sh[2]), ta(mode & 1), tb(mode & 2), acc(mode & 4) {
+    lda = (ta ? k : m) + 3, ldb = (tb ? n : k) + 1, ldc = m + 2;
+    A.resize(static_cast<std::size_t>(lda * (ta ? m : k)));
+    B.resize(static_cast<std::size_t>(ldb * (tb ? k : n)));
+    C.resize(static_cast<std::size_t>(ldc * n));
+    for (auto* v : {&A, &B, &C})
+      for (float& e : *v) e = static_cast<float>(rng.uniform(-1, 1));
+  }
+  // A copy of C, = or += op(a) · op(b) by f (detail::gemm's signature).
+  template <class F>
+  std::vector<float> run(F&& f, const std::vector<float>& a, const std::vector<float>& b) const {
+    std::vector<float> c = C;
+    f(m, n, k, a.data(), lda, ta, b.data(), ldb, tb, c.data(), ldc, acc);
+    return c;
+  }
+  // The largest difference between two results over C's rows; rows past m must be untouched.
+  double worst(const std::vector<float>& c, const std::vector<float>& ref) const {
+    double w = 0;
+    for (Index j = 0; j < n; ++j)
+      for (Index i = 0; i < ldc; ++i) {
+        const std::size_t e = static_cast<std::size_t>(i + j * ldc);
+        if (i >= m)
+          CHECK(c[e] == ref[e]);
+        else
+          w = std::max(w, std::abs(double(c[e]) - double(ref[e])));
+      }
+    return w;
+  }
+  // Float rounding of a k-term sum of products of magnitude <= 1.
+  double bound() const { return 4e-7 * std::sqrt(double(k)) * 8 + 1e-6; }
+};
+
+const auto kGemm = [](auto... a) { detail::gemm(a...); };
+const auto kGemmNaive = [](auto... a) { detail::gemm_naive(a...); };
+
 // The packed GEMM under the convolutions, against the triple loop: every transpose, accumulate or
 // not, leading dimensions past the rows, and shapes that cut the register tiles, the kc blocks and
 // the thread split at odd places.
@@ -245,32 +288,12 @@ TEST_CASE("gemm: equals the triple loop for every transpose and edge") {
                              {97, 17, 641}, {300, 64, 33}, {5, 200, 700}, {260, 3100, 3}};
   for (const auto& sh : shapes)
     for (int mode = 0; mode < 8; ++mode) {
-      const Index m = sh[0], n = sh[1], k = sh[2];
-      const bool ta = mode & 1, tb = mode & 2, acc = mode & 4;
-      const Index lda = (ta ? k : m) + 3, ldb = (tb ? n : k) + 1, ldc = m + 2;
-      CAPTURE(m);
-      CAPTURE(n);
-      CAPTURE(k);
+      const GemmCase g(sh, mode, rng);
+      CAPTURE(g.m);
+      CAPTURE(g.n);
+      CAPTURE(g.k);
       CAPTURE(mode);
-      std::vector<float> A(static_cast<std::size_t>(lda * (ta ? m : k))),
-          B(static_cast<std::size_t>(ldb * (tb ? k : n))), C(static_cast<std::size_t>(ldc * n));
-      for (auto* v : {&A, &B, &C})
-        for (float& e : *v) e = static_cast<float>(rng.uniform(-1, 1));
-      std::vector<float> ref = C;
-      detail::gemm(m, n, k, A.data(), lda, ta, B.data(), ldb, tb, C.data(), ldc, acc);
-      detail::gemm_naive(m, n, k, A.data(), lda, ta, B.data(), ldb, tb, ref.data(), ldc, acc);
-      double worst = 0;
-      for (Index j = 0; j < n; ++j)
-        for (Index i = 0; i < ldc; ++i) {
-          const std::size_t e = static_cast<std::size_t>(i + j * ldc);
-          if (i >= m) {  // past the rows: untouched
-            CHECK(C[e] == ref[e]);
-            continue;
-          }
-          worst = std::max(worst, std::abs(double(C[e]) - double(ref[e])));
-        }
-      // float rounding of a k-term sum of products of magnitude <= 1
-      CHECK(worst <= 4e-7 * std::sqrt(double(k)) * 8 + 1e-6);
+      CHECK(g.worst(g.run(kGemm, g.A, g.B), g.run(kGemmNaive, g.A, g.B)) <= g.bound());
     }
 }
 
@@ -322,41 +345,27 @@ TEST_CASE("gemm_bf16: equals the triple loop on operands rounded to bfloat16") {
   Rng rng(9);
   const Index shapes[][3] = {{1, 1, 1},     {47, 9, 5},    {48, 8, 384},  {49, 7, 385},
                              {97, 17, 769}, {300, 64, 33}, {5, 200, 700}, {260, 3100, 3}};
+  const auto bf16 = [](auto... a) { detail::gemm_bf16(a...); };
+  const auto rounded = [](std::vector<float> v) {
+    for (float& e : v) e = detail::from_bf16(detail::to_bf16(e));
+    return v;
+  };
   for (const auto& sh : shapes)
     for (int mode = 0; mode < 8; ++mode) {
-      const Index m = sh[0], n = sh[1], k = sh[2];
-      const bool ta = mode & 1, tb = mode & 2, acc = mode & 4;
-      const Index lda = (ta ? k : m) + 3, ldb = (tb ? n : k) + 1, ldc = m + 2;
-      CAPTURE(m);
-      CAPTURE(n);
-      CAPTURE(k);
+      const GemmCase g(sh, mode, rng);
+      CAPTURE(g.m);
+      CAPTURE(g.n);
+      CAPTURE(g.k);
       CAPTURE(mode);
-      std::vector<float> A(static_cast<std::size_t>(lda * (ta ? m : k))),
-          B(static_cast<std::size_t>(ldb * (tb ? k : n))), C(static_cast<std::size_t>(ldc * n));
-      for (auto* v : {&A, &B, &C})
-        for (float& e : *v) e = static_cast<float>(rng.uniform(-1, 1));
-      std::vector<float> ref = C, Ar = A, Br = B, via = C;
-      for (float& e : Ar) e = detail::from_bf16(detail::to_bf16(e));
-      for (float& e : Br) e = detail::from_bf16(detail::to_bf16(e));
-      detail::gemm_bf16(m, n, k, A.data(), lda, ta, B.data(), ldb, tb, C.data(), ldc, acc);
-      detail::gemm_naive(m, n, k, Ar.data(), lda, ta, Br.data(), ldb, tb, ref.data(), ldc, acc);
+      const std::vector<float> c = g.run(bf16, g.A, g.B);
+      CHECK(g.worst(c, g.run(kGemmNaive, rounded(g.A), rounded(g.B))) <= g.bound());
+      std::vector<float> via;
       {
-        MatmulPrecisionGuard bf16(MatmulPrecision::BFloat16);  // gemm() dispatches to it
-        detail::gemm(m, n, k, A.data(), lda, ta, B.data(), ldb, tb, via.data(), ldc, acc);
+        MatmulPrecisionGuard guard(MatmulPrecision::BFloat16);  // gemm() dispatches to it
+        via = g.run(kGemm, g.A, g.B);
       }
       CHECK(matmul_precision() == MatmulPrecision::Float32);
-      double worst = 0;
-      for (Index j = 0; j < n; ++j)
-        for (Index i = 0; i < ldc; ++i) {
-          const std::size_t e = static_cast<std::size_t>(i + j * ldc);
-          if (i >= m) {
-            CHECK(C[e] == ref[e]);
-            continue;
-          }
-          worst = std::max(worst, std::abs(double(C[e]) - double(ref[e])));
-        }
-      CHECK(worst <= 4e-7 * std::sqrt(double(k)) * 8 + 1e-6);
-      CHECK(via == C);
+      CHECK(via == c);
     }
 }
 

@@ -28,6 +28,7 @@
 #include "../../core/parallel.hpp"
 #include "../../core/tensor.hpp"
 #include "gemm_bf16.hpp"
+#include "gemm_split.hpp"
 #if defined(__AVX__)
 #include <immintrin.h>
 #endif
@@ -388,40 +389,17 @@ inline void gemm(Index m, Index n, Index k, const float* A, Index lda, bool ta, 
     return gemm_bf16(m, n, k, A, lda, ta, B, ldb, tb, C, ldc, accumulate);
   // A matrix-vector product (the 1-channel heads): Eigen's GEMV, one thread, is made for it.
   if (n == 1) return gemm_eigen(m, n, k, A, lda, ta, B, ldb, tb, C, ldc, accumulate);
-  if (k <= 0) {
-    if (!accumulate)
-      for (Index j = 0; j < n; ++j) std::fill(C + j * ldc, C + j * ldc + m, 0.f);
-    return;
-  }
-  // Split the columns in whole panels where there are enough, else the rows.
-  const Index flops = m * n * k;
-  int threads = flops >= (Index(1) << 21) ? max_threads() : 1;
-  const Index npan = (n + NR - 1) / NR, mpan = (m + MR - 1) / MR;
-  const bool by_cols = npan >= 4 * threads || npan >= mpan;
-  threads = static_cast<int>(std::min<Index>(threads, by_cols ? npan : mpan));
+  if (k <= 0) return gemm_empty_sum(m, n, C, ldc, accumulate);
   const std::size_t pa_size = static_cast<std::size_t>(round_up(std::min(MC, m), MR) * KC);
   const std::size_t pb_size = static_cast<std::size_t>(round_up(std::min(NC, n), NR) * KC);
   // Packing buffers, one pair a thread, kept for the next call (outside the tensor accounting).
   thread_local std::vector<float> pa_buf, pb_buf;
-  auto part = [&](int t) {
-    Index i0 = 0, i1 = m, j0 = 0, j1 = n;
-    if (by_cols) {
-      j0 = std::min(n, npan * t / threads * NR), j1 = std::min(n, npan * (t + 1) / threads * NR);
-    } else {
-      i0 = std::min(m, mpan * t / threads * MR), i1 = std::min(m, mpan * (t + 1) / threads * MR);
-    }
-    if (i0 >= i1 || j0 >= j1) return;
+  gemm_split(m, n, k, MR, NR, [&](Index i0, Index i1, Index j0, Index j1) {
     if (pa_buf.size() < pa_size) pa_buf.resize(pa_size);
     if (pb_buf.size() < pb_size) pb_buf.resize(pb_size);
     gemm_part(i0, i1, j0, j1, k, A, lda, ta, B, ldb, tb, C, ldc, accumulate, pa_buf.data(),
               pb_buf.data());
-  };
-  if (threads > 1) {
-#pragma omp parallel for schedule(static) num_threads(threads)
-    for (int t = 0; t < threads; ++t) part(t);
-  } else {
-    part(0);
-  }
+  });
 }
 
 // Double precision: Eigen's GEMM (the tests' and gradient checks' precision).

@@ -17,6 +17,7 @@
 
 #include "../../core/parallel.hpp"
 #include "../../core/tensor.hpp"
+#include "gemm_split.hpp"
 #if defined(__AVX512BF16__) && defined(__AVX512F__)
 #include <immintrin.h>
 #define TSFM_HAVE_BF16 1
@@ -211,40 +212,19 @@ inline void gemm_bf16(Index m, Index n, Index k, const float* A, Index lda, bool
 #if TSFM_HAVE_BF16
   using namespace gemm_bf16_impl;
   if (m <= 0 || n <= 0) return;
-  if (k <= 0) {
-    if (!accumulate)
-      for (Index j = 0; j < n; ++j) std::fill(C + j * ldc, C + j * ldc + m, 0.f);
-    return;
-  }
-  int threads = m * n * k >= (Index(1) << 21) ? max_threads() : 1;
-  const Index npan = (n + NR - 1) / NR, mpan = (m + MR - 1) / MR;
-  const bool by_cols = npan >= 4 * threads || npan >= mpan;
-  threads = static_cast<int>(std::min<Index>(threads, by_cols ? npan : mpan));
+  if (k <= 0) return gemm_empty_sum(m, n, C, ldc, accumulate);
   const Index pairs = KC / 2;
   const std::size_t pa_size =
       static_cast<std::size_t>((std::min(MC, m) + MR - 1) / MR * MR * pairs);
   const std::size_t pb_size =
       static_cast<std::size_t>((std::min(NC, n) + NR - 1) / NR * NR * pairs);
   thread_local std::vector<std::uint32_t> pa_buf, pb_buf;
-  auto part = [&](int t) {
-    Index i0 = 0, i1 = m, j0 = 0, j1 = n;
-    if (by_cols) {
-      j0 = std::min(n, npan * t / threads * NR), j1 = std::min(n, npan * (t + 1) / threads * NR);
-    } else {
-      i0 = std::min(m, mpan * t / threads * MR), i1 = std::min(m, mpan * (t + 1) / threads * MR);
-    }
-    if (i0 >= i1 || j0 >= j1) return;
+  gemm_split(m, n, k, MR, NR, [&](Index i0, Index i1, Index j0, Index j1) {
     if (pa_buf.size() < pa_size) pa_buf.resize(pa_size);
     if (pb_buf.size() < pb_size) pb_buf.resize(pb_size);
     gemm_part(i0, i1, j0, j1, k, A, lda, ta, B, ldb, tb, C, ldc, accumulate, pa_buf.data(),
               pb_buf.data());
-  };
-  if (threads > 1) {
-#pragma omp parallel for schedule(static) num_threads(threads)
-    for (int t = 0; t < threads; ++t) part(t);
-  } else {
-    part(0);
-  }
+  });
 #else
   (void)m, (void)n, (void)k, (void)A, (void)lda, (void)ta, (void)B, (void)ldb, (void)tb, (void)C,
       (void)ldc, (void)accumulate;
