@@ -9,9 +9,12 @@
 //       pack op(A)[mc × kc] into panels of mr rows, each stored k-major (mr values a term);
 //       for each B panel, each A panel: the micro-kernel adds the mr × nr product of the two
 //       panels into C, from registers.
-// Packing absorbs the transposes and the edges (panels are padded with zeros), so one micro-kernel
-// serves every case. The micro-kernel keeps an mr × nr tile of C in registers: AVX-512 48 × 8
-// (24 zmm accumulators), AVX2 + FMA 24 × 4 (12 ymm), else a portable 8 × 4 of plain loops.
+// Panels the micro-kernel can read where they are, op(A)'s whole-vector row panels when A is not
+// transposed and op(B)'s full-width column panels, are not copied; the others, transposed or at an
+// edge, are packed (padded with zeros), so one micro-kernel serves every case. Transposed A is
+// packed by 8 × 8 register transposes. The micro-kernel keeps an mr × nr tile of C in registers:
+// AVX-512 48 × 8 (24 zmm accumulators), AVX2 + FMA 24 × 4 (12 ymm), else a portable 8 × 4 of plain
+// loops.
 //
 // Each element of C is the sum over the kc blocks, in order, of a block's sum of products in order
 // of k, fused multiply-adds from zero: the same operations whatever the thread count or the split,
