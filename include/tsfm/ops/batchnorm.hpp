@@ -159,9 +159,7 @@ void batch_norm_backward(Tensor<T>* dX, Tensor<T>* dGamma, Tensor<T>* dBeta, con
         // With the relu mask, g' of the channel's planes first, into a buffer of this thread
         // (a channel is at most a few hundred KB: it stays in cache for the passes below).
         thread_local std::vector<T> masked;
-        const T* gc[64];  // plane n's g' (N <= 64 here; larger batches mask plane by plane)
-        const bool buffered = z && N <= 64;
-        if (buffered) {
+        if (z) {
           masked.resize(static_cast<std::size_t>(N * HW));
           for (Index n = 0; n < N; ++n) {
             const T* __restrict g = dOut.data() + (n * C + c) * HW;
@@ -169,29 +167,22 @@ void batch_norm_backward(Tensor<T>* dX, Tensor<T>* dGamma, Tensor<T>* dBeta, con
             T* __restrict m = masked.data() + n * HW;
 #pragma omp simd
             for (Index i = 0; i < HW; ++i) m[i] = zz[i] > 0 ? g[i] : T(0);
-            gc[n] = m;
           }
         }
-        auto plane_grad = [&](Index n, T* scratch) -> const T* {
-          const T* g = dOut.data() + (n * C + c) * HW;
-          if (!z) return g;
-          if (buffered) return gc[n];
-          const T* zz = z + (n * C + c) * HW;
-          for (Index i = 0; i < HW; ++i) scratch[i] = zz[i] > 0 ? g[i] : T(0);
-          return scratch;
+        auto plane_grad = [&](Index n) -> const T* {
+          return z ? masked.data() + n * HW : dOut.data() + (n * C + c) * HW;
         };
-        std::vector<T> scratch(buffered || !z ? 0 : static_cast<std::size_t>(HW));
         detail::BnSum sg_s, sgx_s;
         for (Index n = 0; n < N; ++n)
-          detail::bn_grad_sums(sg_s, sgx_s, plane_grad(n, scratch.data()),
-                               x.data() + (n * C + c) * HW, HW, mu, inv);
+          detail::bn_grad_sums(sg_s, sgx_s, plane_grad(n), x.data() + (n * C + c) * HW, HW, mu,
+                               inv);
         const double sg = sg_s.total(), sgx = sgx_s.total();
         if (dBeta) (*dBeta)[c] += T(sg);
         if (dGamma) (*dGamma)[c] += T(sgx);
         const double k = gamma[c] * inv;
         for (Index n = 0; n < N; ++n) {
           const T* __restrict p = x.data() + (n * C + c) * HW;
-          const T* __restrict g = plane_grad(n, scratch.data());
+          const T* __restrict g = plane_grad(n);
           if (dIdentity && z) {
             T* __restrict di = dIdentity + (n * C + c) * HW;
 #pragma omp simd

@@ -55,7 +55,6 @@ inline Index band_rows(const ConvGeom& g) {
 
 template <class T>
 using MatC = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor>;
-using Stride = Eigen::OuterStride<>;
 
 inline bool is_pointwise(const ConvGeom& g) {
   return g.kh == 1 && g.kw == 1 && g.stride == 1 && g.pad == 0;

@@ -284,9 +284,7 @@ class Trainer {
           "TrainConfig.init_depth and TrainConfig.pretrained_disp both set the depth net; give "
           "one");
     check(cfg_.precision != MatmulPrecision::BFloat16 || bf16_matmul_supported(),
-          "TrainConfig.precision bf16 needs a CPU with AVX512_BF16 and a build for it "
-          "(-march=native on such a CPU); this ",
-          TSFM_HAVE_BF16 ? "CPU lacks AVX512_BF16" : "build has no bfloat16 kernel", ". Use f32.");
+          "TrainConfig.precision bf16 ", bf16_missing(), ". Use f32.");
     const Index ch = cfg_.loss.mode == loss::LossMode::RGB ? 3 : 1;
     model_ = TrainModel(ch, cfg_.seed);
     model_.recompute = cfg_.recompute;

@@ -55,11 +55,17 @@ inline MatmulPrecision matmul_precision() { return detail::matmul_precision_stat
 // Whether MatmulPrecision::BFloat16 can run here: a build with the kernel, a CPU with AVX512_BF16.
 inline bool bf16_matmul_supported() { return detail::bf16_supported(); }
 
+// What bfloat16 needs and what is missing here, for the errors that refuse it.
+inline std::string bf16_missing() {
+  return std::string(
+             "needs a CPU with AVX512_BF16 and a build for it (-march=native on such a "
+             "CPU); this ") +
+         (TSFM_HAVE_BF16 ? "CPU lacks AVX512_BF16" : "build has no bfloat16 kernel");
+}
+
 inline void set_matmul_precision(MatmulPrecision p) {
   check(p != MatmulPrecision::BFloat16 || bf16_matmul_supported(),
-        "precision bf16: needs a CPU with AVX512_BF16 and a build for it (-march=native on such a "
-        "CPU); this ",
-        TSFM_HAVE_BF16 ? "CPU lacks AVX512_BF16" : "build has no bfloat16 kernel");
+        "precision bf16: ", bf16_missing());
   detail::matmul_precision_state() = p;
 }
 
@@ -349,7 +355,6 @@ inline void gemm_part(Index i0, Index i1, Index j0, Index j1, Index k, const flo
   }
 }
 
-inline Index round_up(Index v, Index to) { return (v + to - 1) / to * to; }
 }  // namespace gemm_impl
 
 // Eigen's GEMM (or GEMV), same contract.

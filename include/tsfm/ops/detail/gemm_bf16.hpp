@@ -214,10 +214,8 @@ inline void gemm_bf16(Index m, Index n, Index k, const float* A, Index lda, bool
   if (m <= 0 || n <= 0) return;
   if (k <= 0) return gemm_empty_sum(m, n, C, ldc, accumulate);
   const Index pairs = KC / 2;
-  const std::size_t pa_size =
-      static_cast<std::size_t>((std::min(MC, m) + MR - 1) / MR * MR * pairs);
-  const std::size_t pb_size =
-      static_cast<std::size_t>((std::min(NC, n) + NR - 1) / NR * NR * pairs);
+  const std::size_t pa_size = static_cast<std::size_t>(round_up(std::min(MC, m), MR) * pairs);
+  const std::size_t pb_size = static_cast<std::size_t>(round_up(std::min(NC, n), NR) * pairs);
   thread_local std::vector<std::uint32_t> pa_buf, pb_buf;
   gemm_split(m, n, k, MR, NR, [&](Index i0, Index i1, Index j0, Index j1) {
     if (pa_buf.size() < pa_size) pa_buf.resize(pa_size);

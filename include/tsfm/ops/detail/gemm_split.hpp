@@ -34,6 +34,9 @@ void gemm_split(Index m, Index n, Index k, Index MR, Index NR, F&& part) {
   }
 }
 
+// v rounded up to a multiple of `to`: a buffer of whole panels.
+inline Index round_up(Index v, Index to) { return (v + to - 1) / to * to; }
+
 // C = op(A) · op(B) with k = 0: zero, or unchanged when accumulating.
 inline void gemm_empty_sum(Index m, Index n, float* C, Index ldc, bool accumulate) {
   if (!accumulate)
