@@ -3,12 +3,13 @@
 // GEMM), the GEMM kernel where Winograd applies, and the naive reference at the headline shape.
 // Counter GFLOP/s counts the direct convolution's 2·N·Cout·Cin·kh·kw·Ho·Wo per pass (3 passes
 // for forward+backward; 2 at the stem, whose input, the image, needs no gradient), whatever the
-// kernel does. Before timing, each shape checks fast against
+// kernel does. conv_fwd_bwd_f2 and _f4 force Winograd's 2×2 or 4×4 tiles. Before timing, each shape checks fast against
 // naive on one image.
 #include <benchmark/benchmark.h>
 
 #include <cstdio>
 #include <cstdlib>
+#include <optional>
 #include <tsfm/tsfm.hpp>
 
 #include "conv_shapes.hpp"
@@ -44,7 +45,10 @@ void validate(const ConvShape& s) {
 
 enum class Pass { Forward, Backward, Both };
 
-void bench(benchmark::State& state, ConvShape s, Pass pass, ConvImpl impl) {
+// tile: -1 as the shape chooses, else the Winograd tile forced (detail::WinoTile).
+void bench(benchmark::State& state, ConvShape s, Pass pass, ConvImpl impl, int tile) {
+  std::optional<detail::WinoTileGuard> forced;
+  if (tile >= 0) forced.emplace(static_cast<detail::WinoTile>(tile));
   validate(s);
   Rng rng(7);
   const Index N = impl == ConvImpl::Naive ? 1 : kBatch;
@@ -91,36 +95,43 @@ void bench(benchmark::State& state, ConvShape s, Pass pass, ConvImpl impl) {
 int register_all() {
   for (const ConvShape& s : kShapes) {
     const std::string n = s.name;
-    benchmark::RegisterBenchmark(("conv_fwd/" + n).c_str(), bench, s, Pass::Forward, ConvImpl::Fast)
+    benchmark::RegisterBenchmark(("conv_fwd/" + n).c_str(), bench, s, Pass::Forward, ConvImpl::Fast,
+                                 -1)
         ->Unit(benchmark::kMillisecond)
         ->UseRealTime();
     benchmark::RegisterBenchmark(("conv_bwd/" + n).c_str(), bench, s, Pass::Backward,
-                                 ConvImpl::Fast)
+                                 ConvImpl::Fast, -1)
         ->Unit(benchmark::kMillisecond)
         ->UseRealTime();
     benchmark::RegisterBenchmark(("conv_fwd_bwd/" + n).c_str(), bench, s, Pass::Both,
-                                 ConvImpl::Fast)
+                                 ConvImpl::Fast, -1)
         ->Unit(benchmark::kMillisecond)
         ->UseRealTime();
     const detail::ConvGeom g =
         detail::conv_geom({kBatch, s.cin, s.h, s.w}, {s.cout, s.cin, s.k, s.k}, s.stride, s.k / 2);
     if (!detail::winograd_applies(g)) continue;  // Fast is Gemm there
+    for (detail::WinoTile t : {detail::WinoTile::F2, detail::WinoTile::F4})
+      benchmark::RegisterBenchmark(
+          ("conv_fwd_bwd_f" + std::to_string(detail::wino_m(t)) + "/" + n).c_str(), bench, s,
+          Pass::Both, ConvImpl::Fast, static_cast<int>(t))
+          ->Unit(benchmark::kMillisecond)
+          ->UseRealTime();
     benchmark::RegisterBenchmark(("conv_fwd_gemm/" + n).c_str(), bench, s, Pass::Forward,
-                                 ConvImpl::Gemm)
+                                 ConvImpl::Gemm, -1)
         ->Unit(benchmark::kMillisecond)
         ->UseRealTime();
     benchmark::RegisterBenchmark(("conv_bwd_gemm/" + n).c_str(), bench, s, Pass::Backward,
-                                 ConvImpl::Gemm)
+                                 ConvImpl::Gemm, -1)
         ->Unit(benchmark::kMillisecond)
         ->UseRealTime();
     benchmark::RegisterBenchmark(("conv_fwd_bwd_gemm/" + n).c_str(), bench, s, Pass::Both,
-                                 ConvImpl::Gemm)
+                                 ConvImpl::Gemm, -1)
         ->Unit(benchmark::kMillisecond)
         ->UseRealTime();
   }
   const ConvShape& head = kShapes[1];
   benchmark::RegisterBenchmark("conv_fwd_naive_b1/enc.layer1 3x3 64->64 64x80", bench, head,
-                               Pass::Forward, ConvImpl::Naive)
+                               Pass::Forward, ConvImpl::Naive, -1)
       ->Unit(benchmark::kMillisecond)
       ->UseRealTime();
   return 0;

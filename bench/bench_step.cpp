@@ -1,6 +1,7 @@
 // One training step as tsfm-train takes it: B = 4, 256×320, 3 views, mode MS (both networks on
 // every view, the full multi-spectral loss with forward depth warping, backward, Adam), and mode
-// T for comparison, and MS with --precision bf16 (where the CPU has AVX512_BF16). The default recomputes the pose net's activations during backward; MS is
+// T for comparison, MS with --precision bf16 (where the CPU has AVX512_BF16), and MS with
+// Winograd's 2×2 tiles in every 3×3 conv (BM_StepMS_F2, the kernel before 4×4 tiles). The default recomputes the pose net's activations during backward; MS is
 // also run with no recomputation and with both nets' (the same numbers, other memory and time).
 // The batch comes from a small synthetic dataset rendered into a temporary folder first.
 // Counters: peak tensor memory of a step (MB, the engine's allocator) and the process's peak RSS
@@ -14,6 +15,7 @@
 #include <unistd.h>
 
 #include <filesystem>
+#include <optional>
 #include <tsfm/core/profile.hpp>
 #include <tsfm/synth/world.hpp>
 #include <tsfm/train/checkpoint.hpp>
@@ -53,8 +55,9 @@ const data::Batch& batch() {
   return b;
 }
 
+// tile: -1 as each conv's shape chooses, else the Winograd tile forced (detail::WinoTile).
 void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc,
-          MatmulPrecision precision = MatmulPrecision::Float32) {
+          MatmulPrecision precision = MatmulPrecision::Float32, int tile = -1) {
   if (precision == MatmulPrecision::BFloat16 && !bf16_matmul_supported()) {
     state.SkipWithError("no AVX512_BF16 on this CPU or in this build");
     return;
@@ -64,6 +67,8 @@ void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc,
   const int threads_before = max_threads();
   set_threads(threads);
   const MatmulPrecisionGuard guard(precision);
+  std::optional<detail::WinoTileGuard> forced;
+  if (tile >= 0) forced.emplace(static_cast<detail::WinoTile>(tile));
   const data::Batch& b = batch();
   train::TrainModel m(1, 0);
   m.recompute = rc;
@@ -105,6 +110,10 @@ void BM_StepT(benchmark::State& s) { step(s, loss::LossMode::T, train::kDefaultR
 void BM_StepMS_BF16(benchmark::State& s) {
   step(s, loss::LossMode::MS, train::kDefaultRecompute, MatmulPrecision::BFloat16);
 }
+void BM_StepMS_F2(benchmark::State& s) {
+  step(s, loss::LossMode::MS, train::kDefaultRecompute, MatmulPrecision::Float32,
+       static_cast<int>(detail::WinoTile::F2));
+}
 }  // namespace
 
 // Arg: threads; 0 is OpenMP's default (OMP_NUM_THREADS or every core). BM_StepMS also at 1 and
@@ -113,6 +122,7 @@ void BM_StepMS_BF16(benchmark::State& s) {
   BENCHMARK(f)->ArgName("threads")->Unit(benchmark::kMillisecond)->MinTime(10)->UseRealTime()
 TSFM_STEP_BENCH(BM_StepMS)->Arg(0)->Arg(1)->Arg(2);
 TSFM_STEP_BENCH(BM_StepMS_BF16)->Arg(0);
+TSFM_STEP_BENCH(BM_StepMS_F2)->Arg(0);
 TSFM_STEP_BENCH(BM_StepMS_NoRecompute)->Arg(0);
 TSFM_STEP_BENCH(BM_StepMS_RecomputeAll)->Arg(0);
 TSFM_STEP_BENCH(BM_StepT)->Arg(0);

@@ -117,14 +117,23 @@ TEST_CASE("conv2d: Winograd equals naive and GEMM, double and float") {
     const Tensor<double> b = Tensor<double>::normal({c.Cout}, rng);
     const Tensor<double> seed = Tensor<double>::normal({c.N, c.Cout, g.Ho, g.Wo}, rng);
     const auto naive = run(0.0, ConvImpl::Naive, x, w, b, seed);
-    const auto wino = run(0.0, ConvImpl::Fast, x, w, b, seed);
     const auto gemm = run(0.0, ConvImpl::Gemm, x, w, b, seed);
-    const auto winof = run(0.0f, ConvImpl::Fast, x, w, b, seed);
     for (int k = 0; k < 4; ++k) {
       CAPTURE(k);  // output, dX, dW, dB
-      TSFM_CHECK_CLOSE(wino[k], naive[k], 1e-12);
       TSFM_CHECK_CLOSE(gemm[k], naive[k], 1e-12);
-      TSFM_CHECK_CLOSE(winof[k].template cast<double>(), naive[k], 1e-5);
+    }
+    // Both tiles; F(4×4, 3×3)'s float rounding is about ten times F(2×2, 3×3)'s.
+    for (detail::WinoTile tile : {detail::WinoTile::F2, detail::WinoTile::F4}) {
+      CAPTURE(detail::wino_m(tile));
+      const detail::WinoTileGuard forced(tile);
+      const auto wino = run(0.0, ConvImpl::Fast, x, w, b, seed);
+      const auto winof = run(0.0f, ConvImpl::Fast, x, w, b, seed);
+      for (int k = 0; k < 4; ++k) {
+        CAPTURE(k);
+        TSFM_CHECK_CLOSE(wino[k], naive[k], 1e-12);
+        TSFM_CHECK_CLOSE(winof[k].template cast<double>(), naive[k],
+                         tile == detail::WinoTile::F2 ? 1e-5 : 1e-4);
+      }
     }
   }
 }
@@ -163,7 +172,11 @@ TEST_CASE("conv2d: gradient checks through Winograd") {
     const Tensor<double> b = Tensor<double>::normal({8}, rng);
     REQUIRE(detail::winograd_applies(detail::conv_geom(x.shape(), w.shape(), 1, pad)));
     auto f = [&](const Vs& v) { return Vs{conv2d(v[0], v[1], v[2], {1, pad}, ConvImpl::Fast)}; };
-    TSFM_CHECK_GRADCHECK(gradcheck(f, {x, w, b}, {true, true, true}));
+    for (detail::WinoTile tile : {detail::WinoTile::F2, detail::WinoTile::F4}) {
+      CAPTURE(detail::wino_m(tile));
+      const detail::WinoTileGuard forced(tile);
+      TSFM_CHECK_GRADCHECK(gradcheck(f, {x, w, b}, {true, true, true}));
+    }
   }
 }
 

@@ -1,28 +1,34 @@
-// Winograd F(2×2, 3×3) for 3×3, stride-1 convolutions (Lavin & Gray 2016): each 2×2 output tile
-// comes from the 4×4 input patch d under it as
+// Winograd convolutions for 3×3, stride-1 layers (Lavin & Gray 2016), with 2×2 output tiles,
+// F(2×2, 3×3) below, or 4×4 ones, F(4×4, 3×3) in winograd4.hpp. F(2×2, 3×3): each 2×2 output
+// tile comes from the 4×4 input patch d under it as
 //   Y = Aᵀ [ (G g Gᵀ) ⊙ (Bᵀ d B) ] A,
 //   Bᵀ = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 1 0 -1],  G = [1 0 0; ½ ½ ½; ½ -½ ½; 0 0 1],
 //   Aᵀ = [1 1 1 0; 0 1 -1 -1],
-// 16 products where direct correlation needs 36. Over channels, each of the 16 positions ξ of the
-// 4×4 transform is one GEMM: M_ξ (tiles, Cout) = V_ξ (tiles, Cin) · U_ξ (Cin, Cout).
+// 16 products where direct correlation needs 36. Over channels, each of the α² positions ξ of the
+// α×α transform (α = 4, or 6 for F(4×4, 3×3)) is one GEMM:
+// M_ξ (tiles, Cout) = V_ξ (tiles, Cin) · U_ξ (Cin, Cout).
 //
-// Tiles: output tile (n, ti, tj) covers rows 2ti, 2ti+1 and columns 2tj, 2tj+1; its patch starts at
-// input row 2ti - pad and column 2tj - pad, zero outside the image. Outputs past Ho, Wo are dropped.
-// The tile rows of all images form one sequence r = n·th + ti, cut into chunks of whole tile rows,
-// so the deep layers' small images stack into one GEMM.
+// Tiles: output tile (n, ti, tj) of size m covers rows m·ti .. m·ti + m - 1 and the same columns;
+// its patch starts at input row m·ti - pad and column m·tj - pad, zero outside the image. Outputs
+// past Ho, Wo are dropped. The tile rows of all images form one sequence r = n·th + ti, cut into
+// chunks of whole tile rows, so the deep layers' small images stack into one GEMM.
+//
+// Which tile: F(4×4, 3×3) does 2.25/4 of F(2×2, 3×3)'s products and moves 2.25/4 of its transform
+// data, but its weight transform is 36/16 the size. It is taken where the layer's weights are
+// small beside its activations (wino_tile); the deep layers keep 2×2 tiles.
 //
 // Backward, as the adjoint of the same identity:
 // - dX: a 3×3 stride-1 convolution of dY with the kernel flipped and Cin, Cout swapped, padding
-//   2 - pad, which is the forward kernel again (accumulating into dX). Its weight transform is the
-//   forward one rearranged: G J = P G for the column reversal J and the swap P of rows 0 and 3,
-//   so G·rot180(g)·Gᵀ = P (G g Gᵀ) Pᵀ, and the backward GEMM at ξ reads the forward U at P(ξ),
-//   transposed;
+//   2 - pad (accumulating into dX). For F(2×2, 3×3) its weight transform is the forward one
+//   rearranged: G J = P G for the column reversal J and the swap P of rows 0 and 3, so
+//   G·rot180(g)·Gᵀ = P (G g Gᵀ) Pᵀ, and the backward GEMM at ξ reads the forward U at P(ξ),
+//   transposed. F(4×4, 3×3) transforms the rotated kernels themselves;
 // - dW: dg = Gᵀ [ Σ_tiles (A dy Aᵀ) ⊙ (Bᵀ d B) ] G, the sum over tiles being per ξ the GEMM
-//   dU_ξ (Cin, Cout) += V_ξᵀ · Ŷ_ξ with Ŷ = A dy Aᵀ from each 2×2 tile of dY.
+//   dU_ξ (Cin, Cout) += V_ξᵀ · Ŷ_ξ with Ŷ = A dy Aᵀ from each tile of dY.
 //
 // Threading: chunks are split between threads (static schedule), each thread with its own
 // buffers and, for dW, its own dU summed in thread order afterwards. GEMMs run on one thread.
-// The deep layers (few tiles) are one wide chunk whose 16 GEMMs, and the transforms' channels,
+// The deep layers (few tiles) are one wide chunk whose α² GEMMs, and the transforms' channels,
 // are split between threads instead. Either way the split is fixed, so results are the same run
 // to run.
 #pragma once
@@ -34,6 +40,7 @@
 #include "../../core/parallel.hpp"
 #include "gemm.hpp"
 #include "im2col.hpp"
+#include "winograd4.hpp"
 
 namespace tsfm::detail {
 
@@ -44,24 +51,33 @@ inline bool winograd_applies(const ConvGeom& g) {
   return g.kh == 3 && g.kw == 3 && g.stride == 1 && g.pad <= 2 && g.Cin >= 8 && g.Cout >= 8;
 }
 
+// The output tile: 2×2 or 4×4.
+enum class WinoTile { F2, F4 };
+constexpr Index wino_m(WinoTile t) { return t == WinoTile::F2 ? 2 : 4; }
+constexpr Index wino_positions(WinoTile t) { return t == WinoTile::F2 ? 16 : 36; }
+
 struct WinoTiling {
+  WinoTile tile;
   Index th, tw, rows, chunk_rows, chunks;
   bool wide;  // one chunk, the 16 GEMMs and the transforms' channels split between threads
 };
 
-// Chunks of about kWinoChunk / max(Cin, Cout) tiles (at least 64), their number a multiple of
+// Chunks of about kWinoChunk / max(Cin, Cout) · 16 / α² tiles (at least 64), their number a multiple of
 // the thread count where the layer has that many tile rows, so that threads get equal shares.
 // Layers of at most kWinoWide tiles in all (the deep ones) are one wide chunk instead: split by
 // tiles, each thread's GEMMs would be short and every thread would pack all of U.
 constexpr Index kWinoChunk = Index(1) << 14;
 constexpr Index kWinoWide = 512;
 
-inline WinoTiling wino_tiling(const ConvGeom& g, Index N, int threads) {
+inline WinoTiling wino_tiling(const ConvGeom& g, Index N, int threads, WinoTile tile) {
   WinoTiling t{};
-  t.th = (g.Ho + 1) / 2;
-  t.tw = (g.Wo + 1) / 2;
+  const Index m = wino_m(tile);
+  t.tile = tile;
+  t.th = (g.Ho + m - 1) / m;
+  t.tw = (g.Wo + m - 1) / m;
   t.rows = N * t.th;
-  const Index tiles = std::max<Index>(64, kWinoChunk / std::max(g.Cin, g.Cout));
+  const Index tiles =
+      std::max<Index>(64, kWinoChunk / std::max(g.Cin, g.Cout) * 16 / wino_positions(tile));
   Index chunks = (t.rows + std::max<Index>(1, tiles / t.tw) - 1) / std::max<Index>(1, tiles / t.tw);
   chunks = std::min(t.rows, (chunks + threads - 1) / threads * threads);
   t.chunk_rows = (t.rows + chunks - 1) / chunks;
@@ -351,40 +367,70 @@ void wino_split(Index n, int threads, F&& f) {
   for (int t = 0; t < threads; ++t) f(n * t / threads, n * (t + 1) / threads);
 }
 
-// out (N, Cout, Ho, Wo) (+)= conv of x (N, Cin, H, W) with the transformed weights
-// U (16, Cout, Cin) of wino_weights, geometry g (3×3, stride 1). flipped: U is the transform of
-// the forward conv (Cin → Cout swapped) whose backward this is, and g's kernel the flipped one.
+// The transforms of either tile, channels [c0, c1) of tile rows [r0, r1); scratch: wino_scratch.
+inline Index wino_scratch(const WinoTiling& tl) {
+  return tl.tile == WinoTile::F2 ? 16 * (tl.tw + 1) : wino4_scratch(tl.tw);
+}
 template <class T>
-void winograd_conv(T* out, const T* x, const T* U, bool flipped, const T* bias, bool accumulate,
-                   Index N, const ConvGeom& g) {
+void wino_input_of(const WinoTiling& tl, T* V, const T* x, Index C, Index H, Index W, Index pad,
+                   Index r0, Index r1, T* rows, Index c0, Index c1) {
+  if (tl.tile == WinoTile::F2)
+    wino_input(V, x, C, H, W, pad, tl, r0, r1, rows, c0, c1);
+  else
+    wino4_input(V, x, C, H, W, pad, tl, r0, r1, rows, c0, c1);
+}
+template <class T>
+void wino_grad_output_of(const WinoTiling& tl, T* Y, const T* dy, Index C, Index Ho, Index Wo,
+                         Index r0, Index r1, T* rows, Index c0, Index c1) {
+  if (tl.tile == WinoTile::F2)
+    wino_grad_output(Y, dy, C, Ho, Wo, tl, r0, r1, rows, c0, c1);
+  else
+    wino4_grad_output(Y, dy, C, Ho, Wo, tl, r0, r1, rows, c0, c1);
+}
+template <class T>
+void wino_output_of(const WinoTiling& tl, T* out, const T* M, const T* bias, bool accumulate,
+                    Index Cout, Index Ho, Index Wo, Index r0, Index r1, T* rows, Index c0,
+                    Index c1) {
+  if (tl.tile == WinoTile::F2)
+    wino_output(out, M, bias, accumulate, Cout, Ho, Wo, tl, r0, r1, rows, c0, c1);
+  else
+    wino4_output(out, M, bias, accumulate, Cout, Ho, Wo, tl, r0, r1, rows, c0, c1);
+}
+
+// out (N, Cout, Ho, Wo) (+)= conv of x (N, Cin, H, W) with the transformed weights U
+// (α², Cout, Cin), geometry g (3×3, stride 1). flipped: this is the backward of the forward conv
+// (Cin → Cout swapped) whose layout U has, and g's kernel the flipped one: for F(2×2, 3×3) U is
+// the forward transform, for F(4×4, 3×3) that of the rotated kernels (wino4_weights, rotate).
+template <class T>
+void winograd_conv(T* out, const T* x, const T* U, WinoTile tile, bool flipped, const T* bias,
+                   bool accumulate, Index N, const ConvGeom& g) {
   const int threads = max_threads();
-  const WinoTiling tl = wino_tiling(g, N, threads);
-  const Index Tmax = tl.chunk_rows * tl.tw;
-  // M_ξ (Tc, Cout) = V_ξ (Tc, Cin) · U_ξ (Cin, Cout), or · U_P(ξ)ᵀ with U_P(ξ) (Cout, Cin).
+  const WinoTiling tl = wino_tiling(g, N, threads, tile);
+  const Index Tmax = tl.chunk_rows * tl.tw, X = wino_positions(tile);
+  // M_ξ (Tc, Cout) = V_ξ (Tc, Cin) · U_ξ (Cin, Cout), or · U_ξ'ᵀ with U_ξ' (Cout, Cin).
   auto gemm = [&](const T* V, T* M, Index Tc, Index xi) {
     if (flipped)
       detail::gemm(Tc, g.Cout, g.Cin, V + xi * g.Cin * Tc, Tc, false,
-                   U + wino_flip(xi) * g.Cout * g.Cin, g.Cout, true, M + xi * g.Cout * Tc, Tc,
-                   false);
+                   U + (tile == WinoTile::F2 ? wino_flip(xi) : xi) * g.Cout * g.Cin, g.Cout, true,
+                   M + xi * g.Cout * Tc, Tc, false);
     else
       detail::gemm(Tc, g.Cout, g.Cin, V + xi * g.Cin * Tc, Tc, false, U + xi * g.Cout * g.Cin,
                    g.Cin, false, M + xi * g.Cout * Tc, Tc, false);
   };
+  const std::size_t rs = static_cast<std::size_t>(wino_scratch(tl));
   if (tl.wide) {
-    WinoBuf<T> V(static_cast<std::size_t>(16 * g.Cin * Tmax)),
-        M(static_cast<std::size_t>(16 * g.Cout * Tmax)),
-        R(static_cast<std::size_t>(16 * (tl.tw + 1) * threads));
-    const std::size_t rs = static_cast<std::size_t>(16 * (tl.tw + 1));
+    WinoBuf<T> V(static_cast<std::size_t>(X * g.Cin * Tmax)),
+        M(static_cast<std::size_t>(X * g.Cout * Tmax)), R(rs * threads);
     wino_split(g.Cin, threads, [&](Index c0, Index c1) {
-      wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, 0, tl.rows, R.data() + rs * thread_id(),
-                 c0, c1);
+      wino_input_of(tl, V.data(), x, g.Cin, g.H, g.W, g.pad, 0, tl.rows,
+                    R.data() + rs * thread_id(), c0, c1);
     });
-    wino_split(16, threads, [&](Index x0, Index x1) {
+    wino_split(X, threads, [&](Index x0, Index x1) {
       for (Index xi = x0; xi < x1; ++xi) gemm(V.data(), M.data(), Tmax, xi);
     });
     wino_split(g.Cout, threads, [&](Index c0, Index c1) {
-      wino_output(out, M.data(), bias, accumulate, g.Cout, g.Ho, g.Wo, tl, 0, tl.rows,
-                  R.data() + rs * thread_id(), c0, c1);
+      wino_output_of(tl, out, M.data(), bias, accumulate, g.Cout, g.Ho, g.Wo, 0, tl.rows,
+                     R.data() + rs * thread_id(), c0, c1);
     });
     return;
   }
@@ -392,46 +438,54 @@ void winograd_conv(T* out, const T* x, const T* U, bool flipped, const T* bias, 
   std::vector<WinoBuf<T>> Vs(slots), Ms(slots), rows(slots);
   wino_for_chunks(tl, slots, [&](Index c, int tid) {
     auto &V = Vs[tid], &M = Ms[tid], &R = rows[tid];
-    V.resize(static_cast<std::size_t>(16 * g.Cin * Tmax));
-    M.resize(static_cast<std::size_t>(16 * g.Cout * Tmax));
-    R.resize(static_cast<std::size_t>(16 * (tl.tw + 1)));
+    V.resize(static_cast<std::size_t>(X * g.Cin * Tmax));
+    M.resize(static_cast<std::size_t>(X * g.Cout * Tmax));
+    R.resize(rs);
     const Index r0 = c * tl.chunk_rows, r1 = std::min(tl.rows, r0 + tl.chunk_rows);
     const Index Tc = (r1 - r0) * tl.tw;
-    wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, r0, r1, R.data());
-    for (Index xi = 0; xi < 16; ++xi) gemm(V.data(), M.data(), Tc, xi);
-    wino_output(out, M.data(), bias, accumulate, g.Cout, g.Ho, g.Wo, tl, r0, r1, R.data());
+    wino_input_of(tl, V.data(), x, g.Cin, g.H, g.W, g.pad, r0, r1, R.data(), Index(0), g.Cin);
+    for (Index xi = 0; xi < X; ++xi) gemm(V.data(), M.data(), Tc, xi);
+    wino_output_of(tl, out, M.data(), bias, accumulate, g.Cout, g.Ho, g.Wo, r0, r1, R.data(),
+                   Index(0), g.Cout);
   });
 }
 
 // dW (Cout, Cin, 3, 3) += the weight gradient of the conv of x (N, Cin, H, W) given dy
 // (N, Cout, Ho, Wo).
 template <class T>
-void winograd_conv_dw(T* dW, const T* x, const T* dy, Index N, const ConvGeom& g) {
+void winograd_conv_dw(T* dW, const T* x, const T* dy, WinoTile tile, Index N, const ConvGeom& g) {
   const int threads = max_threads();
-  const WinoTiling tl = wino_tiling(g, N, threads);
-  const Index Tmax = tl.chunk_rows * tl.tw, UU = 16 * g.Cout * g.Cin;
+  const WinoTiling tl = wino_tiling(g, N, threads, tile);
+  const Index X = wino_positions(tile);
+  const Index Tmax = tl.chunk_rows * tl.tw, UU = X * g.Cout * g.Cin;
   // dU_ξ (Cin, Cout) (+)= V_ξᵀ · Ŷ_ξ, V_ξ (Tc, Cin) and Ŷ_ξ (Tc, Cout).
   auto gemm = [&](T* dU, const T* V, const T* Y, Index Tc, Index xi, bool add) {
     detail::gemm(g.Cin, g.Cout, Tc, V + xi * g.Cin * Tc, Tc, true, Y + xi * g.Cout * Tc, Tc, false,
                  dU + xi * g.Cout * g.Cin, g.Cin, add);
   };
+  auto adjoint = [&](const T* dU) {
+    if (tile == WinoTile::F2)
+      wino_weights_adjoint(dW, dU, g.Cout, g.Cin);
+    else
+      wino4_weights_adjoint<T, kWinoBlock>(dW, dU, g.Cout, g.Cin);
+  };
+  const std::size_t rs = static_cast<std::size_t>(wino_scratch(tl));
   if (tl.wide) {
-    WinoBuf<T> V(static_cast<std::size_t>(16 * g.Cin * Tmax)),
-        Y(static_cast<std::size_t>(16 * g.Cout * Tmax)), dU(static_cast<std::size_t>(UU)),
-        R(static_cast<std::size_t>(16 * (tl.tw + 1) * threads));
-    const std::size_t rs = static_cast<std::size_t>(16 * (tl.tw + 1));
+    WinoBuf<T> V(static_cast<std::size_t>(X * g.Cin * Tmax)),
+        Y(static_cast<std::size_t>(X * g.Cout * Tmax)), dU(static_cast<std::size_t>(UU)),
+        R(rs * threads);
     wino_split(g.Cin, threads, [&](Index c0, Index c1) {
-      wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, 0, tl.rows, R.data() + rs * thread_id(),
-                 c0, c1);
+      wino_input_of(tl, V.data(), x, g.Cin, g.H, g.W, g.pad, 0, tl.rows,
+                    R.data() + rs * thread_id(), c0, c1);
     });
     wino_split(g.Cout, threads, [&](Index c0, Index c1) {
-      wino_grad_output(Y.data(), dy, g.Cout, g.Ho, g.Wo, tl, 0, tl.rows,
-                       R.data() + rs * thread_id(), c0, c1);
+      wino_grad_output_of(tl, Y.data(), dy, g.Cout, g.Ho, g.Wo, 0, tl.rows,
+                          R.data() + rs * thread_id(), c0, c1);
     });
-    wino_split(16, threads, [&](Index x0, Index x1) {
+    wino_split(X, threads, [&](Index x0, Index x1) {
       for (Index xi = x0; xi < x1; ++xi) gemm(dU.data(), V.data(), Y.data(), Tmax, xi, false);
     });
-    wino_weights_adjoint(dW, dU.data(), g.Cout, g.Cin);
+    adjoint(dU.data());
     return;
   }
   const int slots = std::max(1, std::min<int>(threads, static_cast<int>(tl.chunks)));
@@ -440,29 +494,76 @@ void winograd_conv_dw(T* dW, const T* x, const T* dy, Index N, const ConvGeom& g
     auto &V = Vs[tid], &Y = Ys[tid], &R = rows[tid], &dU = dUs[tid];
     const bool first = dU.empty();
     if (first) dU.resize(static_cast<std::size_t>(UU));
-    V.resize(static_cast<std::size_t>(16 * g.Cin * Tmax));
-    Y.resize(static_cast<std::size_t>(16 * g.Cout * Tmax));
-    R.resize(static_cast<std::size_t>(16 * (tl.tw + 1)));
+    V.resize(static_cast<std::size_t>(X * g.Cin * Tmax));
+    Y.resize(static_cast<std::size_t>(X * g.Cout * Tmax));
+    R.resize(rs);
     const Index r0 = c * tl.chunk_rows, r1 = std::min(tl.rows, r0 + tl.chunk_rows);
     const Index Tc = (r1 - r0) * tl.tw;
-    wino_input(V.data(), x, g.Cin, g.H, g.W, g.pad, tl, r0, r1, R.data());
-    wino_grad_output(Y.data(), dy, g.Cout, g.Ho, g.Wo, tl, r0, r1, R.data());
-    for (Index xi = 0; xi < 16; ++xi) gemm(dU.data(), V.data(), Y.data(), Tc, xi, !first);
+    wino_input_of(tl, V.data(), x, g.Cin, g.H, g.W, g.pad, r0, r1, R.data(), Index(0), g.Cin);
+    wino_grad_output_of(tl, Y.data(), dy, g.Cout, g.Ho, g.Wo, r0, r1, R.data(), Index(0), g.Cout);
+    for (Index xi = 0; xi < X; ++xi) gemm(dU.data(), V.data(), Y.data(), Tc, xi, !first);
   });
   WinoBuf<T>& sum = dUs[0];
   for (int s = 1; s < slots; ++s)
     if (!dUs[s].empty())
       for (Index i = 0; i < UU; ++i) sum[i] += dUs[s][i];
-  if (!sum.empty()) wino_weights_adjoint(dW, sum.data(), g.Cout, g.Cin);
+  if (!sum.empty()) adjoint(sum.data());
 }
+
+// ---- which tile -------------------------------------------------------------------------------
+// 4×4 tiles where the layer's output is at least kWino4Width columns wide and its weights are at
+// most kWino4Weights floats, else 2×2. Narrower rows give the 4×4 transforms' loops too few tiles
+// to fill a vector (at 32×40, 128 → 128 they lose 6 % fwd+bwd; at 64×80 and wider they win up to
+// 22 %, bench_conv's conv_fwd_bwd_f2 against _f4), and large weights make its weight transform,
+// 36/9 of them, cost more than its GEMMs save. WinoTileGuard forces one tile on this thread while
+// it lives (tests, benchmarks).
+constexpr Index kWino4Width = 64;
+constexpr Index kWino4Weights = Index(1) << 18;
+
+inline int& wino_forced_tile() {
+  thread_local int forced = -1;  // -1: chosen by shape; else a WinoTile
+  return forced;
+}
+
+inline WinoTile wino_tile(const ConvGeom& g) {
+  if (wino_forced_tile() >= 0) return static_cast<WinoTile>(wino_forced_tile());
+  return g.Wo >= kWino4Width && g.Cin * g.Cout * 9 <= kWino4Weights ? WinoTile::F4 : WinoTile::F2;
+}
+
+class WinoTileGuard {
+ public:
+  explicit WinoTileGuard(WinoTile t) : prev_(wino_forced_tile()) {
+    wino_forced_tile() = static_cast<int>(t);
+  }
+  ~WinoTileGuard() { wino_forced_tile() = prev_; }
+  WinoTileGuard(const WinoTileGuard&) = delete;
+  WinoTileGuard& operator=(const WinoTileGuard&) = delete;
+
+ private:
+  int prev_;
+};
 
 // ---- the weights' transforms, kept while the weights are fixed --------------------------------
 // In a training step each conv layer runs several times with the same weights: the depth net
 // once a view, the pose net twice a pair and again when it is recomputed in backward, and every
 // backward needs the transform again. While a WinoWeightCache is alive on a thread, the weight
-// tensors it was made with are taken to be fixed: each one's U is made on its first use there
-// and kept until the cache is destroyed (16/9 of the weights' memory), forward and backward
-// sharing it. Other weights are transformed at each call, as without a cache.
+// tensors it was made with are taken to be fixed: each one's transform (of a kind: F(2×2, 3×3),
+// F(4×4, 3×3), or F(4×4, 3×3) of the rotated kernels) is made on its first use there and kept
+// until the cache is destroyed (α²/9 of the weights' memory each), forward and backward sharing
+// it. Other weights are transformed at each call, as without a cache.
+enum class WinoWeights { F2, F4, F4Rotated };
+constexpr WinoTile wino_tile_of(WinoWeights k) {
+  return k == WinoWeights::F2 ? WinoTile::F2 : WinoTile::F4;
+}
+
+template <class T>
+void wino_weights_kind(T* U, const T* w, Index Cout, Index Cin, WinoWeights kind) {
+  if (kind == WinoWeights::F2)
+    wino_weights(U, w, Cout, Cin);
+  else
+    wino4_weights<T, kWinoBlock>(U, w, Cout, Cin, kind == WinoWeights::F4Rotated);
+}
+
 template <class T>
 class WinoWeightCache {
  public:
@@ -474,25 +575,27 @@ class WinoWeightCache {
   WinoWeightCache(const WinoWeightCache&) = delete;
   WinoWeightCache& operator=(const WinoWeightCache&) = delete;
 
-  // U (16, Cout, Cin) of w (Cout, Cin, 3, 3) from the cache active on this thread, made on first
+  // U (α², Cout, Cin) of w (Cout, Cin, 3, 3) from the cache active on this thread, made on first
   // use; nullptr where no cache is active or w is not one of its weights.
-  static const T* find(const T* w, Index Cout, Index Cin) {
+  static const T* find(const T* w, Index Cout, Index Cin, WinoWeights kind) {
     WinoWeightCache* c = active();
     if (!c) return nullptr;
     const auto it = c->kept_.find(w);
     if (it == c->kept_.end()) return nullptr;
     Kept& k = it->second;
-    if (k.U.empty()) {
-      k.U.resize(static_cast<std::size_t>(16 * Cout * Cin));
-      k.Cout = Cout, k.Cin = Cin;
-      wino_weights(k.U.data(), w, Cout, Cin);
+    if (k.U[0].empty() && k.U[1].empty() && k.U[2].empty()) k.Cout = Cout, k.Cin = Cin;
+    if (k.Cout != Cout || k.Cin != Cin) return nullptr;
+    WinoBuf<T>& U = k.U[static_cast<int>(kind)];
+    if (U.empty()) {
+      U.resize(static_cast<std::size_t>(wino_positions(wino_tile_of(kind)) * Cout * Cin));
+      wino_weights_kind(U.data(), w, Cout, Cin, kind);
     }
-    return k.Cout == Cout && k.Cin == Cin ? k.U.data() : nullptr;
+    return U.data();
   }
 
  private:
   struct Kept {
-    WinoBuf<T> U;
+    WinoBuf<T> U[3];  // by WinoWeights
     Index Cout = 0, Cin = 0;
   };
   static WinoWeightCache*& active() {
@@ -503,33 +606,38 @@ class WinoWeightCache {
   WinoWeightCache* prev_;
 };
 
-// U of w for geometry g: the cached one, or made into `own`.
+// U of w (Cout, Cin, 3, 3) of geometry g, of a kind: the cached one, or made into `own`.
 template <class T>
-const T* wino_weights_of(WinoBuf<T>& own, const T* w, const ConvGeom& g) {
-  if (const T* U = WinoWeightCache<T>::find(w, g.Cout, g.Cin)) return U;
-  own.resize(static_cast<std::size_t>(16 * g.Cout * g.Cin));
-  wino_weights(own.data(), w, g.Cout, g.Cin);
+const T* wino_weights_of(WinoBuf<T>& own, const T* w, const ConvGeom& g, WinoWeights kind) {
+  if (const T* U = WinoWeightCache<T>::find(w, g.Cout, g.Cin, kind)) return U;
+  own.resize(static_cast<std::size_t>(wino_positions(wino_tile_of(kind)) * g.Cout * g.Cin));
+  wino_weights_kind(own.data(), w, g.Cout, g.Cin, kind);
   return own.data();
 }
 
 // Forward: out (N, Cout, Ho, Wo) = conv(x, w) + b.
 template <class T>
 void winograd_forward(T* out, const T* x, const T* w, const T* b, Index N, const ConvGeom& g) {
+  const WinoTile tile = wino_tile(g);
   WinoBuf<T> own;
-  winograd_conv(out, x, wino_weights_of(own, w, g), false, b, false, N, g);
+  winograd_conv(
+      out, x, wino_weights_of(own, w, g, tile == WinoTile::F2 ? WinoWeights::F2 : WinoWeights::F4),
+      tile, false, b, false, N, g);
 }
 
 // Backward: dX (N, Cin, H, W) += conv(dy, flipped w) with padding 2 - pad; dW += as above.
 template <class T>
 void winograd_backward(T* dX, T* dW, const T* dy, const T* x, const T* w, Index N,
                        const ConvGeom& g) {
+  const WinoTile tile = wino_tile(g);
   if (dX) {
     const ConvGeom gb{g.Cout, g.Ho, g.Wo, g.Cin, 3, 3, 1, 2 - g.pad, g.H, g.W};
     WinoBuf<T> own;
-    winograd_conv(dX, dy, wino_weights_of(own, w, g), true, static_cast<const T*>(nullptr), true, N,
-                  gb);
+    const T* U =
+        wino_weights_of(own, w, g, tile == WinoTile::F2 ? WinoWeights::F2 : WinoWeights::F4Rotated);
+    winograd_conv(dX, dy, U, tile, true, static_cast<const T*>(nullptr), true, N, gb);
   }
-  if (dW) winograd_conv_dw(dW, x, dy, N, g);
+  if (dW) winograd_conv_dw(dW, x, dy, tile, N, g);
 }
 
 }  // namespace tsfm::detail

@@ -1,0 +1,305 @@
+// The transforms of Winograd F(4×4, 3×3) (Lavin & Gray 2016), points 0, ±1, ±2, ∞: each 4×4
+// output tile comes from the 6×6 input patch d under it as Y = Aᵀ [ (G g Gᵀ) ⊙ (Bᵀ d B) ] A,
+//   Bᵀ = [4  0 -5  0 1 0;  0 -4 -4  1 1 0;  0 4 -4 -1 1 0;  0 -2 -1 2 1 0;  0 2 -1 -2 1 0;
+//         0  4  0 -5 0 1],
+//   G  = [1/4 0 0;  -1/6 -1/6 -1/6;  -1/6 1/6 -1/6;  1/24 1/12 1/6;  1/24 -1/12 1/6;  0 0 1],
+//   Aᵀ = [1 1 1 1 1 0;  0 1 -1 2 -2 0;  0 1 1 4 4 0;  0 1 -1 8 -8 1],
+// 36 products for 16 outputs where F(2×2, 3×3) needs 64 and direct correlation 144. Position
+// ξ = 6a + b of the 6×6 transform; the layouts are those of winograd.hpp with 36 positions:
+// V[(ξ·C + c)·Tc + t], U[(ξ·Cout + co)·Cin + ci], M[(ξ·Cout + co)·Tc + t].
+//
+// Tile (n, ti, tj) covers output rows 4ti .. 4ti + 3 and columns 4tj .. 4tj + 3; its patch starts
+// at input row 4ti - pad and column 4tj - pad, zero outside the image.
+//
+// Unlike F(2×2, 3×3), reversing the kernel is no permutation of these points (it maps p to 1/p),
+// so dX's convolution with the flipped kernel uses its own transform (wino4_weights, rotate).
+// Its rounding error is about ten times F(2×2, 3×3)'s in float (the 1/6, 1/24 and 8 above);
+// tests bound it against the naive convolution.
+#pragma once
+#include <Eigen/Core>
+#include <algorithm>
+
+#include "../../core/parallel.hpp"
+
+namespace tsfm::detail {
+
+// U[(ξ·Cout + co)·Cin + ci] = (G g Gᵀ)_ξ, g = w(co, ci), w (Cout, Cin, 3, 3); rotate: g rotated
+// by 180°, the kernel of dX's convolution. taps: as wino_weights' (9 rows of kBlock channels).
+template <class T, Index kBlock>
+void wino4_weights(T* U, const T* w, Index Cout, Index Cin, bool rotate) {
+  using Taps = Eigen::Map<Eigen::Matrix<T, 9, Eigen::Dynamic, Eigen::RowMajor>, 0,
+                          Eigen::OuterStride<kBlock>>;
+  using Kernels = Eigen::Matrix<T, 9, Eigen::Dynamic>;
+  parallel_for(
+      Cout,
+      [&](Index co) {
+        alignas(64) T taps[9][kBlock];
+        const Index s = Cout * Cin;  // ξ stride
+        const T q = T(1) / 4, h = T(1) / 6, t = T(1) / 12, v = T(1) / 24;
+        for (Index c0 = 0; c0 < Cin; c0 += kBlock) {
+          const Index nb = std::min(kBlock, Cin - c0);
+          Taps(taps[0], 9, nb) = Eigen::Map<const Kernels>(w + (co * Cin + c0) * 9, 9, nb);
+          if (rotate)  // tap k of the rotated kernel is tap 8 - k
+            for (int k = 0; k < 4; ++k) std::swap_ranges(taps[k], taps[k] + nb, taps[8 - k]);
+          T* u = U + co * Cin + c0;
+#pragma omp simd
+          for (Index j = 0; j < nb; ++j) {
+            T e[6][3];  // G g
+            for (int b = 0; b < 3; ++b) {
+              const T g0 = taps[b][j], g1 = taps[3 + b][j], g2 = taps[6 + b][j];
+              e[0][b] = q * g0;
+              e[1][b] = -h * (g0 + g1 + g2);
+              e[2][b] = -h * (g0 - g1 + g2);
+              e[3][b] = v * g0 + t * g1 + h * g2;
+              e[4][b] = v * g0 - t * g1 + h * g2;
+              e[5][b] = g2;
+            }
+            for (int a = 0; a < 6; ++a) {
+              const T g0 = e[a][0], g1 = e[a][1], g2 = e[a][2];
+              T* ua = u + (6 * a) * s + j;
+              ua[0] = q * g0;
+              ua[s] = -h * (g0 + g1 + g2);
+              ua[2 * s] = -h * (g0 - g1 + g2);
+              ua[3 * s] = v * g0 + t * g1 + h * g2;
+              ua[4 * s] = v * g0 - t * g1 + h * g2;
+              ua[5 * s] = g2;
+            }
+          }
+        }
+      },
+      Cout * Cin * 200);
+}
+
+// dW(co, ci) += Gᵀ dU_ξ(ci, co) G, dU[(ξ·Cout + co)·Cin + ci].
+template <class T, Index kBlock>
+void wino4_weights_adjoint(T* dW, const T* dU, Index Cout, Index Cin) {
+  using Taps = Eigen::Map<Eigen::Matrix<T, 9, Eigen::Dynamic, Eigen::RowMajor>, 0,
+                          Eigen::OuterStride<kBlock>>;
+  using Kernels = Eigen::Matrix<T, 9, Eigen::Dynamic>;
+  parallel_for(
+      Cout,
+      [&](Index co) {
+        alignas(64) T taps[9][kBlock];
+        const Index s = Cout * Cin;  // ξ stride
+        const T q = T(1) / 4, h = T(1) / 6, t = T(1) / 12, v = T(1) / 24;
+        // Gᵀ u for u over the 6 points.
+        auto adj = [&](const T* u, T& g0, T& g1, T& g2) {
+          const T p12 = u[1] + u[2], m12 = u[2] - u[1], p34 = u[3] + u[4], m34 = u[3] - u[4];
+          g0 = q * u[0] - h * p12 + v * p34;
+          g1 = h * m12 + t * m34;
+          g2 = h * (p34 - p12) + u[5];
+        };
+        for (Index c0 = 0; c0 < Cin; c0 += kBlock) {
+          const Index nb = std::min(kBlock, Cin - c0);
+          const T* u = dU + co * Cin + c0;
+#pragma omp simd
+          for (Index j = 0; j < nb; ++j) {
+            T e[3][6];  // Gᵀ u
+            for (int b = 0; b < 6; ++b) {
+              T col[6];
+              for (int a = 0; a < 6; ++a) col[a] = u[(6 * a + b) * s + j];
+              adj(col, e[0][b], e[1][b], e[2][b]);
+            }
+            for (int a = 0; a < 3; ++a)
+              adj(e[a], taps[3 * a][j], taps[3 * a + 1][j], taps[3 * a + 2][j]);
+          }
+          Eigen::Map<Kernels>(dW + (co * Cin + c0) * 9, 9, nb) += Taps(taps[0], 9, nb);
+        }
+      },
+      Cout * Cin * 200);
+}
+
+// Bᵀ d for d over 6 rows (or columns), as the 6 values r0 .. r5.
+template <class T>
+inline void wino4_bt(T d0, T d1, T d2, T d3, T d4, T d5, T& r0, T& r1, T& r2, T& r3, T& r4, T& r5) {
+  const T t1 = d4 - T(4) * d2, t2 = d3 - T(4) * d1, t3 = d4 - d2, t4 = T(2) * (d3 - d1);
+  r0 = T(4) * d0 - T(5) * d2 + d4;
+  r1 = t1 + t2;
+  r2 = t1 - t2;
+  r3 = t3 + t4;
+  r4 = t3 - t4;
+  r5 = T(4) * d1 - T(5) * d3 + d5;
+}
+
+// Aᵀ m for m over the 6 points, as the 4 values y0 .. y3.
+template <class T>
+inline void wino4_at(T m0, T m1, T m2, T m3, T m4, T m5, T& y0, T& y1, T& y2, T& y3) {
+  const T s1 = m1 + m2, s2 = m1 - m2, s3 = m3 + m4, s4 = m3 - m4;
+  y0 = m0 + s1 + s3;
+  y1 = s2 + T(2) * s4;
+  y2 = s1 + T(4) * s3;
+  y3 = s2 + T(8) * s4 + m5;
+}
+
+// A y for y over 4 values, as the 6 values at the points.
+template <class T>
+inline void wino4_a(T y0, T y1, T y2, T y3, T& r0, T& r1, T& r2, T& r3, T& r4, T& r5) {
+  const T p = y0 + y2, m = y1 + y3, p4 = y0 + T(4) * y2, m8 = T(2) * y1 + T(8) * y3;
+  r0 = y0;
+  r1 = p + m;
+  r2 = p - m;
+  r3 = p4 + m8;
+  r4 = p4 - m8;
+  r5 = y3;
+}
+
+// Scratch that the F(4×4, 3×3) transforms below need, for tw tiles a row.
+constexpr Index wino4_scratch(Index tw) { return 11 * 4 * (tw + 1) + 16 * tw; }
+
+// V = (Bᵀ d B)_ξ for the tiles of tile rows [r0, r1) of x (N, C, H, W), channels [c0, c1).
+// Bᵀ acts on the patch's 6 rows first, over whole padded image rows e_a (e_a[j] for input column
+// j - pad, zero outside the image), which are then split by column mod 4, so that the columns'
+// transform reads contiguous phases: column 4tj + k of e_a is phase k mod 4 at tj + k / 4.
+// The tiling tl has tile size 4; rows: scratch of wino4_scratch(tw).
+template <class T, class Tiling>
+void wino4_input(T* V, const T* x, Index C, Index H, Index W, Index pad, const Tiling& tl, Index r0,
+                 Index r1, T* rows, Index c0, Index c1) {
+  const Index tw = tl.tw, P = tw + 1, L = 4 * P, Tc = (r1 - r0) * tw, s = C * Tc;
+  const Index hi = std::min(L, W + pad);  // e_a's columns from the image: [pad, hi)
+  T* e = rows;                            // 6 rows of L
+  T* zero = rows + 6 * L;                 // a zero image row, W < L
+  T* ph = rows + 7 * L;                   // the 4 phases of one e_a, each P long
+  std::fill(zero, zero + L, T(0));
+  for (Index a = 0; a < 6; ++a) {
+    std::fill(e + a * L, e + a * L + std::min(pad, L), T(0));
+    std::fill(e + a * L + hi, e + (a + 1) * L, T(0));
+  }
+  for (Index r = r0; r < r1; ++r) {
+    const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
+    for (Index c = c0; c < c1; ++c) {
+      const T* plane = x + (n * C + c) * H * W;
+      const T* d[6];
+      for (Index a = 0; a < 6; ++a) {
+        const Index i = 4 * ti - pad + a;
+        d[a] = i >= 0 && i < H ? plane + i * W : zero;
+      }
+      {
+        const T* __restrict d0 = d[0], * __restrict d1 = d[1], * __restrict d2 = d[2], * __restrict d3 = d[3], * __restrict d4 = d[4], * __restrict d5 = d[5];
+        T* __restrict e0 = e + pad, * __restrict e1 = e0 + L, * __restrict e2 = e1 + L, * __restrict e3 = e2 + L, * __restrict e4 = e3 + L, * __restrict e5 = e4 + L;
+        const Index n_in = hi - pad;
+#pragma omp simd
+        for (Index j = 0; j < n_in; ++j)
+          wino4_bt(d0[j], d1[j], d2[j], d3[j], d4[j], d5[j], e0[j], e1[j], e2[j], e3[j], e4[j],
+                   e5[j]);
+      }
+      for (Index a = 0; a < 6; ++a) {
+        const T* __restrict ea = e + a * L;
+        T* __restrict p0 = ph, * __restrict p1 = ph + P, * __restrict p2 = ph + 2 * P, * __restrict p3 = ph + 3 * P;
+#pragma omp simd
+        for (Index m = 0; m < P; ++m) {
+          p0[m] = ea[4 * m];
+          p1[m] = ea[4 * m + 1];
+          p2[m] = ea[4 * m + 2];
+          p3[m] = ea[4 * m + 3];
+        }
+        T* __restrict v0 = V + ((6 * a) * C + c) * Tc + t0;
+        T* __restrict v1 = v0 + s, * __restrict v2 = v1 + s, * __restrict v3 = v2 + s, * __restrict v4 = v3 + s, * __restrict v5 = v4 + s;
+#pragma omp simd
+        for (Index tj = 0; tj < tw; ++tj)
+          wino4_bt(p0[tj], p1[tj], p2[tj], p3[tj], p0[tj + 1], p1[tj + 1], v0[tj], v1[tj], v2[tj],
+                   v3[tj], v4[tj], v5[tj]);
+      }
+    }
+  }
+}
+
+// Ŷ = (A dy Aᵀ)_ξ for the 4×4 tiles of dy (N, C, Ho, Wo), zero past Ho, Wo; channels [c0, c1).
+// Each of a tile row's 4 rows of dy is split by column mod 4 first. rows: wino4_scratch(tw).
+template <class T, class Tiling>
+void wino4_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const Tiling& tl, Index r0,
+                       Index r1, T* rows, Index c0, Index c1) {
+  const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = C * Tc;
+  T* in = rows;  // row a, phase b at in + (4a + b)·tw
+  const Index full = Wo / 4;
+  for (Index r = r0; r < r1; ++r) {
+    const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
+    for (Index c = c0; c < c1; ++c) {
+      const T* plane = dy + (n * C + c) * Ho * Wo;
+      for (Index a = 0; a < 4; ++a) {
+        const Index i = 4 * ti + a;
+        T* p = in + 4 * a * tw;
+        if (i >= Ho) {
+          std::fill(p, p + 4 * tw, T(0));
+          continue;
+        }
+        const T* __restrict row = plane + i * Wo;
+        T* __restrict p0 = p, * __restrict p1 = p + tw, * __restrict p2 = p + 2 * tw, * __restrict p3 = p + 3 * tw;
+#pragma omp simd
+        for (Index m = 0; m < full; ++m) {
+          p0[m] = row[4 * m];
+          p1[m] = row[4 * m + 1];
+          p2[m] = row[4 * m + 2];
+          p3[m] = row[4 * m + 3];
+        }
+        for (Index m = full; m < tw; ++m)
+          for (Index b = 0; b < 4; ++b) p[b * tw + m] = 4 * m + b < Wo ? row[4 * m + b] : T(0);
+      }
+      T* __restrict y0 = Y + c * Tc + t0;
+#pragma omp simd
+      for (Index tj = 0; tj < tw; ++tj) {
+        T e[6][4];  // A dy
+        for (int b = 0; b < 4; ++b)
+          wino4_a(in[b * tw + tj], in[(4 + b) * tw + tj], in[(8 + b) * tw + tj],
+                  in[(12 + b) * tw + tj], e[0][b], e[1][b], e[2][b], e[3][b], e[4][b], e[5][b]);
+        for (int a = 0; a < 6; ++a) {
+          T* ya = y0 + (6 * a) * s + tj;
+          wino4_a(e[a][0], e[a][1], e[a][2], e[a][3], ya[0], ya[s], ya[2 * s], ya[3 * s], ya[4 * s],
+                  ya[5 * s]);
+        }
+      }
+    }
+  }
+}
+
+// out(n, co, 4ti + a, 4tj + b) = bias(co) + (Aᵀ m A)(a, b), or += without the bias when
+// accumulating; m from M, out (N, Cout, Ho, Wo); channels [c0, c1). rows: wino4_scratch(tw).
+template <class T, class Tiling>
+void wino4_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout, Index Ho,
+                  Index Wo, const Tiling& tl, Index r0, Index r1, T* rows, Index c0, Index c1) {
+  const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = Cout * Tc;
+  const Index full = Wo / 4, rem = Wo % 4;
+  for (Index r = r0; r < r1; ++r) {
+    const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
+    const Index nrows = std::min<Index>(4, Ho - 4 * ti);
+    for (Index co = c0; co < c1; ++co) {
+      const T* m = M + co * Tc + t0;
+      T* __restrict o = rows;  // (a, b) at o[(4a + b)·tw + tj]
+#pragma omp simd
+      for (Index tj = 0; tj < tw; ++tj) {
+        T e[4][6];  // Aᵀ m
+        for (int b = 0; b < 6; ++b)
+          wino4_at(m[b * s + tj], m[(6 + b) * s + tj], m[(12 + b) * s + tj], m[(18 + b) * s + tj],
+                   m[(24 + b) * s + tj], m[(30 + b) * s + tj], e[0][b], e[1][b], e[2][b], e[3][b]);
+        for (int a = 0; a < 4; ++a)
+          wino4_at(e[a][0], e[a][1], e[a][2], e[a][3], e[a][4], e[a][5], o[(4 * a) * tw + tj],
+                   o[(4 * a + 1) * tw + tj], o[(4 * a + 2) * tw + tj], o[(4 * a + 3) * tw + tj]);
+      }
+      const T b0 = bias ? bias[co] : T(0);
+      for (Index a = 0; a < nrows; ++a) {
+        T* __restrict y = out + ((n * Cout + co) * Ho + 4 * ti + a) * Wo;
+        const T* __restrict o0 = o + 4 * a * tw, * __restrict o1 = o0 + tw, * __restrict o2 = o1 + tw, * __restrict o3 = o2 + tw;
+        if (accumulate) {
+#pragma omp simd
+          for (Index tj = 0; tj < full; ++tj) {
+            y[4 * tj] += o0[tj];
+            y[4 * tj + 1] += o1[tj];
+            y[4 * tj + 2] += o2[tj];
+            y[4 * tj + 3] += o3[tj];
+          }
+          for (Index b = 0; b < rem; ++b) y[4 * full + b] += o[(4 * a + b) * tw + full];
+        } else {
+#pragma omp simd
+          for (Index tj = 0; tj < full; ++tj) {
+            y[4 * tj] = o0[tj] + b0;
+            y[4 * tj + 1] = o1[tj] + b0;
+            y[4 * tj + 2] = o2[tj] + b0;
+            y[4 * tj + 3] = o3[tj] + b0;
+          }
+          for (Index b = 0; b < rem; ++b) y[4 * full + b] = o[(4 * a + b) * tw + full] + b0;
+        }
+      }
+    }
+  }
+}
+
+}  // namespace tsfm::detail
