@@ -32,6 +32,23 @@ if(TSFM_NATIVE)
   target_compile_options(tsfm INTERFACE -march=native)
 endif()
 
+# ---- optional: data-parallel training over MPI (tsfm/train/mpi.hpp, tsfm-train under mpirun) ----
+find_package(MPI COMPONENTS CXX QUIET)
+option(TSFM_MPI "Data-parallel training over MPI (found: ${MPI_CXX_FOUND})" ${MPI_CXX_FOUND})
+if(TSFM_MPI)
+  if(NOT MPI_CXX_FOUND)
+    message(FATAL_ERROR "TSFM_MPI is ON but no MPI was found: apt-get install libopenmpi-dev "
+                        "openmpi-bin, or configure with -DTSFM_MPI=OFF")
+  endif()
+  add_library(tsfm_mpi INTERFACE)
+  add_library(tsfm::mpi ALIAS tsfm_mpi)
+  target_link_libraries(tsfm_mpi INTERFACE tsfm::tsfm MPI::MPI_CXX)
+  target_compile_definitions(tsfm_mpi INTERFACE TSFM_HAVE_MPI)
+  message(STATUS "tsfm: MPI ${MPI_CXX_VERSION} (${MPIEXEC_EXECUTABLE}): data-parallel training on")
+else()
+  message(STATUS "tsfm: no MPI: tsfm-train runs as one process")
+endif()
+
 # ---- install: headers and a package config for find_package(tsfm CONFIG) ----
 include(CMakePackageConfigHelpers)
 install(DIRECTORY include/tsfm DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})

@@ -8,6 +8,13 @@ foreach(b conv warp nets step gemm peak)
   add_dependencies(bench bench_${b})
 endforeach()
 
+# Data parallel over MPI: run it under mpirun (bench_allreduce.cpp says how).
+if(TSFM_MPI)
+  add_executable(bench_allreduce EXCLUDE_FROM_ALL bench_allreduce.cpp)
+  target_link_libraries(bench_allreduce PRIVATE tsfm_compiled tsfm::mpi benchmark::benchmark)
+  add_dependencies(bench bench_allreduce)
+endif()
+
 # bench_gemm against the BLAS libraries, where they are installed (libopenblas-openmp-dev,
 # libblis-openmp-dev): development aids for choosing the GEMM, never linked into the project.
 find_library(TSFM_OPENBLAS_OPENMP openblas PATHS /usr/lib/x86_64-linux-gnu/openblas-openmp

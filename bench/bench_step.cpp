@@ -12,47 +12,23 @@
 // and the convolutions' GFLOP/s ("conv2d_act/backward_GFLOPs").
 #include <benchmark/benchmark.h>
 #include <sys/resource.h>
-#include <unistd.h>
 
-#include <filesystem>
 #include <optional>
 #include <tsfm/core/profile.hpp>
-#include <tsfm/synth/world.hpp>
 #include <tsfm/train/checkpoint.hpp>
 #include <tsfm/train/step.hpp>
+
+#include "step_batch.hpp"
 
 using namespace tsfm;
 
 namespace {
-constexpr Index kB = 4;
-constexpr int kH = 256, kW = 320;
 constexpr std::size_t kTopCounters = 10;  // op·passes reported by name
 
 double rss_mb() {
   rusage u{};
   getrusage(RUSAGE_SELF, &u);
   return double(u.ru_maxrss) / 1024.0;
-}
-
-const data::Batch& batch() {
-  static const data::Batch b = [] {
-    const std::string root =
-        (std::filesystem::temp_directory_path() / ("tsfm_bench_step_" + std::to_string(getpid())))
-            .string();
-    synth::SynthOptions o;
-    o.width = kW, o.height = kH, o.frames = 7;
-    o.indoor_train = 1, o.indoor_test = 0, o.outdoor_train = 0, o.outdoor_test = 0;
-    synth::write_dataset(root, o);
-    data::DatasetOptions d;
-    d.height = kH, d.width = kW;
-    d.load_depth = d.load_poses = false;
-    const data::Dataset ds = data::Dataset::open(root, d);
-    std::vector<data::Batch> items;
-    for (Index i = 0; i < kB; ++i) items.push_back(ds.get(i % ds.size()));
-    std::filesystem::remove_all(root);
-    return data::collate(items);
-  }();
-  return b;
 }
 
 // tile: -1 as each conv's shape chooses, else the Winograd tile forced (detail::WinoTile).
@@ -69,7 +45,7 @@ void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc,
   const MatmulPrecisionGuard guard(precision);
   std::optional<detail::WinoTileGuard> forced;
   if (tile >= 0) forced.emplace(static_cast<detail::WinoTile>(tile));
-  const data::Batch& b = batch();
+  const data::Batch b = bench::step_batch();
   train::TrainModel m(1, 0);
   m.recompute = rc;
   Adam<float> opt(named_parameters<float>(m), AdamOptions{});

@@ -9,6 +9,9 @@ foreach(tool train eval infer)
   add_executable(tsfm-${tool} tsfm_${tool}.cpp)
   target_link_libraries(tsfm-${tool} PRIVATE tsfm::tsfm tsfm_compiled CLI11::CLI11)
 endforeach()
+if(TSFM_MPI)
+  target_link_libraries(tsfm-train PRIVATE tsfm::mpi)
+endif()
 
 # The four tools scripts/demo runs, as one target: building it compiles them side by side (the
 # Makefile generator builds the targets named on one command line one after another).

@@ -297,6 +297,9 @@ inline std::vector<Flag> train_flags() {
              "float weights; needs a CPU with AVX512_BF16)",
              {"f32", "bf16"}, precision, precision_str),
       flag("--no-augment", TSFM_FIELD(augment), false, "No flip or zoom-crop augmentation"),
+      flag("--sync-bn", TSFM_FIELD(sync_bn), true,
+           "Under mpirun: batch norm's statistics over the whole batch, all ranks together "
+           "(default: each rank's shard, as PyTorch's DistributedDataParallel)"),
       flag("--quiet", TSFM_TOOL(quiet), true, "Print only epoch summaries and errors"),
       option("--profile", TSFM_TOOL(profile),
              "Time N training steps, print their self time by op and pass (the top 15, share of "

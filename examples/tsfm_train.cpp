@@ -5,6 +5,9 @@
 //   tsfm-train DATA --name ours_ms --mode MS --scene-type indoor --epochs 10 --with-gt
 //   tsfm-train DATA --name ours_ms --resume           continue after an interruption
 //   tsfm-train DATA --mode MS --profile 3             where a step's time goes, then exit
+//   mpirun -np 4 tsfm-train DATA --name ours_ms -b 8  data parallel: 4 ranks of 2 samples
+// Built with MPI (TSFM_MPI) and started by a launcher (mpirun, srun), it trains one model on all
+// ranks (train/trainer.hpp); rank 0 prints and writes, and an error on any rank ends the job.
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
@@ -12,6 +15,10 @@
 #include <tsfm/core/parallel.hpp>
 #include <tsfm/core/profile.hpp>
 #include <tsfm/train/trainer.hpp>
+#ifdef TSFM_HAVE_MPI
+#include <memory>
+#include <tsfm/train/mpi.hpp>
+#endif
 
 #include "train_flags.hpp"
 
@@ -47,6 +54,26 @@ int main(int argc, char** argv) {
     return 1;
   }
 
+#ifdef TSFM_HAVE_MPI
+  std::unique_ptr<train::MpiSession> mpi;
+  std::unique_ptr<train::MpiGroup> group;
+  if (train::launched_by_mpi()) {
+    mpi = std::make_unique<train::MpiSession>(argc, argv);
+    group = std::make_unique<train::MpiGroup>();
+  }
+  Group* const ranks = group.get();
+  // An error on one rank ends them all: the others would wait for it in the next sum.
+  const auto fail = [&](int code) {
+    if (ranks && ranks->size() > 1) train::MpiSession::abort(code);
+    return code;
+  };
+#else
+  Group* const ranks = nullptr;
+  const auto fail = [](int code) { return code; };
+#endif
+  const int rank = ranks ? ranks->rank() : 0, size = ranks ? ranks->size() : 1;
+  const std::string who = size > 1 ? " (rank " + std::to_string(rank) + ")" : "";
+
   try {
     tool::check_table(flags);
     set_threads(cmd.threads);
@@ -79,24 +106,30 @@ int main(int argc, char** argv) {
       std::printf("%sepoch %lld: %s\n", tty ? "\r\033[K" : "", (long long)epoch, s.c_str());
       std::fflush(stdout);
     };
-    train::Trainer t(cfg, ev);
+    train::Trainer t(cfg, ev, ranks);
     const auto& c = t.config();
-    if (!quiet)
+    if (!quiet && rank == 0)
       std::printf(
           "tsfm-train: %s, mode %s, %s preset [γT %.2f, γV %.2f, λT %.2f, λV %.2f], "
-          "%d x %d, batch %lld, %d epoch%s x %lld steps, %d thread%s -> %s\n",
+          "%d x %d, batch %lld, %d epoch%s x %lld steps, %s%d thread%s -> %s\n",
           cfg.data.c_str(), loss::mode_name(c.loss.mode), scene_name(c.scene), c.loss.gamma_T,
           c.loss.gamma_V, c.loss.lambda_T, c.loss.lambda_V, c.height, c.width, (long long)c.batch,
-          c.epochs, c.epochs == 1 ? "" : "s", (long long)c.epoch_size, max_threads(),
-          max_threads() == 1 ? "" : "s",
+          c.epochs, c.epochs == 1 ? "" : "s", (long long)c.epoch_size,
+          size > 1 ? (std::to_string(size) + " ranks (" +
+                      (c.sync_bn ? "synchronised" : "per-rank") + " batch norm) x ")
+                         .c_str()
+                   : "",
+          max_threads(), max_threads() == 1 ? "" : "s",
           cmd.profile > 0 ? "a profile, nothing written" : c.run_dir().c_str());
-    if (!quiet && (c.pose_scale != nn::PoseResNet<float>::kReferenceScale || c.pose_lr_scale != 1))
+    if (!quiet && rank == 0 &&
+        (c.pose_scale != nn::PoseResNet<float>::kReferenceScale || c.pose_lr_scale != 1))
       std::printf(
           "tsfm-train: beyond the paper: pose output scale %g (paper 0.01), pose lr %g x "
           "--lr (paper 1)\n",
           c.pose_scale, c.pose_lr_scale);
     std::fflush(stdout);  // the header shows in a log before the first step's line
     if (cmd.profile > 0) {
+      check(size == 1, "--profile times one process; run it without mpirun");
       const profile::Profiler p = t.profile(cmd.profile);
       std::printf(
           "%sprofile: %lld step%s, %.3f s a step, %d thread%s; self time by op and pass "
@@ -107,15 +140,18 @@ int main(int argc, char** argv) {
       return 0;
     }
     t.run();
-    std::printf("%sdone: %s\n", tty ? "\r\033[K" : "", c.run_dir().c_str());
+    if (rank == 0) std::printf("%sdone: %s\n", tty ? "\r\033[K" : "", c.run_dir().c_str());
     return 0;
   } catch (const train::ResumeRefused& e) {
     std::fflush(stdout);
-    std::fprintf(stderr, "\ntsfm-train: %s\n", tool::with_flags(e, flags).c_str());
-    return 1;
+    std::fprintf(stderr, "\ntsfm-train%s: %s\n", who.c_str(), tool::with_flags(e, flags).c_str());
+    std::fflush(stderr);
+    return fail(1);
   } catch (const std::exception& e) {  // the library names fields; the user gave flags
     std::fflush(stdout);
-    std::fprintf(stderr, "\ntsfm-train: %s\n", tool::with_flags(e.what(), flags).c_str());
-    return 1;
+    std::fprintf(stderr, "\ntsfm-train%s: %s\n", who.c_str(),
+                 tool::with_flags(e.what(), flags).c_str());
+    std::fflush(stderr);
+    return fail(1);
   }
 }

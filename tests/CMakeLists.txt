@@ -60,6 +60,29 @@ set_target_properties(tsfm_io_asan PROPERTIES UNITY_BUILD ${TSFM_UNITY_TESTS} UN
 doctest_discover_tests(tsfm_io_asan TEST_PREFIX "asan: " PROPERTIES LABELS asan
                        ENVIRONMENT OMP_NUM_THREADS=1)
 
+# Data-parallel training over MPI, two ranks on loopback (OpenMPI refuses root without the two
+# variables; CI runs as root). Each rank one thread, as the other tests.
+if(TSFM_MPI)
+  add_executable(tsfm_test_mpi test_mpi.cpp)
+  target_link_libraries(tsfm_test_mpi PRIVATE tsfm_compiled tsfm::mpi doctest::doctest)
+  target_compile_options(tsfm_test_mpi PRIVATE -Wall -Wextra -Wno-maybe-uninitialized)
+  tsfm_test_data(tsfm_test_mpi)
+  set(TSFM_MPIRUN ${MPIEXEC_EXECUTABLE} ${MPIEXEC_NUMPROC_FLAG} 2 --oversubscribe)
+  set(TSFM_MPI_ENV OMP_NUM_THREADS=1 OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
+      OMPI_MCA_rmaps_base_oversubscribe=1)
+  add_test(NAME mpi_data_parallel COMMAND ${TSFM_MPIRUN} $<TARGET_FILE:tsfm_test_mpi>)
+  set_tests_properties(mpi_data_parallel PROPERTIES LABELS mpi PROCESSORS 2 TIMEOUT 600
+                       ENVIRONMENT "${TSFM_MPI_ENV}")
+  if(TSFM_BUILD_EXAMPLES)
+    string(REPLACE ";" " " mpirun_line "${TSFM_MPIRUN}")
+    add_test(NAME mpi_killed_rank
+      COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/mpi_kill.sh "${mpirun_line}" $<TARGET_FILE:tsfm-train>
+              ${PROJECT_SOURCE_DIR}/data/sample ${CMAKE_CURRENT_BINARY_DIR}/mpi_kill)
+    set_tests_properties(mpi_killed_rank PROPERTIES LABELS mpi PROCESSORS 2 TIMEOUT 600
+                         ENVIRONMENT "${TSFM_MPI_ENV}")
+  endif()
+endif()
+
 # A consumer project built against the installed package (find_package(tsfm CONFIG)).
 add_test(NAME consumer_find_package
   COMMAND ${CMAKE_COMMAND} -DSRC=${PROJECT_SOURCE_DIR} -DWORK=${CMAKE_CURRENT_BINARY_DIR}/consumer

@@ -5,6 +5,9 @@
 // content never depends on timing or thread count, and seek(j) resumes a run exactly. The thread
 // decodes one batch at a time (no OpenMP inside, so it does not compete with training's threads).
 // A failure while preparing a batch is rethrown by the next() that would have returned it.
+// Sharded (data-parallel training, one loader a process): shard s of k takes only its items
+// [s·B/k, (s+1)·B/k) of each batch of batch_size B, the same items, augmented the same way, as
+// the unsharded batch holds there.
 #pragma once
 #include <condition_variable>
 #include <cstdint>
@@ -26,9 +29,10 @@ struct LoaderOptions {
   Index batch_size = 4;
   std::uint64_t seed = 0;
   bool shuffle = true;
-  bool drop_last = true;   // an epoch's last partial batch is dropped (else it is shorter)
-  int prefetch = 2;        // batches prepared ahead
-  bool background = true;  // false: next() prepares the batch itself
+  bool drop_last = true;      // an epoch's last partial batch is dropped (else it is shorter)
+  int prefetch = 2;           // batches prepared ahead
+  bool background = true;     // false: next() prepares the batch itself
+  int shard = 0, shards = 1;  // this loader's part of every batch (batch_size % shards == 0)
 };
 
 namespace detail {
@@ -46,6 +50,11 @@ class BatchLoader {
     check(!opt.drop_last || ds.size() >= opt.batch_size, "BatchLoader: ", ds.size(),
           " samples cannot fill one batch of ", opt.batch_size, " with drop_last");
     check(opt.prefetch >= 1, "BatchLoader: prefetch must be at least 1, got ", opt.prefetch);
+    check(opt.shards >= 1 && opt.shard >= 0 && opt.shard < opt.shards, "BatchLoader: shard ",
+          opt.shard, " of ", opt.shards, " does not exist");
+    check(opt.batch_size % opt.shards == 0, "BatchLoader: a batch of ", opt.batch_size,
+          " does not split into ", opt.shards, " equal shards");
+    check(opt.shards == 1 || opt.drop_last, "BatchLoader: shards need drop_last");
     start(0);
   }
   ~BatchLoader() { stop(); }
@@ -59,15 +68,19 @@ class BatchLoader {
   // The index of the batch the next call to next() returns.
   std::uint64_t position() const { return pos_; }
 
-  // Batch j, prepared on the calling thread (the same content next() gives).
+  // Batch j (this loader's shard of it), prepared on the calling thread (the same content next()
+  // gives).
   Batch batch(std::uint64_t j) const {
     const Index per = batches_per_epoch();
     const std::uint64_t epoch = j / static_cast<std::uint64_t>(per);
     const Index first = static_cast<Index>(j % static_cast<std::uint64_t>(per)) * opt_.batch_size;
     const Index last = std::min(first + opt_.batch_size, ds_.size());
+    const Index part = opt_.batch_size / opt_.shards;
+    const Index lo = opt_.shards == 1 ? first : first + opt_.shard * part;
+    const Index hi = opt_.shards == 1 ? last : lo + part;
     const std::vector<Index> order = permutation(epoch);
     std::vector<Batch> items;
-    for (Index slot = first; slot < last; ++slot) {
+    for (Index slot = lo; slot < hi; ++slot) {
       Rng rng(detail::mix(detail::mix(opt_.seed, epoch), static_cast<std::uint64_t>(slot) + 1));
       items.push_back(ds_.get(order[static_cast<std::size_t>(slot)], rng));
     }

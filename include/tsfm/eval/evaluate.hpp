@@ -28,6 +28,7 @@
 #include <vector>
 
 #include "../core/error.hpp"
+#include "../core/group.hpp"
 #include "../core/scene.hpp"
 #include "../core/tape.hpp"
 #include "../core/tensor.hpp"
@@ -206,8 +207,38 @@ inline void evaluate_pose(nn::PoseResNet<float>& pose, const data::Sequence& s,
 // Runs the disp net (and the pose net when non-null, on sequences with poses_T.txt) over every
 // sequence of opt.data.split under root. Sequences without Depth_T get no depth metrics
 // (has_depth false); throws when depth is asked for and no evaluated frame has GT at all.
+namespace detail {
+// A SequenceResult's figures as doubles (the name aside), and back.
+constexpr Index kSequenceFigures = 23;
+inline void pack(const SequenceResult& r, double* v) {
+  const DepthMetrics* ds[2] = {&r.depth, &r.constant};
+  *v++ = r.has_depth, *v++ = double(r.skipped);
+  for (const DepthMetrics* d : ds)
+    for (double x :
+         {d->abs_rel, d->sq_rel, d->rms, d->rms_log, d->a1, d->a2, d->a3, double(d->images)})
+      *v++ = x;
+  *v++ = r.has_pose;
+  for (double x : {r.pose.ate, r.pose.re, double(r.pose.snippets), r.pose.trajectory_ate}) *v++ = x;
+}
+inline void unpack(const double* v, SequenceResult& r) {
+  DepthMetrics* ds[2] = {&r.depth, &r.constant};
+  r.has_depth = *v++ != 0, r.skipped = Index(*v++);
+  for (DepthMetrics* d : ds) {
+    for (double* x : {&d->abs_rel, &d->sq_rel, &d->rms, &d->rms_log, &d->a1, &d->a2, &d->a3})
+      *x = *v++;
+    d->images = Index(*v++);
+  }
+  r.has_pose = *v++ != 0;
+  r.pose.ate = *v++, r.pose.re = *v++, r.pose.snippets = Index(*v++), r.pose.trajectory_ate = *v++;
+}
+}  // namespace detail
+
+// group (data-parallel training): sequence i is evaluated on rank i mod size, and the results
+// are shared before they are combined in sequence order, so every process gets the one-process
+// result, bit for bit.
 inline EvalResult evaluate(nn::DispResNet<float>& disp, nn::PoseResNet<float>* pose,
-                           const std::string& root, const EvalOptions& opt) {
+                           const std::string& root, const EvalOptions& opt,
+                           Group* group = nullptr) {
   const data::DatasetOptions& d = opt.data;
   check(d.height > 0 && d.width > 0 && d.height % 32 == 0 && d.width % 32 == 0,
         "evaluate: height and width must be positive multiples of 32, got ", d.height, " x ",
@@ -254,14 +285,27 @@ inline EvalResult evaluate(nn::DispResNet<float>& disp, nn::PoseResNet<float>* p
   PoseAccumulator snippets;
   double trajectory = 0;
   Index trajectories = 0;
+  const int ranks = group ? group->size() : 1, rank = group ? group->rank() : 0;
+  std::vector<SequenceResult> results(seqs.size());
   for (std::size_t i = 0; i < seqs.size(); ++i) {
     const data::Sequence& s = seqs[i];
-    SequenceResult sr;
+    SequenceResult& sr = results[i];
     sr.name = s.name;
+    if (int(i % std::size_t(ranks)) != rank) continue;
     sr.has_depth = !frames[i].empty();
     if (sr.has_depth) detail::evaluate_depth(disp, s, frames[i], opt, range, sr);
     if (pose && s.has_poses() && detail::frames_in_span(s, opt) >= 2)
       detail::evaluate_pose(*pose, s, opt, range, sr);
+  }
+  if (ranks > 1) {  // the others' entries are zeros: the sum is each sequence's own figures
+    const Index F = detail::kSequenceFigures;
+    std::vector<double> v(seqs.size() * std::size_t(F), 0.0);
+    for (std::size_t i = 0; i < seqs.size(); ++i)
+      if (int(i % std::size_t(ranks)) == rank) detail::pack(results[i], v.data() + i * F);
+    group->sum(v.data(), Index(v.size()));
+    for (std::size_t i = 0; i < seqs.size(); ++i) detail::unpack(v.data() + i * F, results[i]);
+  }
+  for (SequenceResult& sr : results) {
     depth.add(sr.depth);
     constant.add(sr.constant);
     if (sr.has_pose) {

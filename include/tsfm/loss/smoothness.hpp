@@ -3,10 +3,14 @@
 //   L = mean_x( |∂x d̂| · exp(-mean_c |∂x img|) ) + mean_y( |∂y d̂| · exp(-mean_c |∂y img|) ),
 // ∂x the forward difference along W (N·H·(W-1) terms), ∂y along H (N·(H-1)·W terms).
 // The image weights get no gradient. Threading: serial over images (a small loss term).
+// Under a BatchGroupScope (core/group.hpp) the means are over the group's batch: a process's
+// share, its sum over the whole batch's N terms, is summed over the group for the value, and
+// its gradient is that of its share.
 #pragma once
 #include <cmath>
 #include <vector>
 
+#include "../core/group.hpp"
 #include "../core/tape.hpp"
 
 namespace tsfm::loss {
@@ -66,14 +70,22 @@ Var<T> smoothness_loss(const Var<T>& disp, const Tensor<T>& img) {
       for (Index j = 0; j < W; ++j)
         total += std::abs(double(p[(i + 1) * W + j] - p[i * W + j])) * inv * wy[i * W + j] / ny;
   }
+  // The group's batch: this shard's share is N / N_group of its own mean.
+  double share = 1;
+  if (tsfm::detail::batch_groups().loss) {
+    double s[2] = {total * double(N), double(N)};
+    tsfm::detail::batch_sum(s, 2);
+    share = double(N) / s[1];
+    total = s[0] / s[1];
+  }
   Tensor<T> im = img;
   return tsfm::detail::record<T>(
       "smoothness_loss", Tensor<T>(Shape{1}, T(total)), {disp},
-      [im = std::move(im), N, H, W, nx, ny](Node<T>& self) {
+      [im = std::move(im), N, H, W, nx, ny, share](Node<T>& self) {
         const Index HW = H * W;
         const Tensor<T>& d = tsfm::detail::input_value(self, 0);
         T* dd = tsfm::detail::input_grad(self, 0)->data();
-        const double up = self.grad[0];
+        const double up = self.grad[0] * share;
         std::vector<double> wx, wy, g(static_cast<std::size_t>(HW));
         for (Index n = 0; n < N; ++n) {
           const T* p = d.data() + n * HW;

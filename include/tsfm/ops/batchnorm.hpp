@@ -4,10 +4,15 @@
 // (M = N·H·W, the unbiased variance), except under FreezeRunningStats. Eval: the same formula
 // with the running stats, which stay.
 // Statistics accumulate in double. Threading: over channels, which are independent.
+// Synchronised (under a BatchGroupScope with sync_bn, core/group.hpp): the statistics, and in
+// backward the sums Σ g, Σ g·x̂ that dx needs, are the group's whole batch's (M its count),
+// summed over the group per channel, one sum each; dγ and dβ stay this shard's (the gradients
+// are summed over the group afterwards).
 #pragma once
 #include <cmath>
 #include <vector>
 
+#include "../core/group.hpp"
 #include "../core/parallel.hpp"
 #include "../core/recompute.hpp"
 #include "../core/tape.hpp"
@@ -19,6 +24,8 @@ enum class Mode { Train, Eval };
 template <class T>
 struct BatchNormSaved {
   std::vector<T> mean, invstd;  // (C): the statistics the output was normalised with
+  Group* group = nullptr;       // synchronised over it (training only)
+  double count = 0;             // values a channel's statistics were taken over
 };
 
 namespace detail {
@@ -82,11 +89,59 @@ void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T
   saved.mean.assign(static_cast<std::size_t>(C), T(0));
   saved.invstd.assign(static_cast<std::size_t>(C), T(0));
   const bool update = !running_stats_frozen();  // read here: the flag is per thread
+  Group* sync = mode == Mode::Train ? detail::batch_groups().batch_norm : nullptr;
+  saved.group = sync;
+  saved.count = double(M);
+  // Synchronised: Σ x, then Σ (x - μ)², summed over the group, before the pass below.
+  std::vector<double> gsum, gsq;
+  if (sync) {
+    gsum.assign(static_cast<std::size_t>(C + 1), 0.0);
+    parallel_for(
+        C,
+        [&](Index c) {
+          detail::BnSum s;
+          for (Index n = 0; n < N; ++n) {
+            const T* p = x.data() + (n * C + c) * HW;
+            detail::bn_accumulate(s, HW, [p](Index i) { return double(p[i]); });
+          }
+          gsum[static_cast<std::size_t>(c)] = s.total();
+        },
+        x.numel());
+    gsum[static_cast<std::size_t>(C)] = double(M);
+    sync->sum(gsum.data(), C + 1);
+    saved.count = gsum[static_cast<std::size_t>(C)];
+    gsq.assign(static_cast<std::size_t>(C), 0.0);
+    parallel_for(
+        C,
+        [&](Index c) {
+          const double mu = gsum[static_cast<std::size_t>(c)] / saved.count;
+          detail::BnSum sq;
+          for (Index n = 0; n < N; ++n) {
+            const T* p = x.data() + (n * C + c) * HW;
+            detail::bn_accumulate(sq, HW, [p, mu](Index i) {
+              const double d = p[i] - mu;
+              return d * d;
+            });
+          }
+          gsq[static_cast<std::size_t>(c)] = sq.total();
+        },
+        x.numel());
+    sync->sum(gsq.data(), C);
+  }
+  const double Mg = saved.count;
   parallel_for(
       C,
       [&](Index c) {
         double mu, var;
-        if (mode == Mode::Train) {
+        if (sync) {
+          mu = gsum[static_cast<std::size_t>(c)] / Mg;
+          const double ss = gsq[static_cast<std::size_t>(c)];
+          var = ss / Mg;
+          if (update) {
+            running_mean[c] = T((1 - momentum) * running_mean[c] + momentum * mu);
+            running_var[c] = T((1 - momentum) * running_var[c] + momentum * ss / (Mg - 1));
+          }
+        } else if (mode == Mode::Train) {
           detail::BnSum s;
           for (Index n = 0; n < N; ++n) {
             const T* p = x.data() + (n * C + c) * HW;
@@ -150,35 +205,64 @@ template <class T>
 void batch_norm_backward(Tensor<T>* dX, Tensor<T>* dGamma, Tensor<T>* dBeta, const Tensor<T>& dOut,
                          const BatchNormSaved<T>& saved, const Tensor<T>& x, const Tensor<T>& gamma,
                          Mode mode, const T* z = nullptr, T* dIdentity = nullptr) {
-  const Index N = x.n(), C = x.c(), HW = x.h() * x.w(), M = N * HW;
+  const Index N = x.n(), C = x.c(), HW = x.h() * x.w();
+  Group* sync = mode == Mode::Train ? saved.group : nullptr;
+  const double M = sync ? saved.count : double(N * HW);
+  // With the relu mask, g' of channel c's planes, into a buffer of this thread (a channel is at
+  // most a few hundred KB: it stays in cache for the passes after it); Σ g and Σ g·x̂ of them.
+  auto channel_sums = [&](Index c, std::vector<T>& masked, double& sg, double& sgx) {
+    const double mu = saved.mean[static_cast<std::size_t>(c)];
+    const double inv = saved.invstd[static_cast<std::size_t>(c)];
+    if (z) {
+      masked.resize(static_cast<std::size_t>(N * HW));
+      for (Index n = 0; n < N; ++n) {
+        const T* __restrict g = dOut.data() + (n * C + c) * HW;
+        const T* __restrict zz = z + (n * C + c) * HW;
+        T* __restrict m = masked.data() + n * HW;
+#pragma omp simd
+        for (Index i = 0; i < HW; ++i) m[i] = zz[i] > 0 ? g[i] : T(0);
+      }
+    }
+    detail::BnSum sg_s, sgx_s;
+    for (Index n = 0; n < N; ++n)
+      detail::bn_grad_sums(sg_s, sgx_s, z ? masked.data() + n * HW : dOut.data() + (n * C + c) * HW,
+                           x.data() + (n * C + c) * HW, HW, mu, inv);
+    sg = sg_s.total(), sgx = sgx_s.total();
+  };
+  // Synchronised: the group's Σ g and Σ g·x̂ first (dx needs them), this shard's for dγ, dβ.
+  std::vector<double> gsums;
+  if (sync) {
+    gsums.assign(static_cast<std::size_t>(2 * C), 0.0);
+    parallel_for(
+        C,
+        [&](Index c) {
+          thread_local std::vector<T> masked;
+          channel_sums(c, masked, gsums[static_cast<std::size_t>(2 * c)],
+                       gsums[static_cast<std::size_t>(2 * c + 1)]);
+          if (dBeta) (*dBeta)[c] += T(gsums[static_cast<std::size_t>(2 * c)]);
+          if (dGamma) (*dGamma)[c] += T(gsums[static_cast<std::size_t>(2 * c + 1)]);
+        },
+        x.numel() * 2);
+    sync->sum(gsums.data(), 2 * C);
+  }
   parallel_for(
       C,
       [&](Index c) {
         const double mu = saved.mean[static_cast<std::size_t>(c)];
         const double inv = saved.invstd[static_cast<std::size_t>(c)];
-        // With the relu mask, g' of the channel's planes first, into a buffer of this thread
-        // (a channel is at most a few hundred KB: it stays in cache for the passes below).
         thread_local std::vector<T> masked;
-        if (z) {
-          masked.resize(static_cast<std::size_t>(N * HW));
-          for (Index n = 0; n < N; ++n) {
-            const T* __restrict g = dOut.data() + (n * C + c) * HW;
-            const T* __restrict zz = z + (n * C + c) * HW;
-            T* __restrict m = masked.data() + n * HW;
-#pragma omp simd
-            for (Index i = 0; i < HW; ++i) m[i] = zz[i] > 0 ? g[i] : T(0);
-          }
+        double sg, sgx;
+        channel_sums(c, masked, sg, sgx);
+        if (sync) {
+          sg = gsums[static_cast<std::size_t>(2 * c)],
+          sgx = gsums[static_cast<std::size_t>(2 * c + 1)];
+        } else {
+          if (dBeta) (*dBeta)[c] += T(sg);
+          if (dGamma) (*dGamma)[c] += T(sgx);
         }
         auto plane_grad = [&](Index n) -> const T* {
           return z ? masked.data() + n * HW : dOut.data() + (n * C + c) * HW;
         };
-        detail::BnSum sg_s, sgx_s;
-        for (Index n = 0; n < N; ++n)
-          detail::bn_grad_sums(sg_s, sgx_s, plane_grad(n), x.data() + (n * C + c) * HW, HW, mu,
-                               inv);
-        const double sg = sg_s.total(), sgx = sgx_s.total();
-        if (dBeta) (*dBeta)[c] += T(sg);
-        if (dGamma) (*dGamma)[c] += T(sgx);
         const double k = gamma[c] * inv;
         for (Index n = 0; n < N; ++n) {
           const T* __restrict p = x.data() + (n * C + c) * HW;

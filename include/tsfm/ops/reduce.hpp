@@ -3,7 +3,10 @@
 // fixed order, so float results are accurate and reproducible.
 // The masked mean is sum(x·m) / sum(m) with the mask broadcast over the channels of x; it is 0
 // (with no gradient) when sum(m) <= min_count, which callers use for a minimum valid fraction.
+// Under a BatchGroupScope (core/group.hpp) its sums and min_count are the group's: every process
+// gets the whole batch's mean, and the gradient of its own shard's share.
 #pragma once
+#include "../core/group.hpp"
 #include "../core/parallel.hpp"
 #include "../core/tape.hpp"
 #include "elementwise.hpp"
@@ -90,6 +93,11 @@ Var<T> masked_mean(const Var<T>& x, const Tensor<T>& mask, double min_count = 0)
       num += double(px[nc * bc.hw + i]) * pm[im + i];
       den += pm[im + i];
     }
+  }
+  if (detail::batch_groups().loss) {
+    double s[3] = {num, den, min_count};
+    detail::batch_sum(s, 3);
+    num = s[0], den = s[1], min_count = s[2];
   }
   const bool on = den > min_count && den > 0;
   const T value = on ? T(num / den) : T(0);

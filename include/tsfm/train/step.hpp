@@ -8,11 +8,19 @@
 // numbers are the same either way.
 // Under a profiler (core/profile.hpp), Adam's update is the entry ("adam", step); the guard's
 // copies and checks count as time outside ops.
+// Data parallel (a Group, core/group.hpp): each process runs the step on its shard of the batch
+// with the loss's batch reductions over the group's batch (and batch norm's statistics too with
+// sync_bn), so the loss is the whole batch's on every process; the gradients, each the gradient
+// of a process's share, are summed over the group in one flat buffer, so every process takes
+// the same Adam step. The guard skips a step on every process when any one of them saw a
+// non-finite value. Batch norm's running statistics are then rank 0's everywhere (as PyTorch's
+// DistributedDataParallel broadcasts them; with sync_bn they are the same already).
 #pragma once
 #include <cmath>
 #include <string>
 #include <vector>
 
+#include "../core/group.hpp"
 #include "../core/profile.hpp"
 #include "../core/recompute.hpp"
 #include "../data/dataset.hpp"
@@ -117,8 +125,45 @@ void for_each_buffer(TrainModel& m, F&& f) {
 
 // A step that cannot be taken (a non-finite loss or gradient) leaves parameters, batch-norm
 // running statistics and Adam's state as they were.
+namespace detail {
+// The gradients of m's parameters, summed over g in place (one flat buffer, one sum).
+inline void sum_gradients(TrainModel& m, Group& g) {
+  thread_local std::vector<float> flat;
+  std::size_t n = 0;
+  m.visit("", [&](const std::string&, nn::StateRef<float> s) {
+    if (s.is_param()) n += static_cast<std::size_t>(s.param->grad().numel());
+  });
+  flat.resize(n);
+  std::size_t k = 0;
+  m.visit("", [&](const std::string&, nn::StateRef<float> s) {
+    if (!s.is_param()) return;
+    const Tensor<float>& t = s.param->grad();
+    std::copy(t.data(), t.data() + t.numel(), flat.data() + k);
+    k += static_cast<std::size_t>(t.numel());
+  });
+  g.sum(flat.data(), static_cast<Index>(n));
+  k = 0;
+  m.visit("", [&](const std::string&, nn::StateRef<float> s) {
+    if (!s.is_param()) return;
+    Tensor<float>& t = s.param->mutable_grad();
+    std::copy(flat.data() + k, flat.data() + k + t.numel(), t.data());
+    k += static_cast<std::size_t>(t.numel());
+  });
+}
+
+// Every tensor of m (parameters and buffers, by visit order) made root's on every process.
+inline void broadcast_state(TrainModel& m, Group& g, int root, bool buffers_only) {
+  m.visit("", [&](const std::string&, nn::StateRef<float> s) {
+    if (buffers_only && s.is_param()) return;
+    Tensor<float>& t = *s.tensor;
+    g.broadcast(t.data(), static_cast<std::size_t>(t.numel()) * sizeof(float), root);
+  });
+}
+}  // namespace detail
+
 inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch& b,
-                             const loss::LossConfig& cfg) {
+                             const loss::LossConfig& cfg, Group* group = nullptr,
+                             bool sync_bn = false) {
   std::vector<Tensor<float>> stats;
   detail::for_each_buffer(m, [&](const std::string&, Tensor<float>& t) { stats.push_back(t); });
   const auto restore = [&] {
@@ -132,11 +177,18 @@ inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch&
   {
     // The weights are fixed until opt.step(): each conv layer's transform is made once a step.
     const FixedConvWeights<float> fixed(nn::parameter_data<float>(m.disp, m.pose));
+    const BatchGroupScope batch_group(group, sync_bn);
     const loss::LossTerms<float> t =
         loss::multispectral_loss(predict(m, b, cfg.mode, cfg.num_scales), loss_inputs(b), cfg);
     r.loss = double(t.total.value()[0]);
     r.rec_T = t.rec_T, r.gc_T = t.gc_T, r.rec_V = t.rec_V, r.gc_V = t.gc_V, r.smooth = t.smooth;
     r.valid_T = t.valid_T, r.valid_V = t.valid_V;
+    if (group) {  // the shards are equal: the batch's fraction is the mean of theirs
+      double v[2] = {r.valid_T, r.valid_V};
+      group->sum(v, 2);
+      r.valid_T = v[0] / group->size(), r.valid_V = v[1] / group->size();
+    }
+    // The loss is the whole batch's on every process: all skip here together.
     if (!std::isfinite(r.loss)) {
       restore();
       r.problem = "the loss is " + std::to_string(r.loss);
@@ -144,6 +196,7 @@ inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch&
     }
     t.total.backward();
   }
+  if (group && group->size() > 1) detail::sum_gradients(m, *group);
   std::string bad;
   m.visit("", [&](const std::string& name, nn::StateRef<float> s) {
     if (bad.empty() && s.is_param() && !s.param->grad().vec().allFinite()) bad = name;
@@ -152,16 +205,19 @@ inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch&
     if (bad.empty() && !s.is_param() && !s.tensor->vec().allFinite())
       bad = name + " (running statistics)";
   });
-  if (!bad.empty()) {
+  const bool skip = group ? group->any(!bad.empty()) : !bad.empty();
+  if (skip) {
     restore();
     opt.zero_grad();
-    r.problem = "a non-finite gradient in " + bad;
+    r.problem = bad.empty() ? "a non-finite running statistic on another rank"
+                            : "a non-finite gradient in " + bad;
     return r;
   }
   {
     const profile::Scope timed("adam");
     opt.step();
   }
+  if (group && group->size() > 1) detail::broadcast_state(m, *group, 0, true);
   r.applied = true;
   return r;
 }

@@ -23,6 +23,14 @@
 // Determinism: batch j is a pure function of (seed, j) (data/loader.hpp) and every kernel is
 // deterministic for a thread count, so a run resumed from an epoch's checkpoint repeats the
 // uninterrupted run's numbers exactly.
+//
+// Data parallel (a Group of processes, core/group.hpp; tsfm-train under mpirun): every process
+// holds both networks, rank 0's weights from the start (broadcast after init, load or resume),
+// and trains on its shard of each batch (TrainConfig.batch is the whole batch's size, split
+// evenly), train_step summing the gradients. Rank 0 alone reads the checkpoint on resume, writes
+// every file and reports events. Validation is split between the processes by batch or by
+// sequence and reduced in the one-process order: its figures are the one-process figures. At
+// each checkpoint the processes check that their weights are the same bits.
 #pragma once
 #include <chrono>
 #include <cstdio>
@@ -30,6 +38,7 @@
 #include <fstream>
 #include <functional>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -77,6 +86,7 @@ struct TrainConfig {
   Index depth_warmup = 0;    // steps in which the depth net is frozen (the pose learns first)
   int max_bad_steps = 5;     // the NaN guard stops the run after this many in a row
   Recompute recompute = kDefaultRecompute;  // activations recomputed in backward: less memory
+  bool sync_bn = false;  // data parallel: batch norm's statistics over the whole batch
   // The training steps' conv GEMMs: float, or bfloat16 operands with float sums and float master
   // weights (needs AVX512_BF16). Validation runs in float.
   MatmulPrecision precision = MatmulPrecision::Float32;
@@ -134,7 +144,8 @@ struct TrainConfig {
         {"with_gt", with_gt},
         {"val_frame_step", val_frame_step},
         {"val_batches", val_batches},
-        {"precision", precision_name(precision)}};
+        {"precision", precision_name(precision)},
+        {"sync_bn", sync_bn}};
   }
 };
 
@@ -267,10 +278,16 @@ inline std::string summary_header(bool with_gt) {
 
 class Trainer {
  public:
-  Trainer(TrainConfig cfg, TrainEvents ev = {}) : cfg_(std::move(cfg)), ev_(std::move(ev)) {
+  // group: the processes training this model together (null: this one alone).
+  Trainer(TrainConfig cfg, TrainEvents ev = {}, Group* group = nullptr)
+      : cfg_(std::move(cfg)),
+        ev_(std::move(ev)),
+        group_(group && group->size() > 1 ? group : nullptr) {
     cfg_.loss.validate();
     check(cfg_.epochs >= 1, "TrainConfig.epochs must be at least 1, got ", cfg_.epochs);
     check(cfg_.batch >= 1, "TrainConfig.batch must be at least 1, got ", cfg_.batch);
+    check(cfg_.batch % ranks() == 0, "TrainConfig.batch ", cfg_.batch, " does not split into ",
+          ranks(), " equal shards, one a rank: give a multiple of ", ranks());
     check(cfg_.height % 32 == 0 && cfg_.width % 32 == 0 && cfg_.height > 0 && cfg_.width > 0,
           "TrainConfig.height and TrainConfig.width must be positive multiples of 32, got ",
           cfg_.height, " x ", cfg_.width);
@@ -310,6 +327,7 @@ class Trainer {
     data::LoaderOptions lo;
     lo.batch_size = cfg_.batch;
     lo.seed = cfg_.seed;
+    lo.shard = rank(), lo.shards = ranks();
     loader_ = std::make_unique<data::BatchLoader>(*train_, lo);
     if (cfg_.epoch_size <= 0) cfg_.epoch_size = loader_->batches_per_epoch();
 
@@ -319,7 +337,11 @@ class Trainer {
     val_opt_.load_depth = val_opt_.load_poses = cfg_.with_gt;
     check(std::filesystem::exists(cfg_.data + "/" + val_opt_.split), cfg_.data, "/", val_opt_.split,
           ": no validation split");
+    if (group_) detail::broadcast_state(model_, *group_, 0, false);
   }
+
+  int rank() const { return group_ ? group_->rank() : 0; }
+  int ranks() const { return group_ ? group_->size() : 1; }
 
   TrainModel& model() { return model_; }
   const TrainConfig& config() const { return cfg_; }
@@ -336,26 +358,33 @@ class Trainer {
   // Runs to the end (or max_steps). Returns the number of steps taken in this call.
   Index run() {
     namespace fs = std::filesystem;
-    fs::create_directories(cfg_.run_dir());
+    const bool writer = rank() == 0;
     const std::string dir = cfg_.run_dir();
+    if (writer) fs::create_directories(dir);
     TrainState st;
     const std::string settings = dir + "/run.json";
     if (cfg_.resume) {
       const std::string ck = dir + "/checkpoint.safetensors";
-      check(fs::exists(ck), "TrainConfig.resume: no checkpoint at ", ck);
-      check_settings(settings);
-      st = load_checkpoint(ck, model_, *opt_);
-      read_history(dir + "/validation.json", st.epoch);
+      if (writer) {
+        check(fs::exists(ck), "TrainConfig.resume: no checkpoint at ", ck);
+        check_settings(settings);
+        st = load_checkpoint(ck, model_, *opt_);
+        read_history(dir + "/validation.json", st.epoch);
+      }
+      if (group_) broadcast_training_state(st);
       say("resumed from " + ck + " at step " + std::to_string(st.step) + ", epoch " +
           std::to_string(st.epoch));
-    } else {
-      const nlohmann::ordered_json j{{"settings", cfg_.settings()}, {"threads", max_threads()}};
+    } else if (writer) {
+      const nlohmann::ordered_json j{
+          {"settings", cfg_.settings()}, {"threads", max_threads()}, {"ranks", ranks()}};
       io::detail::write_file_atomic(settings, j.dump(1) + "\n");
     }
-    detail::CsvLog full(dir + "/progress_log_full.csv", detail::kFullHeader, cfg_.resume, st.step,
-                        0);
-    detail::CsvLog summary(dir + "/progress_log_summary.csv", detail::summary_header(cfg_.with_gt),
-                           cfg_.resume, st.epoch, 0);
+    std::optional<detail::CsvLog> full, summary;
+    if (writer) {
+      full.emplace(dir + "/progress_log_full.csv", detail::kFullHeader, cfg_.resume, st.step, 0);
+      summary.emplace(dir + "/progress_log_summary.csv", detail::summary_header(cfg_.with_gt),
+                      cfg_.resume, st.epoch, 0);
+    }
     const Index total = cfg_.max_steps > 0 ? cfg_.max_steps : Index(cfg_.epochs) * cfg_.epoch_size;
     loader_->seek(std::uint64_t(st.step));
     NanGuard guard{cfg_.max_bad_steps};
@@ -377,12 +406,13 @@ class Trainer {
         ++skipped_epoch;
         say("step " + std::to_string(st.step) + " skipped: " + r.problem);
       }
-      full.row({std::to_string(st.step), std::to_string(st.epoch), std::to_string(iter + 1),
-                detail::fmt(r.loss), detail::fmt(r.rec_T), detail::fmt(r.gc_T),
-                detail::fmt(r.rec_V), detail::fmt(r.gc_V), detail::fmt(r.smooth),
-                detail::fmt(r.valid_T), detail::fmt(r.valid_V), detail::fmt(lambda),
-                r.applied ? "0" : "1"});
-      if (ev_.on_step)
+      if (full)
+        full->row({std::to_string(st.step), std::to_string(st.epoch), std::to_string(iter + 1),
+                   detail::fmt(r.loss), detail::fmt(r.rec_T), detail::fmt(r.gc_T),
+                   detail::fmt(r.rec_V), detail::fmt(r.gc_V), detail::fmt(r.smooth),
+                   detail::fmt(r.valid_T), detail::fmt(r.valid_V), detail::fmt(lambda),
+                   r.applied ? "0" : "1"});
+      if (ev_.on_step && writer)
         ev_.on_step(st.step, st.epoch, iter + 1, cfg_.epoch_size, r,
                     std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
       check(!guard.record(r.applied), "training stopped: ", guard.in_a_row,
@@ -390,7 +420,8 @@ class Trainer {
             "). The last good checkpoint is ", dir, "/checkpoint.safetensors");
       if (st.step % cfg_.epoch_size == 0 || st.step == total) {
         ++st.epoch;
-        end_epoch(st, summary, epoch_steps ? epoch_loss / double(epoch_steps) : 0, skipped_epoch);
+        end_epoch(st, summary ? &*summary : nullptr,
+                  epoch_steps ? epoch_loss / double(epoch_steps) : 0, skipped_epoch);
         epoch_loss = 0, epoch_steps = 0, skipped_epoch = 0;
       }
     }
@@ -429,15 +460,21 @@ class Trainer {
     NoGradGuard ng;
     const FixedConvWeights<float> fixed(nn::parameter_data<float>(model_.disp, model_.pose));
     const nn::ModeGuard eval_mode(Mode::Eval, &model_.disp, &model_.pose);
-    std::array<double, 3> s{0, 0, 0};
-    for (Index j = 0; j < n; ++j) {
+    // Batch j on rank j mod ranks; each batch's figures summed over the group (the others add
+    // zeros, exactly), then added up in batch order: the one-process sums, bit for bit.
+    std::vector<double> per(static_cast<std::size_t>(3 * n), 0.0);
+    for (Index j = rank(); j < n; j += ranks()) {
       const data::Batch b = vl.batch(std::uint64_t(j));
       const loss::LossTerms<float> t = loss::multispectral_loss(
           predict(model_, b, cfg_.loss.mode, cfg_.loss.num_scales), loss_inputs(b), cfg_.loss);
-      s[0] += double(t.total.value()[0]) / double(n);
-      s[1] += t.rec_T / double(n);
-      s[2] += t.rec_V / double(n);
+      per[static_cast<std::size_t>(3 * j)] = double(t.total.value()[0]);
+      per[static_cast<std::size_t>(3 * j + 1)] = t.rec_T;
+      per[static_cast<std::size_t>(3 * j + 2)] = t.rec_V;
     }
+    if (group_) group_->sum(per.data(), 3 * n);
+    std::array<double, 3> s{0, 0, 0};
+    for (Index j = 0; j < n; ++j)
+      for (int k = 0; k < 3; ++k) s[k] += per[static_cast<std::size_t>(3 * j + k)] / double(n);
     return s;
   }
 
@@ -447,12 +484,40 @@ class Trainer {
     eo.depth_cap = scene_defaults(cfg_.scene).depth_cap;
     eo.frame_step = cfg_.val_frame_step;
     eo.rgb_input = cfg_.loss.mode == loss::LossMode::RGB;
-    return eval::evaluate(model_.disp, &model_.pose, cfg_.data, eo);
+    return eval::evaluate(model_.disp, &model_.pose, cfg_.data, eo, group_);
   }
 
  private:
   void say(const std::string& s) {
-    if (ev_.on_message) ev_.on_message(s);
+    if (ev_.on_message && rank() == 0) ev_.on_message(s);
+  }
+
+  // Rank 0's step, epoch, weights, running statistics and Adam state on every process.
+  void broadcast_training_state(TrainState& st) {
+    std::int64_t v[3] = {st.step, st.epoch, opt_->steps()};
+    group_->broadcast(v, sizeof v, 0);
+    st.step = v[0], st.epoch = v[1];
+    opt_->set_steps(v[2]);
+    detail::broadcast_state(model_, *group_, 0, false);
+    for (auto& slot : opt_->slots())
+      for (Tensor<float>* t : {&slot.exp_avg, &slot.exp_avg_sq})
+        group_->broadcast(t->data(), static_cast<std::size_t>(t->numel()) * sizeof(float), 0);
+  }
+
+  // Every process's parameters and running statistics are rank 0's, bit for bit (a hash of them
+  // compared), or the run stops: the processes would train different models from here.
+  void check_same_weights(const TrainState& st) {
+    std::uint64_t h = 1469598103934665603ull;  // FNV-1a over the bytes, in visit order
+    model_.visit("", [&](const std::string&, nn::StateRef<float> s) {
+      const auto* p = reinterpret_cast<const unsigned char*>(s.tensor->data());
+      for (std::size_t i = 0; i < static_cast<std::size_t>(s.tensor->numel()) * sizeof(float); ++i)
+        h = (h ^ p[i]) * 1099511628211ull;
+    });
+    std::uint64_t root = h;
+    group_->broadcast(&root, sizeof root, 0);
+    const bool differ = group_->any(root != h);
+    check(!differ, "data parallel: after step ", st.step, " the weights of rank ", rank(),
+          root != h ? "" : " (or of another rank)", " differ from rank 0's; stopping");
   }
 
   // The step at index `step` of a run on batch b: λV's schedule, the depth net's warm-up.
@@ -462,7 +527,7 @@ class Trainer {
     if (lc.mode == loss::LossMode::MS && lc.lambda_V == 0) lc.mode = loss::LossMode::T;
     opt_->freeze("disp.", step < cfg_.depth_warmup);
     const MatmulPrecisionGuard precision(cfg_.precision);
-    return train_step(model_, *opt_, b, lc);
+    return train_step(model_, *opt_, b, lc, group_, cfg_.sync_bn);
   }
 
   // Refuses a resume with settings other than the run's (run.json); says so when the thread count
@@ -485,6 +550,15 @@ class Trainer {
     if (!unknown.empty())
       say(path + ": " + std::to_string(unknown.size()) + " of the run's settings (" + unknown[0] +
           (unknown.size() > 1 ? ", ..." : "") + ") are unknown to this version and not checked");
+    const int was =
+        j.contains("ranks") && j["ranks"].is_number_integer() ? j["ranks"].get<int>() : 1;
+    if (was != ranks())
+      say("the run used " + std::to_string(was) + " rank" + (was == 1 ? "" : "s") + ", this part " +
+          std::to_string(ranks()) +
+          (cfg_.sync_bn ? ": with synchronised batch norm its numbers differ from an "
+                          "uninterrupted run's by rounding"
+                        : ": batch norm's statistics are now taken over shards of another size, "
+                          "so its numbers differ from an uninterrupted run's"));
     const int threads = j["threads"].get<int>();
     if (threads != max_threads())
       say("the run used " + std::to_string(threads) + " thread" + (threads == 1 ? "" : "s") +
@@ -509,7 +583,7 @@ class Trainer {
     }
   }
 
-  void end_epoch(const TrainState& st, detail::CsvLog& summary, double train_loss, int skipped) {
+  void end_epoch(const TrainState& st, detail::CsvLog* summary, double train_loss, int skipped) {
     const std::string dir = cfg_.run_dir();
     std::vector<std::string> row{std::to_string(st.epoch), std::to_string(st.step),
                                  detail::fmt(train_loss)};
@@ -532,6 +606,8 @@ class Trainer {
       for (double x : v) row.push_back(detail::fmt(x));
       text = "validation loss " + detail::fmt(v[0]);
     }
+    if (group_) check_same_weights(st);
+    if (!summary) return;  // not the writer
     const bool best = std::isfinite(figure) && figure < best_;
     if (std::isfinite(figure)) history_.push_back({{"epoch", st.epoch}, {"value", figure}});
     io::detail::write_file_atomic(dir + "/validation.json", history_.dump(1) + "\n");
@@ -551,13 +627,14 @@ class Trainer {
                              {"step", st.step}};
       io::detail::write_file_atomic(dir + "/best.json", j.dump(2) + "\n");
     }
-    summary.row(row);
+    summary->row(row);
     save_checkpoint(dir + "/checkpoint.safetensors", model_, *opt_, st);
     if (ev_.on_epoch) ev_.on_epoch(st.epoch, text + (best ? " (best)" : ""));
   }
 
   TrainConfig cfg_;
   TrainEvents ev_;
+  Group* group_ = nullptr;  // data parallel over it (null: one process)
   TrainModel model_;
   std::unique_ptr<Adam<float>> opt_;
   std::unique_ptr<data::Dataset> train_;
