@@ -1,7 +1,8 @@
 // Data parallel over MPI, on the ranks mpirun starts (`mpirun -np 2 bench/bench_allreduce`):
 // - AllreduceGradients: the sum of both networks' gradients (26.8 M floats, 107 MB) as train_step
-//   takes it, one flat buffer through MpiGroup::sum; and Bucketed/MB: the same in buckets of MB
-//   megabytes one after another (what an overlap with backward would send). Counters: the
+//   takes it, one flat buffer through MpiGroup::sum (which sends it in pieces of 8 MB); and
+//   Bucketed/MB: the same in calls of MB megabytes one after another (what an overlap with
+//   backward would send; each call again in pieces of at most 8 MB). Counters: the
 //   algorithm bandwidth (bytes / time) and the bus bandwidth of a ring, 2·(P-1)/P·bytes / time;
 // - StepMS: one training step of mode MS on the benchmark batch of bench_step (B = 4, 256×320),
 //   each rank taking its shard (B / P), the gradient sum included. Beside bench_step's BM_StepMS
@@ -10,6 +11,7 @@
 // same number of sums.
 #include <benchmark/benchmark.h>
 
+#include <tsfm/train/checkpoint.hpp>
 #include <tsfm/train/mpi.hpp>
 #include <tsfm/train/step.hpp>
 #include <vector>
@@ -86,7 +88,16 @@ class Quiet : public benchmark::BenchmarkReporter {
 }  // namespace
 
 BENCHMARK(AllreduceGradients)->Unit(benchmark::kMillisecond)->Iterations(20)->UseRealTime();
-BENCHMARK(Bucketed)->Arg(25)->Arg(4)->Unit(benchmark::kMillisecond)->Iterations(20)->UseRealTime();
+BENCHMARK(Bucketed)
+    ->Arg(64)
+    ->Arg(25)
+    ->Arg(16)
+    ->Arg(8)
+    ->Arg(4)
+    ->Arg(1)
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(20)
+    ->UseRealTime();
 BENCHMARK(StepMS)->Unit(benchmark::kMillisecond)->Iterations(4)->UseRealTime();
 
 int main(int argc, char** argv) {

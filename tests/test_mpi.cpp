@@ -172,14 +172,13 @@ TEST_CASE("data parallel: resume repeats the numbers, and another rank count agr
       CHECK(t.run() == 1);
       if (world().rank() == 0)
         for (const char* f : {"checkpoint.safetensors", "progress_log_full.csv"})
-          CHECK_MESSAGE(slurp(dir + "/" + cut + "/" + f) ==
-                            slurp(dir + "/" + whole + "/" + f),
-                        f);
+          CHECK_MESSAGE(slurp(dir + "/" + cut + "/" + f) == slurp(dir + "/" + whole + "/" + f), f);
     } else if (world().rank() == 0) {  // one process takes it from there
       train::Trainer t(c);
       CHECK(t.run() == 1);
       const io::SafeTensors x = io::SafeTensors::read(dir + "/" + cut + "/checkpoint.safetensors");
-      const io::SafeTensors y = io::SafeTensors::read(dir + "/" + whole + "/checkpoint.safetensors");
+      const io::SafeTensors y =
+          io::SafeTensors::read(dir + "/" + whole + "/checkpoint.safetensors");
       double w = 0;
       for (const std::string& k : y.keys()) {
         if (k.rfind("adam.", 0) == 0) continue;

@@ -84,10 +84,14 @@ class MpiGroup : public Group {
   }
 
  private:
+  // In pieces of kPiece bytes: OpenMPI 4.1 sums one 107 MB buffer (the gradients) over shared
+  // memory in 210 ms, the same in pieces of 4 to 16 MB in 19 to 20 ms (bench_allreduce, 2 ranks).
+  static constexpr std::size_t kPiece = std::size_t(8) << 20;
   template <class T>
   void reduce(T* v, Index n, MPI_Datatype type) {
+    const Index piece = Index(kPiece / sizeof(T));
     for (Index done = 0; done < n;) {
-      const int c = static_cast<int>(std::min<Index>(n - done, INT_MAX));
+      const int c = static_cast<int>(std::min<Index>(n - done, piece));
       detail::mpi_check(MPI_Allreduce(MPI_IN_PLACE, v + done, c, type, MPI_SUM, MPI_COMM_WORLD),
                         "MPI_Allreduce");
       done += c;
