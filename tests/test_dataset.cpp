@@ -315,6 +315,51 @@ TEST_CASE("loader: batches depend only on seed and index, prepared in the backgr
   CHECK(e.batch(0).info[0].frames[0] == 1);
 }
 
+// Data-parallel shards: shard s of k holds items s·B/k .. of each whole batch, augmented alike.
+TEST_CASE("loader: shards are slices of the whole batch; bad shards are refused") {
+  const std::string root = make_root("shards", 9);
+  DatasetOptions o = small_options();
+  o.augment = true;
+  const Dataset ds = Dataset::open(root, o);  // 7 samples
+  LoaderOptions lo;
+  lo.batch_size = 4, lo.seed = 7, lo.background = false;
+  BatchLoader whole(ds, lo);
+  const Index plane = kH * kW;
+  for (int shards : {2, 4}) {
+    CAPTURE(shards);
+    for (int s = 0; s < shards; ++s) {
+      CAPTURE(s);
+      LoaderOptions so = lo;
+      so.shard = s, so.shards = shards;
+      so.background = s % 2 == 0;  // either way
+      BatchLoader part(ds, so);
+      for (std::uint64_t j : {0u, 1u, 3u}) {
+        CAPTURE(j);
+        const Batch w = whole.batch(j), p = part.batch(j);
+        const Index n = 4 / shards;
+        REQUIRE(p.size() == n);
+        for (Index i = 0; i < n; ++i) {
+          const Index at = s * n + i;
+          CHECK(p.info[std::size_t(i)].frames == w.info[std::size_t(at)].frames);
+          CHECK(std::equal(p.thermal[1].data() + i * plane, p.thermal[1].data() + (i + 1) * plane,
+                           w.thermal[1].data() + at * plane));
+          CHECK(p.K_T[i * 9 + 4] == w.K_T[at * 9 + 4]);
+        }
+      }
+      CHECK(part.next().info[0].frames ==
+            whole.batch(0).info[std::size_t(s * (4 / shards))].frames);
+    }
+  }
+  LoaderOptions bad = lo;
+  bad.shards = 3;
+  CHECK_THROWS_WITH(BatchLoader(ds, bad),
+                    "BatchLoader: a batch of 4 does not split into 3 equal shards");
+  bad.shards = 2, bad.shard = 2;
+  CHECK_THROWS_WITH(BatchLoader(ds, bad), "BatchLoader: shard 2 of 2 does not exist");
+  bad.shard = 0, bad.drop_last = false;
+  CHECK_THROWS_WITH(BatchLoader(ds, bad), "BatchLoader: shards need drop_last");
+}
+
 TEST_CASE("dataset: missing folders and files are named") {
   {
     const std::string root = fresh_dir("nosplit");

@@ -2,6 +2,7 @@
 // case runs on both ranks. Only CHECKs (no REQUIRE): a rank that left a test case early would
 // leave the other waiting in a sum.
 //   - the weights are the same bits on both ranks after 10 steps;
+//   - validation split between the ranks gives one process's figures, bit for bit;
 //   - with synchronised batch norm a step gives the loss, gradients, statistics and weights of
 //     one process with the whole batch, to rounding;
 //   - resume: with the same rank count the numbers repeat exactly; with another (one process)
@@ -125,6 +126,36 @@ TEST_CASE("data parallel: the weights are the same bits on every rank after 10 s
     for (std::string line; std::getline(f, line);) ++rows;
     CHECK(rows == 11);
   }
+}
+
+TEST_CASE("data parallel: validation split between the ranks gives one process's figures") {
+  // The sample with two validation sequences, so that each rank has one.
+  const std::string dir = shared_dir("validation"), data = dir + "/data";
+  if (world().rank() == 0) {
+    fs::copy(test::data_path("sample"), data, fs::copy_options::recursive);
+    std::ofstream(data + "/val_indoor.txt") << "indoor_dark_slow_00\nindoor_welllit_slow_00\n";
+  }
+  world().any(false);
+  train::TrainConfig c = config(dir, "run", false);
+  c.data = data;
+  c.val_batches = 3;
+  train::Trainer t(c, {}, &world());
+  train::Trainer one(c);  // this process alone, with the same weights
+  train::TrainModel& m = one.model();
+  const std::vector<Tensor<float>> w = state_of(t.model());
+  std::size_t k = 0;
+  m.visit("", [&](const std::string&, nn::StateRef<float> s) { *s.tensor = w[k++]; });
+  const auto v = t.validation_loss(), v1 = one.validation_loss();
+  CHECK(v == v1);
+  const eval::EvalResult e = t.validate_with_gt(), e1 = one.validate_with_gt();
+  CHECK(e.sequences.size() == 2);
+  CHECK(e.depth.abs_rel == e1.depth.abs_rel);
+  CHECK(e.depth.a1 == e1.depth.a1);
+  CHECK(e.depth.images == e1.depth.images);
+  CHECK(e.constant.abs_rel == e1.constant.abs_rel);
+  CHECK(e.pose.ate == e1.pose.ate);
+  CHECK(e.pose.trajectory_ate == e1.pose.trajectory_ate);
+  CHECK(e.depth.abs_rel > 0);
 }
 
 TEST_CASE("data parallel: --sync-bn gives one process's step on the whole batch, to rounding") {

@@ -72,6 +72,18 @@ loss::Predictions<float> truth(const data::Batch& b, bool constant_depth, bool p
 }
 }  // namespace
 
+// A group of `n` that sends nothing: enough for the checks that come before any sum.
+struct NoSends : Group {
+  explicit NoSends(int n) : n_(n) {}
+  int rank() const override { return 0; }
+  int size() const override { return n_; }
+  void sum(double*, Index) override {}
+  void sum(float*, Index) override {}
+  void broadcast(void*, std::size_t, int) override {}
+  bool any(bool mine) override { return mine; }
+  int n_;
+};
+
 TEST_CASE("loss: ground-truth depth and poses cost less than a constant depth or wrong poses") {
   // A well-lit room (RGB is informative) and aggressive motion, references t ± 2: pixels move
   // several pixels, so depth matters.
@@ -361,6 +373,24 @@ TEST_CASE("trainer: an error in validation leaves each net in the mode it had") 
   CHECK(t.model().disp.mode == Mode::Train);
   CHECK(t.model().pose.mode == Mode::Eval);
   fs::remove_all(root);
+}
+
+TEST_CASE("trainer: the batch must split evenly between the ranks") {
+  train::TrainConfig c;
+  c.data = test::data_path("sample");
+  c.save_dir = test::fresh_dir("ranks");
+  c.height = 64, c.width = 96;
+  c.batch = 3;
+  c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  NoSends two(2);
+  CHECK_THROWS_WITH(train::Trainer(c, {}, &two),
+                    "TrainConfig.batch 3 does not split into 2 equal shards, one a rank: give a "
+                    "multiple of 2");
+  c.batch = 2;
+  CHECK(train::Trainer(c, {}, &two).ranks() == 2);
+  NoSends one(1);  // a group of one is no group
+  CHECK(train::Trainer(c, {}, &one).ranks() == 1);
+  CHECK(c.settings()["sync_bn"] == false);
 }
 
 }  // namespace test_train
