@@ -17,6 +17,7 @@
 #include <utility>
 #include <vector>
 
+#include "parallel.hpp"
 #include "profile.hpp"
 #include "tensor.hpp"
 
@@ -32,9 +33,26 @@ struct Node {
   // Adds this node's gradient into its inputs' gradients; empty for leaves.
   std::function<void(Node&)> backward;
 
-  // The gradient buffer, zero-filled on first use.
+  // The gradient buffer, zero-filled on first use (by all threads: a serial fill of the large
+  // ones cost 2 % of a training step).
   Tensor<T>& grad_buffer() {
-    if (grad.shape() != value.shape()) grad = Tensor<T>(value.shape());
+    if (grad.shape() != value.shape()) {
+      grad = Tensor<T>::uninitialized(value.shape());
+      constexpr Index kPiece = Index(1) << 16;
+      const Index n = grad.numel(), pieces = (n + kPiece - 1) / kPiece;
+      T* g = grad.data();
+      parallel_for(
+          pieces,
+          [&](Index k) { std::fill(g + k * kPiece, g + std::min(n, (k + 1) * kPiece), T(0)); },
+          n / 4);
+    }
+    return grad;
+  }
+  // The gradient buffer for an op that writes every element of it: on first use it is not
+  // filled, and fresh is true (write it); else it holds gradients already (add to them).
+  Tensor<T>& grad_buffer_to_write(bool& fresh) {
+    fresh = grad.shape() != value.shape();
+    if (fresh) grad = Tensor<T>::uninitialized(value.shape());
     return grad;
   }
 };
@@ -128,6 +146,13 @@ template <class T>
 Tensor<T>* input_grad(Node<T>& n, std::size_t i) {
   Node<T>& in = *n.inputs[i];
   return in.requires_grad ? &in.grad_buffer() : nullptr;
+}
+// The same for an op that writes all of the gradient: fresh says whether to write (=) or add.
+template <class T>
+Tensor<T>* input_grad_to_write(Node<T>& n, std::size_t i, bool& fresh) {
+  Node<T>& in = *n.inputs[i];
+  fresh = false;
+  return in.requires_grad ? &in.grad_buffer_to_write(fresh) : nullptr;
 }
 template <class T>
 const Tensor<T>& input_value(const Node<T>& n, std::size_t i) {

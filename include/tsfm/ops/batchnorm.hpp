@@ -200,11 +200,13 @@ void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T
 //   training (μ, σ² depend on x): dx += γ·invstd/M · (M·g - Σ g - x̂·Σ g·x̂);
 //   eval: dx += γ·invstd·g.
 // With the forward's relu epilogue, z its output (null: none): g is dOut·[z > 0], and the
-// identity's gradient dIdentity (or null) gains it too.
+// identity's gradient dIdentity (or null) gains it too. write_dX, write_dIdentity: those buffers
+// hold nothing yet, and are written (=) instead of added to (the tape's first gradient).
 template <class T>
 void batch_norm_backward(Tensor<T>* dX, Tensor<T>* dGamma, Tensor<T>* dBeta, const Tensor<T>& dOut,
                          const BatchNormSaved<T>& saved, const Tensor<T>& x, const Tensor<T>& gamma,
-                         Mode mode, const T* z = nullptr, T* dIdentity = nullptr) {
+                         Mode mode, const T* z = nullptr, T* dIdentity = nullptr,
+                         bool write_dX = false, bool write_dIdentity = false) {
   const Index N = x.n(), C = x.c(), HW = x.h() * x.w();
   Group* sync = mode == Mode::Train ? saved.group : nullptr;
   const double M = sync ? saved.count : double(N * HW);
@@ -269,16 +271,26 @@ void batch_norm_backward(Tensor<T>* dX, Tensor<T>* dGamma, Tensor<T>* dBeta, con
           const T* __restrict g = plane_grad(n);
           if (dIdentity && z) {
             T* __restrict di = dIdentity + (n * C + c) * HW;
+            if (write_dIdentity)
+              std::copy(g, g + HW, di);
+            else
 #pragma omp simd
-            for (Index i = 0; i < HW; ++i) di[i] += g[i];
+              for (Index i = 0; i < HW; ++i) di[i] += g[i];
           }
           if (!dX) continue;
           T* __restrict d = dX->data() + (n * C + c) * HW;
           if (mode == Mode::Train) {
             const T a = T(k), b = T(k * sg / M), cc = T(k * inv * sgx / M);
             const T m = T(mu);
+            if (write_dX)
 #pragma omp simd
-            for (Index i = 0; i < HW; ++i) d[i] += a * g[i] - b - (p[i] - m) * cc;
+              for (Index i = 0; i < HW; ++i) d[i] = a * g[i] - b - (p[i] - m) * cc;
+            else
+#pragma omp simd
+              for (Index i = 0; i < HW; ++i) d[i] += a * g[i] - b - (p[i] - m) * cc;
+          } else if (write_dX) {
+#pragma omp simd
+            for (Index i = 0; i < HW; ++i) d[i] = T(k) * g[i];
           } else {
 #pragma omp simd
             for (Index i = 0; i < HW; ++i) d[i] += T(k) * g[i];
@@ -307,13 +319,15 @@ Var<T> batch_norm2d(const Var<T>& x, const Var<T>& gamma, const Var<T>& beta,
   BatchNormSaved<T> saved;
   batch_norm_forward(out, saved, x.value(), gamma.value(), beta.value(), running_mean, running_var,
                      mode, momentum, eps);
-  return detail::record<T>("batch_norm2d", std::move(out), {x, gamma, beta},
-                           [saved = std::move(saved), mode](Node<T>& self) {
-                             batch_norm_backward(
-                                 detail::input_grad(self, 0), detail::input_grad(self, 1),
-                                 detail::input_grad(self, 2), self.grad, saved,
-                                 detail::input_value(self, 0), detail::input_value(self, 1), mode);
-                           });
+  return detail::record<T>(
+      "batch_norm2d", std::move(out), {x, gamma, beta},
+      [saved = std::move(saved), mode](Node<T>& self) {
+        bool fresh;
+        Tensor<T>* dX = detail::input_grad_to_write(self, 0, fresh);
+        batch_norm_backward(dX, detail::input_grad(self, 1), detail::input_grad(self, 2), self.grad,
+                            saved, detail::input_value(self, 0), detail::input_value(self, 1), mode,
+                            static_cast<const T*>(nullptr), static_cast<T*>(nullptr), fresh);
+      });
 }
 
 // ---- explicit instantiations -----------------------------------------------------------------
@@ -325,7 +339,7 @@ Var<T> batch_norm2d(const Var<T>& x, const Var<T>& gamma, const Var<T>& beta,
                                              Tensor<T>&, Mode, double, double, const T*, bool); \
   EXTERN template void batch_norm_backward<T>(                                                  \
       Tensor<T>*, Tensor<T>*, Tensor<T>*, const Tensor<T>&, const BatchNormSaved<T>&,           \
-      const Tensor<T>&, const Tensor<T>&, Mode, const T*, T*);
+      const Tensor<T>&, const Tensor<T>&, Mode, const T*, T*, bool, bool);
 #if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_BATCHNORM)
 TSFM_BATCHNORM_KERNELS(extern, float)
 TSFM_BATCHNORM_KERNELS(extern, double)

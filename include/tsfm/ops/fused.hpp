@@ -108,12 +108,16 @@ Var<T> batch_norm_relu_op(const char* op, const Var<T>& x, const Var<T>& gamma, 
   // saved statistics.
   return detail::record<T>(
       op, std::move(out), std::move(inputs), [saved = std::move(saved), mode](Node<T>& self) {
+        // x and the identity are distinct tensors (a block's input and its branch); each
+        // buffer is written where this is its first gradient.
+        bool fresh_x = false, fresh_id = false;
         T* dId = nullptr;
         if (self.inputs.size() > 3)
-          if (Tensor<T>* g = input_grad(self, 3)) dId = g->data();
-        batch_norm_backward(input_grad(self, 0), input_grad(self, 1), input_grad(self, 2),
-                            self.grad, saved, input_value(self, 0), input_value(self, 1), mode,
-                            self.value.data(), dId);
+          if (Tensor<T>* g = input_grad_to_write(self, 3, fresh_id)) dId = g->data();
+        Tensor<T>* dX = input_grad_to_write(self, 0, fresh_x);
+        batch_norm_backward(dX, input_grad(self, 1), input_grad(self, 2), self.grad, saved,
+                            input_value(self, 0), input_value(self, 1), mode, self.value.data(),
+                            dId, fresh_x, fresh_id);
       });
 }
 
