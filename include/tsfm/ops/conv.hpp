@@ -10,8 +10,9 @@
 //   column-major (P, Cout).
 //   Small images (the deep layers) instead stack the whole batch: col (K, N·P), one GEMM each
 //   for out, dcol and dW, so the GEMM's inner dimension is N·P rather than P.
-// - fast: Winograd F(2×2, 3×3) (detail/winograd.hpp) for the 3×3 stride-1 convolutions with at
-//   least 8 channels in and out, which are most of the networks' arithmetic; gemm for the rest.
+// - fast: Winograd (detail/winograd.hpp) for the 3×3 stride-1 convolutions with at least 8
+//   channels in and out, which are most of the networks' arithmetic: F(4×4, 3×3) on the wide
+//   layers (winograd4.hpp), F(2×2, 3×3) on the others; gemm for the rest.
 // Threading (gemm): forward splits (image, band) tasks between threads; backward splits images,
 // each thread adding dW into its own buffer, and the buffers are summed in thread order. With
 // fewer images than threads, and on the stacked path, the GEMM splits its columns between the
