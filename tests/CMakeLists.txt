@@ -61,7 +61,9 @@ doctest_discover_tests(tsfm_io_asan TEST_PREFIX "asan: " PROPERTIES LABELS asan
                        ENVIRONMENT OMP_NUM_THREADS=1)
 
 # Data-parallel training over MPI, two ranks on loopback (OpenMPI refuses root without the two
-# variables; CI runs as root). Each rank one thread, as the other tests.
+# variables; CI runs as root). Each rank one thread, as the other tests. The "isolated" launcher
+# starts them on this machine without OpenMPI 4.1's default one, which fails where no ssh is
+# installed, even for local ranks.
 if(TSFM_MPI)
   add_executable(tsfm_test_mpi test_mpi.cpp)
   target_link_libraries(tsfm_test_mpi PRIVATE tsfm_compiled tsfm::mpi doctest::doctest)
@@ -69,7 +71,7 @@ if(TSFM_MPI)
   tsfm_test_data(tsfm_test_mpi)
   set(TSFM_MPIRUN ${MPIEXEC_EXECUTABLE} ${MPIEXEC_NUMPROC_FLAG} 2 --oversubscribe)
   set(TSFM_MPI_ENV OMP_NUM_THREADS=1 OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
-      OMPI_MCA_rmaps_base_oversubscribe=1)
+      OMPI_MCA_rmaps_base_oversubscribe=1 OMPI_MCA_plm=isolated)
   add_test(NAME mpi_data_parallel COMMAND ${TSFM_MPIRUN} $<TARGET_FILE:tsfm_test_mpi>)
   set_tests_properties(mpi_data_parallel PROPERTIES LABELS mpi PROCESSORS 2 TIMEOUT 600
                        ENVIRONMENT "${TSFM_MPI_ENV}")
