@@ -516,8 +516,9 @@ class Trainer {
     std::uint64_t root = h;
     group_->broadcast(&root, sizeof root, 0);
     const bool differ = group_->any(root != h);
-    check(!differ, "data parallel: after step ", st.step, " the weights of rank ", rank(),
-          root != h ? "" : " (or of another rank)", " differ from rank 0's; stopping");
+    check(!differ, "data parallel: after step ", st.step, ", ",
+          root != h ? "the weights of rank " + std::to_string(rank()) : "another rank's weights",
+          " differ from rank 0's (a hash of their bytes); stopping");
   }
 
   // The step at index `step` of a run on batch b: λV's schedule, the depth net's warm-up.
