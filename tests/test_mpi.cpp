@@ -25,13 +25,6 @@ using namespace tsfm;
 namespace fs = std::filesystem;
 
 namespace {
-std::string slurp(const std::string& p) {
-  std::ifstream f(p, std::ios::binary);
-  std::stringstream s;
-  s << f.rdbuf();
-  return s.str();
-}
-
 train::MpiGroup& world() {
   static train::MpiGroup g;
   return g;
@@ -203,7 +196,9 @@ TEST_CASE("data parallel: resume repeats the numbers, and another rank count agr
       CHECK(t.run() == 1);
       if (world().rank() == 0)
         for (const char* f : {"checkpoint.safetensors", "progress_log_full.csv"})
-          CHECK_MESSAGE(slurp(dir + "/" + cut + "/" + f) == slurp(dir + "/" + whole + "/" + f), f);
+          CHECK_MESSAGE(
+              test::slurp(dir + "/" + cut + "/" + f) == test::slurp(dir + "/" + whole + "/" + f),
+              f);
     } else if (world().rank() == 0) {  // one process takes it from there
       train::Trainer t(c);
       CHECK(t.run() == 1);

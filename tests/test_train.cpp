@@ -17,13 +17,6 @@ namespace test_train {
 using namespace tsfm;
 
 namespace {
-std::string slurp(const std::string& p) {
-  std::ifstream f(p, std::ios::binary);
-  std::stringstream s;
-  s << f.rdbuf();
-  return s.str();
-}
-
 data::Batch sample_batch(const std::string& split, bool gt, const std::string& root = "",
                          int interval = 1) {
   data::DatasetOptions o;
@@ -246,7 +239,7 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
   // Headers match rows.
   for (const char* f : {"progress_log_full.csv", "progress_log_summary.csv"}) {
     CAPTURE(f);
-    std::istringstream s(slurp(dir + "/whole/" + f));
+    std::istringstream s(test::slurp(dir + "/whole/" + f));
     std::string line;
     std::getline(s, line);
     const auto cols = std::count(line.begin(), line.end(), ',');
@@ -276,7 +269,7 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
                         "checkpoint.safetensors", "progress_log_full.csv",
                         "progress_log_summary.csv", "validation.json"}) {
     CAPTURE(f);
-    CHECK(slurp(dir + "/whole/" + f) == slurp(dir + "/resumed/" + f));
+    CHECK(test::slurp(dir + "/whole/" + f) == test::slurp(dir + "/resumed/" + f));
   }
   // A depth warm-up: in its steps the depth net's parameters stay at their start; the pose learns.
   {
@@ -316,13 +309,13 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
   // before anything is read or written; the run then resumes with its own. (tsfm-train names
   // the flags: tests/resume_kill.sh.)
   {
-    const nlohmann::json saved = nlohmann::json::parse(slurp(dir + "/resumed/run.json"));
+    const nlohmann::json saved = nlohmann::json::parse(test::slurp(dir + "/resumed/run.json"));
     CHECK(saved["settings"]["loss.mode"] == "MS");
     CHECK(saved["settings"]["epoch_size"] == 2);
     CHECK(saved["settings"]["loss.lambda_V"] == 1.0);
     CHECK(saved["threads"] == max_threads());
     CHECK_FALSE(saved["settings"].contains("epochs"));  // a run may be extended
-    const std::string ck = slurp(dir + "/resumed/checkpoint.safetensors");
+    const std::string ck = test::slurp(dir + "/resumed/checkpoint.safetensors");
     train::TrainConfig other = c;
     other.loss.mode = loss::LossMode::T;
     other.epoch_size = 3;
@@ -338,7 +331,7 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
          "settings, or give a new TrainConfig.name to start another run.")
             .c_str(),
         train::ResumeRefused);
-    CHECK(slurp(dir + "/resumed/checkpoint.safetensors") == ck);
+    CHECK(test::slurp(dir + "/resumed/checkpoint.safetensors") == ck);
     {  // a damaged file is named
       std::ofstream f(dir + "/resumed/run.json");
       f << "{\"settings\": 3}";
@@ -359,7 +352,7 @@ TEST_CASE("trainer: an error in validation leaves each net in the mode it had") 
   // The first validation frame cut after its header: opening the split reads only the headers,
   // the first validation batch decodes it.
   const std::string frame = root + "/indoor_dark_slow_00/Thermal/000000.png";
-  const std::string head = slurp(frame).substr(0, 40);
+  const std::string head = test::slurp(frame).substr(0, 40);
   std::ofstream(frame, std::ios::binary | std::ios::trunc) << head;
   train::TrainConfig c;
   c.data = root;

@@ -6,6 +6,8 @@
 
 #include <cmath>
 #include <filesystem>
+#include <fstream>
+#include <sstream>
 #include <string>
 #include <tsfm/core/gradcheck.hpp>
 #include <tsfm/core/tape.hpp>
@@ -15,6 +17,13 @@ namespace tsfm::test {
 
 inline std::string data_path(const std::string& rel) {
   return std::string(TSFM_DATA_DIR) + "/" + rel;
+}
+// A file's bytes ("" when it cannot be read).
+inline std::string slurp(const std::string& p) {
+  std::ifstream f(p, std::ios::binary);
+  std::stringstream s;
+  s << f.rdbuf();
+  return s.str();
 }
 inline io::SafeTensors fixture(const std::string& name) {
   return io::SafeTensors::read(data_path("fixtures/" + name + ".safetensors"));

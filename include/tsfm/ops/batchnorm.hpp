@@ -92,21 +92,33 @@ void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T
   Group* sync = mode == Mode::Train ? detail::batch_groups().batch_norm : nullptr;
   saved.group = sync;
   saved.count = double(M);
-  // Synchronised: Σ x, then Σ (x - μ)², summed over the group, before the pass below.
+  // Σ x and Σ (x - μ)² of channel c over this process's batch.
+  const auto channel_sum = [&](Index c) {
+    detail::BnSum s;
+    for (Index n = 0; n < N; ++n) {
+      const T* p = x.data() + (n * C + c) * HW;
+      detail::bn_accumulate(s, HW, [p](Index i) { return double(p[i]); });
+    }
+    return s.total();
+  };
+  const auto channel_squares = [&](Index c, double mu) {
+    detail::BnSum sq;
+    for (Index n = 0; n < N; ++n) {
+      const T* p = x.data() + (n * C + c) * HW;
+      detail::bn_accumulate(sq, HW, [p, mu](Index i) {
+        const double d = p[i] - mu;
+        return d * d;
+      });
+    }
+    return sq.total();
+  };
+  // Synchronised: both sums over the group for every channel, before the pass below; else each
+  // channel's in that pass.
   std::vector<double> gsum, gsq;
   if (sync) {
     gsum.assign(static_cast<std::size_t>(C + 1), 0.0);
     parallel_for(
-        C,
-        [&](Index c) {
-          detail::BnSum s;
-          for (Index n = 0; n < N; ++n) {
-            const T* p = x.data() + (n * C + c) * HW;
-            detail::bn_accumulate(s, HW, [p](Index i) { return double(p[i]); });
-          }
-          gsum[static_cast<std::size_t>(c)] = s.total();
-        },
-        x.numel());
+        C, [&](Index c) { gsum[static_cast<std::size_t>(c)] = channel_sum(c); }, x.numel());
     gsum[static_cast<std::size_t>(C)] = double(M);
     sync->sum(gsum.data(), C + 1);
     saved.count = gsum[static_cast<std::size_t>(C)];
@@ -114,16 +126,8 @@ void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T
     parallel_for(
         C,
         [&](Index c) {
-          const double mu = gsum[static_cast<std::size_t>(c)] / saved.count;
-          detail::BnSum sq;
-          for (Index n = 0; n < N; ++n) {
-            const T* p = x.data() + (n * C + c) * HW;
-            detail::bn_accumulate(sq, HW, [p, mu](Index i) {
-              const double d = p[i] - mu;
-              return d * d;
-            });
-          }
-          gsq[static_cast<std::size_t>(c)] = sq.total();
+          gsq[static_cast<std::size_t>(c)] =
+              channel_squares(c, gsum[static_cast<std::size_t>(c)] / saved.count);
         },
         x.numel());
     sync->sum(gsq.data(), C);
@@ -133,34 +137,13 @@ void batch_norm_forward(Tensor<T>& out, BatchNormSaved<T>& saved, const Tensor<T
       C,
       [&](Index c) {
         double mu, var;
-        if (sync) {
-          mu = gsum[static_cast<std::size_t>(c)] / Mg;
-          const double ss = gsq[static_cast<std::size_t>(c)];
+        if (mode == Mode::Train) {
+          mu = sync ? gsum[static_cast<std::size_t>(c)] / Mg : channel_sum(c) / Mg;
+          const double ss = sync ? gsq[static_cast<std::size_t>(c)] : channel_squares(c, mu);
           var = ss / Mg;
           if (update) {
             running_mean[c] = T((1 - momentum) * running_mean[c] + momentum * mu);
             running_var[c] = T((1 - momentum) * running_var[c] + momentum * ss / (Mg - 1));
-          }
-        } else if (mode == Mode::Train) {
-          detail::BnSum s;
-          for (Index n = 0; n < N; ++n) {
-            const T* p = x.data() + (n * C + c) * HW;
-            detail::bn_accumulate(s, HW, [p](Index i) { return double(p[i]); });
-          }
-          mu = s.total() / M;
-          detail::BnSum sq;
-          for (Index n = 0; n < N; ++n) {
-            const T* p = x.data() + (n * C + c) * HW;
-            detail::bn_accumulate(sq, HW, [p, mu](Index i) {
-              const double d = p[i] - mu;
-              return d * d;
-            });
-          }
-          const double ss = sq.total();
-          var = ss / M;
-          if (update) {
-            running_mean[c] = T((1 - momentum) * running_mean[c] + momentum * mu);
-            running_var[c] = T((1 - momentum) * running_var[c] + momentum * ss / (M - 1));
           }
         } else {
           mu = running_mean[c];
@@ -211,25 +194,37 @@ void batch_norm_backward(Tensor<T>* dX, Tensor<T>* dGamma, Tensor<T>* dBeta, con
   Group* sync = mode == Mode::Train ? saved.group : nullptr;
   const double M = sync ? saved.count : double(N * HW);
   // With the relu mask, g' of channel c's planes, into a buffer of this thread (a channel is at
-  // most a few hundred KB: it stays in cache for the passes after it); Σ g and Σ g·x̂ of them.
-  auto channel_sums = [&](Index c, std::vector<T>& masked, double& sg, double& sgx) {
+  // most a few hundred KB: it stays in cache for the passes after it).
+  const auto masked = []() -> std::vector<T>& {
+    thread_local std::vector<T> m;
+    return m;
+  };
+  const auto mask_channel = [&](Index c) {
+    if (!z) return;
+    std::vector<T>& buf = masked();
+    buf.resize(static_cast<std::size_t>(N * HW));
+    for (Index n = 0; n < N; ++n) {
+      const T* __restrict g = dOut.data() + (n * C + c) * HW;
+      const T* __restrict zz = z + (n * C + c) * HW;
+      T* __restrict m = buf.data() + n * HW;
+#pragma omp simd
+      for (Index i = 0; i < HW; ++i) m[i] = zz[i] > 0 ? g[i] : T(0);
+    }
+  };
+  const auto plane_grad = [&](Index c, Index n) -> const T* {
+    return z ? masked().data() + n * HW : dOut.data() + (n * C + c) * HW;
+  };
+  // Σ g and Σ g·x̂ of channel c (masked first), and dβ, dγ from them.
+  const auto channel_sums = [&](Index c, double& sg, double& sgx) {
+    mask_channel(c);
     const double mu = saved.mean[static_cast<std::size_t>(c)];
     const double inv = saved.invstd[static_cast<std::size_t>(c)];
-    if (z) {
-      masked.resize(static_cast<std::size_t>(N * HW));
-      for (Index n = 0; n < N; ++n) {
-        const T* __restrict g = dOut.data() + (n * C + c) * HW;
-        const T* __restrict zz = z + (n * C + c) * HW;
-        T* __restrict m = masked.data() + n * HW;
-#pragma omp simd
-        for (Index i = 0; i < HW; ++i) m[i] = zz[i] > 0 ? g[i] : T(0);
-      }
-    }
     detail::BnSum sg_s, sgx_s;
     for (Index n = 0; n < N; ++n)
-      detail::bn_grad_sums(sg_s, sgx_s, z ? masked.data() + n * HW : dOut.data() + (n * C + c) * HW,
-                           x.data() + (n * C + c) * HW, HW, mu, inv);
+      detail::bn_grad_sums(sg_s, sgx_s, plane_grad(c, n), x.data() + (n * C + c) * HW, HW, mu, inv);
     sg = sg_s.total(), sgx = sgx_s.total();
+    if (dBeta) (*dBeta)[c] += T(sg);
+    if (dGamma) (*dGamma)[c] += T(sgx);
   };
   // Synchronised: the group's Σ g and Σ g·x̂ first (dx needs them), this shard's for dγ, dβ.
   std::vector<double> gsums;
@@ -238,11 +233,8 @@ void batch_norm_backward(Tensor<T>* dX, Tensor<T>* dGamma, Tensor<T>* dBeta, con
     parallel_for(
         C,
         [&](Index c) {
-          thread_local std::vector<T> masked;
-          channel_sums(c, masked, gsums[static_cast<std::size_t>(2 * c)],
+          channel_sums(c, gsums[static_cast<std::size_t>(2 * c)],
                        gsums[static_cast<std::size_t>(2 * c + 1)]);
-          if (dBeta) (*dBeta)[c] += T(gsums[static_cast<std::size_t>(2 * c)]);
-          if (dGamma) (*dGamma)[c] += T(gsums[static_cast<std::size_t>(2 * c + 1)]);
         },
         x.numel() * 2);
     sync->sum(gsums.data(), 2 * C);
@@ -250,25 +242,20 @@ void batch_norm_backward(Tensor<T>* dX, Tensor<T>* dGamma, Tensor<T>* dBeta, con
   parallel_for(
       C,
       [&](Index c) {
-        const double mu = saved.mean[static_cast<std::size_t>(c)];
         const double inv = saved.invstd[static_cast<std::size_t>(c)];
-        thread_local std::vector<T> masked;
+        const double mu = saved.mean[static_cast<std::size_t>(c)];
         double sg, sgx;
-        channel_sums(c, masked, sg, sgx);
         if (sync) {
-          sg = gsums[static_cast<std::size_t>(2 * c)],
+          mask_channel(c);
+          sg = gsums[static_cast<std::size_t>(2 * c)];
           sgx = gsums[static_cast<std::size_t>(2 * c + 1)];
         } else {
-          if (dBeta) (*dBeta)[c] += T(sg);
-          if (dGamma) (*dGamma)[c] += T(sgx);
+          channel_sums(c, sg, sgx);
         }
-        auto plane_grad = [&](Index n) -> const T* {
-          return z ? masked.data() + n * HW : dOut.data() + (n * C + c) * HW;
-        };
         const double k = gamma[c] * inv;
         for (Index n = 0; n < N; ++n) {
           const T* __restrict p = x.data() + (n * C + c) * HW;
-          const T* __restrict g = plane_grad(n);
+          const T* __restrict g = plane_grad(c, n);
           if (dIdentity && z) {
             T* __restrict di = dIdentity + (n * C + c) * HW;
             if (write_dIdentity)

@@ -41,6 +41,7 @@
 #include "gemm.hpp"
 #include "im2col.hpp"
 #include "winograd4.hpp"
+#include "winograd_common.hpp"
 
 namespace tsfm::detail {
 
@@ -87,50 +88,31 @@ inline WinoTiling wino_tiling(const ConvGeom& g, Index N, int threads, WinoTile 
   return t;
 }
 
-// The weight transforms go through blocks of kWinoBlock input channels, held as 9 rows of taps
-// g_k(ci). w stores the 9 taps of a channel together, and a vectorised loop over channels that
-// reads or writes them there, 9 apart, ran 2–5x slower (AVX2, measured) than this: a strided copy
-// between w and the block, and the arithmetic on the block's contiguous rows.
-constexpr Index kWinoBlock = 64;
-template <class T>
-using WinoTaps = Eigen::Map<Eigen::Matrix<T, 9, Eigen::Dynamic, Eigen::RowMajor>, 0,
-                            Eigen::OuterStride<kWinoBlock>>;
-template <class T>
-using WinoKernels = Eigen::Matrix<T, 9, Eigen::Dynamic>;  // column ci: the 9 taps of channel ci
-
 // U[(ξ·Cout + co)·Cin + ci] = (G g Gᵀ)_ξ, g = w(co, ci), w (Cout, Cin, 3, 3).
 template <class T>
 void wino_weights(T* U, const T* w, Index Cout, Index Cin) {
-  parallel_for(
-      Cout,
-      [&](Index co) {
-        alignas(64) T taps[9][kWinoBlock];
-        const Index s = Cout * Cin;  // ξ stride
-        for (Index c0 = 0; c0 < Cin; c0 += kWinoBlock) {
-          const Index nb = std::min(kWinoBlock, Cin - c0);
-          WinoTaps<T>(taps[0], 9, nb) =
-              Eigen::Map<const WinoKernels<T>>(w + (co * Cin + c0) * 9, 9, nb);
-          T* u = U + co * Cin + c0;
+  const Index s = Cout * Cin;  // ξ stride
+  wino_weight_blocks<T>(Cout, Cin, Cout * Cin * 64, [&](Index co, Index c0, Index nb, auto taps) {
+    wino_load_taps(taps, w, co, Cin, c0, nb);
+    T* u = U + co * Cin + c0;
 #pragma omp simd
-          for (Index j = 0; j < nb; ++j) {
-            T e[4][3];  // G g
-            for (int b = 0; b < 3; ++b) {
-              const T g0 = taps[b][j], g1 = taps[3 + b][j], g2 = taps[6 + b][j];
-              e[0][b] = g0;
-              e[1][b] = T(0.5) * (g0 + g1 + g2);
-              e[2][b] = T(0.5) * (g0 - g1 + g2);
-              e[3][b] = g2;
-            }
-            for (int a = 0; a < 4; ++a) {
-              u[(a * 4 + 0) * s + j] = e[a][0];
-              u[(a * 4 + 1) * s + j] = T(0.5) * (e[a][0] + e[a][1] + e[a][2]);
-              u[(a * 4 + 2) * s + j] = T(0.5) * (e[a][0] - e[a][1] + e[a][2]);
-              u[(a * 4 + 3) * s + j] = e[a][2];
-            }
-          }
-        }
-      },
-      Cout * Cin * 64);
+    for (Index j = 0; j < nb; ++j) {
+      T e[4][3];  // G g
+      for (int b = 0; b < 3; ++b) {
+        const T g0 = taps[b][j], g1 = taps[3 + b][j], g2 = taps[6 + b][j];
+        e[0][b] = g0;
+        e[1][b] = T(0.5) * (g0 + g1 + g2);
+        e[2][b] = T(0.5) * (g0 - g1 + g2);
+        e[3][b] = g2;
+      }
+      for (int a = 0; a < 4; ++a) {
+        u[(a * 4 + 0) * s + j] = e[a][0];
+        u[(a * 4 + 1) * s + j] = T(0.5) * (e[a][0] + e[a][1] + e[a][2]);
+        u[(a * 4 + 2) * s + j] = T(0.5) * (e[a][0] - e[a][1] + e[a][2]);
+        u[(a * 4 + 3) * s + j] = e[a][2];
+      }
+    }
+  });
 }
 
 // The position of the 4×4 transform that P moves ξ to: rows and columns 0 and 3 swapped.
@@ -147,58 +129,27 @@ constexpr Index wino_flip(Index xi) {
 // dW(co, ci) += Gᵀ dU_ξ(ci, co) G, dU[(ξ·Cout + co)·Cin + ci] (Cin × Cout column-major per ξ).
 template <class T>
 void wino_weights_adjoint(T* dW, const T* dU, Index Cout, Index Cin) {
-  parallel_for(
-      Cout,
-      [&](Index co) {
-        alignas(64) T taps[9][kWinoBlock];
-        const Index s = Cout * Cin;  // ξ stride
-        for (Index c0 = 0; c0 < Cin; c0 += kWinoBlock) {
-          const Index nb = std::min(kWinoBlock, Cin - c0);
-          const T* u = dU + co * Cin + c0;
+  const Index s = Cout * Cin;  // ξ stride
+  wino_weight_blocks<T>(Cout, Cin, Cout * Cin * 64, [&](Index co, Index c0, Index nb, auto taps) {
+    const T* u = dU + co * Cin + c0;
 #pragma omp simd
-          for (Index j = 0; j < nb; ++j) {
-            T e[3][4];  // Gᵀ u
-            for (int b = 0; b < 4; ++b) {
-              const T u0 = u[(0 + b) * s + j], u1 = u[(4 + b) * s + j], u2 = u[(8 + b) * s + j],
-                      u3 = u[(12 + b) * s + j];
-              e[0][b] = u0 + T(0.5) * (u1 + u2);
-              e[1][b] = T(0.5) * (u1 - u2);
-              e[2][b] = T(0.5) * (u1 + u2) + u3;
-            }
-            for (int a = 0; a < 3; ++a) {
-              taps[a * 3 + 0][j] = e[a][0] + T(0.5) * (e[a][1] + e[a][2]);
-              taps[a * 3 + 1][j] = T(0.5) * (e[a][1] - e[a][2]);
-              taps[a * 3 + 2][j] = T(0.5) * (e[a][1] + e[a][2]) + e[a][3];
-            }
-          }
-          Eigen::Map<WinoKernels<T>>(dW + (co * Cin + c0) * 9, 9, nb) +=
-              WinoTaps<T>(taps[0], 9, nb);
-        }
-      },
-      Cout * Cin * 64);
-}
-
-// Row k of one image plane, padded by pad zeros and split into its even and odd columns:
-// ev[m] = row(2m - pad), od[m] = row(2m + 1 - pad), m in [0, len), zero outside [0, W).
-template <class T>
-void wino_split_row(T* __restrict ev, T* __restrict od, const T* __restrict row, Index W, Index pad,
-                    Index len) {
-  // Both columns inside [0, W) for m in [lo, hi).
-  const Index lo = std::min(len, (pad + 1) / 2);
-  const Index hi = row ? std::max(lo, std::min(len, (W + pad) / 2)) : lo;
-  auto edge = [&](Index m) {
-    const Index j0 = 2 * m - pad, j1 = j0 + 1;
-    ev[m] = row && j0 >= 0 && j0 < W ? row[j0] : T(0);
-    od[m] = row && j1 >= 0 && j1 < W ? row[j1] : T(0);
-  };
-  for (Index m = 0; m < lo; ++m) edge(m);
-  const T* src = row ? row - pad : nullptr;
-#pragma omp simd
-  for (Index m = lo; m < hi; ++m) {
-    ev[m] = src[2 * m];
-    od[m] = src[2 * m + 1];
-  }
-  for (Index m = hi; m < len; ++m) edge(m);
+    for (Index j = 0; j < nb; ++j) {
+      T e[3][4];  // Gᵀ u
+      for (int b = 0; b < 4; ++b) {
+        const T u0 = u[(0 + b) * s + j], u1 = u[(4 + b) * s + j], u2 = u[(8 + b) * s + j],
+                u3 = u[(12 + b) * s + j];
+        e[0][b] = u0 + T(0.5) * (u1 + u2);
+        e[1][b] = T(0.5) * (u1 - u2);
+        e[2][b] = T(0.5) * (u1 + u2) + u3;
+      }
+      for (int a = 0; a < 3; ++a) {
+        taps[a * 3 + 0][j] = e[a][0] + T(0.5) * (e[a][1] + e[a][2]);
+        taps[a * 3 + 1][j] = T(0.5) * (e[a][1] - e[a][2]);
+        taps[a * 3 + 2][j] = T(0.5) * (e[a][1] + e[a][2]) + e[a][3];
+      }
+    }
+    wino_add_taps<T>(dW, taps, co, Cin, c0, nb);
+  });
 }
 
 // V[(ξ·C + c)·Tc + t] = (Bᵀ d B)_ξ for the tiles t of tile rows [r0, r1) of x (N, C, H, W).
@@ -274,8 +225,7 @@ void wino_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const Wino
       const T* plane = dy + (n * C + c) * Ho * Wo;
       for (Index a = 0; a < 2; ++a) {
         const Index i = 2 * ti + a;
-        wino_split_row(in + 2 * a * tw, in + (2 * a + 1) * tw, i < Ho ? plane + i * Wo : nullptr,
-                       Wo, Index(0), tw);
+        wino_split_row<2>(in + 2 * a * tw, tw, i < Ho ? plane + i * Wo : nullptr, Wo, Index(0), tw);
       }
       const T *q0e = in, *q0o = in + tw, *q1e = in + 2 * tw, *q1o = in + 3 * tw;
       for (Index a = 0; a < 4; ++a) {  // row a of A dy: q0, q0 + q1, q0 - q1, -q1
@@ -325,26 +275,9 @@ void wino_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout,
         }
       }
       const T b0 = bias ? bias[co] : T(0);
-      for (Index a = 0; a < nrows; ++a) {
-        T* __restrict y = out + ((n * Cout + co) * Ho + 2 * ti + a) * Wo;
-        const T *oe = o + 2 * a * tw, *oo = oe + tw;
-        const Index full = Wo / 2;
-        if (accumulate) {
-#pragma omp simd
-          for (Index tj = 0; tj < full; ++tj) {
-            y[2 * tj] += oe[tj];
-            y[2 * tj + 1] += oo[tj];
-          }
-          if (Wo % 2) y[Wo - 1] += oe[full];
-        } else {
-#pragma omp simd
-          for (Index tj = 0; tj < full; ++tj) {
-            y[2 * tj] = oe[tj] + b0;
-            y[2 * tj + 1] = oo[tj] + b0;
-          }
-          if (Wo % 2) y[Wo - 1] = oe[full] + b0;
-        }
-      }
+      for (Index a = 0; a < nrows; ++a)
+        wino_store_row<2>(out + ((n * Cout + co) * Ho + 2 * ti + a) * Wo, o + 2 * a * tw, tw, Wo,
+                          accumulate, b0);
     }
   }
 }
@@ -467,7 +400,7 @@ void winograd_conv_dw(T* dW, const T* x, const T* dy, WinoTile tile, Index N, co
     if (tile == WinoTile::F2)
       wino_weights_adjoint(dW, dU, g.Cout, g.Cin);
     else
-      wino4_weights_adjoint<T, kWinoBlock>(dW, dU, g.Cout, g.Cin);
+      wino4_weights_adjoint(dW, dU, g.Cout, g.Cin);
   };
   const std::size_t rs = static_cast<std::size_t>(wino_scratch(tl));
   if (tl.wide) {
@@ -561,7 +494,7 @@ void wino_weights_kind(T* U, const T* w, Index Cout, Index Cin, WinoWeights kind
   if (kind == WinoWeights::F2)
     wino_weights(U, w, Cout, Cin);
   else
-    wino4_weights<T, kWinoBlock>(U, w, Cout, Cin, kind == WinoWeights::F4Rotated);
+    wino4_weights(U, w, Cout, Cin, kind == WinoWeights::F4Rotated);
 }
 
 template <class T>

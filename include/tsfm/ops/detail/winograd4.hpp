@@ -20,93 +20,76 @@
 #include <algorithm>
 
 #include "../../core/parallel.hpp"
+#include "winograd_common.hpp"
 
 namespace tsfm::detail {
 
+// G g for g over 3 taps, as the 6 values at the points.
+template <class T>
+inline void wino4_g(T g0, T g1, T g2, T& r0, T& r1, T& r2, T& r3, T& r4, T& r5) {
+  const T q = T(1) / 4, h = T(1) / 6, t = T(1) / 12, v = T(1) / 24;
+  r0 = q * g0;
+  r1 = -h * (g0 + g1 + g2);
+  r2 = -h * (g0 - g1 + g2);
+  r3 = v * g0 + t * g1 + h * g2;
+  r4 = v * g0 - t * g1 + h * g2;
+  r5 = g2;
+}
+
+// Gᵀ u for u over the 6 points, as the 3 taps.
+template <class T>
+inline void wino4_gt(const T* u, T& g0, T& g1, T& g2) {
+  const T q = T(1) / 4, h = T(1) / 6, t = T(1) / 12, v = T(1) / 24;
+  const T p12 = u[1] + u[2], m12 = u[2] - u[1], p34 = u[3] + u[4], m34 = u[3] - u[4];
+  g0 = q * u[0] - h * p12 + v * p34;
+  g1 = h * m12 + t * m34;
+  g2 = h * (p34 - p12) + u[5];
+}
+
 // U[(ξ·Cout + co)·Cin + ci] = (G g Gᵀ)_ξ, g = w(co, ci), w (Cout, Cin, 3, 3); rotate: g rotated
-// by 180°, the kernel of dX's convolution. taps: as wino_weights' (9 rows of kBlock channels).
-template <class T, Index kBlock>
+// by 180°, the kernel of dX's convolution.
+template <class T>
 void wino4_weights(T* U, const T* w, Index Cout, Index Cin, bool rotate) {
-  using Taps = Eigen::Map<Eigen::Matrix<T, 9, Eigen::Dynamic, Eigen::RowMajor>, 0,
-                          Eigen::OuterStride<kBlock>>;
-  using Kernels = Eigen::Matrix<T, 9, Eigen::Dynamic>;
-  parallel_for(
-      Cout,
-      [&](Index co) {
-        alignas(64) T taps[9][kBlock];
-        const Index s = Cout * Cin;  // ξ stride
-        const T q = T(1) / 4, h = T(1) / 6, t = T(1) / 12, v = T(1) / 24;
-        for (Index c0 = 0; c0 < Cin; c0 += kBlock) {
-          const Index nb = std::min(kBlock, Cin - c0);
-          Taps(taps[0], 9, nb) = Eigen::Map<const Kernels>(w + (co * Cin + c0) * 9, 9, nb);
-          if (rotate)  // tap k of the rotated kernel is tap 8 - k
-            for (int k = 0; k < 4; ++k) std::swap_ranges(taps[k], taps[k] + nb, taps[8 - k]);
-          T* u = U + co * Cin + c0;
+  const Index s = Cout * Cin;  // ξ stride
+  wino_weight_blocks<T>(Cout, Cin, Cout * Cin * 200, [&](Index co, Index c0, Index nb, auto taps) {
+    wino_load_taps(taps, w, co, Cin, c0, nb);
+    if (rotate)  // tap k of the rotated kernel is tap 8 - k
+      for (int k = 0; k < 4; ++k) std::swap_ranges(taps[k], taps[k] + nb, taps[8 - k]);
+    T* u = U + co * Cin + c0;
 #pragma omp simd
-          for (Index j = 0; j < nb; ++j) {
-            T e[6][3];  // G g
-            for (int b = 0; b < 3; ++b) {
-              const T g0 = taps[b][j], g1 = taps[3 + b][j], g2 = taps[6 + b][j];
-              e[0][b] = q * g0;
-              e[1][b] = -h * (g0 + g1 + g2);
-              e[2][b] = -h * (g0 - g1 + g2);
-              e[3][b] = v * g0 + t * g1 + h * g2;
-              e[4][b] = v * g0 - t * g1 + h * g2;
-              e[5][b] = g2;
-            }
-            for (int a = 0; a < 6; ++a) {
-              const T g0 = e[a][0], g1 = e[a][1], g2 = e[a][2];
-              T* ua = u + (6 * a) * s + j;
-              ua[0] = q * g0;
-              ua[s] = -h * (g0 + g1 + g2);
-              ua[2 * s] = -h * (g0 - g1 + g2);
-              ua[3 * s] = v * g0 + t * g1 + h * g2;
-              ua[4 * s] = v * g0 - t * g1 + h * g2;
-              ua[5 * s] = g2;
-            }
-          }
-        }
-      },
-      Cout * Cin * 200);
+    for (Index j = 0; j < nb; ++j) {
+      T e[6][3];  // G g
+      for (int b = 0; b < 3; ++b)
+        wino4_g(taps[b][j], taps[3 + b][j], taps[6 + b][j], e[0][b], e[1][b], e[2][b], e[3][b],
+                e[4][b], e[5][b]);
+      for (int a = 0; a < 6; ++a) {
+        T* ua = u + (6 * a) * s + j;
+        wino4_g(e[a][0], e[a][1], e[a][2], ua[0], ua[s], ua[2 * s], ua[3 * s], ua[4 * s],
+                ua[5 * s]);
+      }
+    }
+  });
 }
 
 // dW(co, ci) += Gᵀ dU_ξ(ci, co) G, dU[(ξ·Cout + co)·Cin + ci].
-template <class T, Index kBlock>
+template <class T>
 void wino4_weights_adjoint(T* dW, const T* dU, Index Cout, Index Cin) {
-  using Taps = Eigen::Map<Eigen::Matrix<T, 9, Eigen::Dynamic, Eigen::RowMajor>, 0,
-                          Eigen::OuterStride<kBlock>>;
-  using Kernels = Eigen::Matrix<T, 9, Eigen::Dynamic>;
-  parallel_for(
-      Cout,
-      [&](Index co) {
-        alignas(64) T taps[9][kBlock];
-        const Index s = Cout * Cin;  // ξ stride
-        const T q = T(1) / 4, h = T(1) / 6, t = T(1) / 12, v = T(1) / 24;
-        // Gᵀ u for u over the 6 points.
-        auto adj = [&](const T* u, T& g0, T& g1, T& g2) {
-          const T p12 = u[1] + u[2], m12 = u[2] - u[1], p34 = u[3] + u[4], m34 = u[3] - u[4];
-          g0 = q * u[0] - h * p12 + v * p34;
-          g1 = h * m12 + t * m34;
-          g2 = h * (p34 - p12) + u[5];
-        };
-        for (Index c0 = 0; c0 < Cin; c0 += kBlock) {
-          const Index nb = std::min(kBlock, Cin - c0);
-          const T* u = dU + co * Cin + c0;
+  const Index s = Cout * Cin;  // ξ stride
+  wino_weight_blocks<T>(Cout, Cin, Cout * Cin * 200, [&](Index co, Index c0, Index nb, auto taps) {
+    const T* u = dU + co * Cin + c0;
 #pragma omp simd
-          for (Index j = 0; j < nb; ++j) {
-            T e[3][6];  // Gᵀ u
-            for (int b = 0; b < 6; ++b) {
-              T col[6];
-              for (int a = 0; a < 6; ++a) col[a] = u[(6 * a + b) * s + j];
-              adj(col, e[0][b], e[1][b], e[2][b]);
-            }
-            for (int a = 0; a < 3; ++a)
-              adj(e[a], taps[3 * a][j], taps[3 * a + 1][j], taps[3 * a + 2][j]);
-          }
-          Eigen::Map<Kernels>(dW + (co * Cin + c0) * 9, 9, nb) += Taps(taps[0], 9, nb);
-        }
-      },
-      Cout * Cin * 200);
+    for (Index j = 0; j < nb; ++j) {
+      T e[3][6];  // Gᵀ u
+      for (int b = 0; b < 6; ++b) {
+        T col[6];
+        for (int a = 0; a < 6; ++a) col[a] = u[(6 * a + b) * s + j];
+        wino4_gt(col, e[0][b], e[1][b], e[2][b]);
+      }
+      for (int a = 0; a < 3; ++a)
+        wino4_gt(e[a], taps[3 * a][j], taps[3 * a + 1][j], taps[3 * a + 2][j]);
+    }
+    wino_add_taps<T>(dW, taps, co, Cin, c0, nb);
+  });
 }
 
 // Bᵀ d for d over 6 rows (or columns), as the 6 values r0 .. r5.
@@ -210,29 +193,13 @@ void wino4_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const Til
                        Index r1, T* rows, Index c0, Index c1) {
   const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = C * Tc;
   T* in = rows;  // row a, phase b at in + (4a + b)·tw
-  const Index full = Wo / 4;
   for (Index r = r0; r < r1; ++r) {
     const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
     for (Index c = c0; c < c1; ++c) {
       const T* plane = dy + (n * C + c) * Ho * Wo;
       for (Index a = 0; a < 4; ++a) {
         const Index i = 4 * ti + a;
-        T* p = in + 4 * a * tw;
-        if (i >= Ho) {
-          std::fill(p, p + 4 * tw, T(0));
-          continue;
-        }
-        const T* __restrict row = plane + i * Wo;
-        T* __restrict p0 = p, * __restrict p1 = p + tw, * __restrict p2 = p + 2 * tw, * __restrict p3 = p + 3 * tw;
-#pragma omp simd
-        for (Index m = 0; m < full; ++m) {
-          p0[m] = row[4 * m];
-          p1[m] = row[4 * m + 1];
-          p2[m] = row[4 * m + 2];
-          p3[m] = row[4 * m + 3];
-        }
-        for (Index m = full; m < tw; ++m)
-          for (Index b = 0; b < 4; ++b) p[b * tw + m] = 4 * m + b < Wo ? row[4 * m + b] : T(0);
+        wino_split_row<4>(in + 4 * a * tw, tw, i < Ho ? plane + i * Wo : nullptr, Wo, Index(0), tw);
       }
       T* __restrict y0 = Y + c * Tc + t0;
 #pragma omp simd
@@ -257,7 +224,6 @@ template <class T, class Tiling>
 void wino4_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout, Index Ho,
                   Index Wo, const Tiling& tl, Index r0, Index r1, T* rows, Index c0, Index c1) {
   const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = Cout * Tc;
-  const Index full = Wo / 4, rem = Wo % 4;
   for (Index r = r0; r < r1; ++r) {
     const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
     const Index nrows = std::min<Index>(4, Ho - 4 * ti);
@@ -275,29 +241,9 @@ void wino4_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout
                    o[(4 * a + 1) * tw + tj], o[(4 * a + 2) * tw + tj], o[(4 * a + 3) * tw + tj]);
       }
       const T b0 = bias ? bias[co] : T(0);
-      for (Index a = 0; a < nrows; ++a) {
-        T* __restrict y = out + ((n * Cout + co) * Ho + 4 * ti + a) * Wo;
-        const T* __restrict o0 = o + 4 * a * tw, * __restrict o1 = o0 + tw, * __restrict o2 = o1 + tw, * __restrict o3 = o2 + tw;
-        if (accumulate) {
-#pragma omp simd
-          for (Index tj = 0; tj < full; ++tj) {
-            y[4 * tj] += o0[tj];
-            y[4 * tj + 1] += o1[tj];
-            y[4 * tj + 2] += o2[tj];
-            y[4 * tj + 3] += o3[tj];
-          }
-          for (Index b = 0; b < rem; ++b) y[4 * full + b] += o[(4 * a + b) * tw + full];
-        } else {
-#pragma omp simd
-          for (Index tj = 0; tj < full; ++tj) {
-            y[4 * tj] = o0[tj] + b0;
-            y[4 * tj + 1] = o1[tj] + b0;
-            y[4 * tj + 2] = o2[tj] + b0;
-            y[4 * tj + 3] = o3[tj] + b0;
-          }
-          for (Index b = 0; b < rem; ++b) y[4 * full + b] = o[(4 * a + b) * tw + full] + b0;
-        }
-      }
+      for (Index a = 0; a < nrows; ++a)
+        wino_store_row<4>(out + ((n * Cout + co) * Ho + 4 * ti + a) * Wo, o + 4 * a * tw, tw, Wo,
+                          accumulate, b0);
     }
   }
 }
