@@ -150,14 +150,25 @@ TEST_CASE("checkpoint: resume reproduces the next steps bit for bit") {
   CHECK((a.block.bn2.running_mean.vec() == b.block.bn2.running_mean.vec()).all());
   CHECK((opt_a.slots()[3].exp_avg_sq.vec() == opt_b.slots()[3].exp_avg_sq.vec()).all());
 
-  // A file without the optimiser state is refused, naming what is missing.
+  // A network's weights alone are not a checkpoint; one without the optimiser state is refused,
+  // naming what is missing.
+  io::write_safetensors(path, nn::state_entries<float>(a), {{"format", "pt"}});
+  CHECK_THROWS_WITH_AS(
+      load_checkpoint(path, b, opt_b),
+      (path + ": not a training checkpoint (its metadata has no format 'tsfm-checkpoint')").c_str(),
+      Error);
   io::write_safetensors(path, nn::state_entries<float>(a),
-                        {{"step", "1"}, {"epoch", "0"}, {"rng", "5"}, {"adam_step", "1"}});
+                        {{"format", "tsfm-checkpoint"},
+                         {"step", "1"},
+                         {"epoch", "0"},
+                         {"rng", "5"},
+                         {"adam_step", "1"}});
   CHECK_THROWS_WITH_AS(
       load_checkpoint(path, b, opt_b),
       (path + ": checkpoint has no optimiser state 'adam.exp_avg.block.conv1.weight'").c_str(),
       Error);
-  io::write_safetensors(path, nn::state_entries<float>(a), {{"step", "x1"}});
+  io::write_safetensors(path, nn::state_entries<float>(a),
+                        {{"format", "tsfm-checkpoint"}, {"step", "x1"}});
   CHECK_THROWS_WITH_AS(
       load_checkpoint(path, b, opt_b),
       (path + ": checkpoint metadata 'step' is 'x1', expected a non-negative integer").c_str(),

@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <cmath>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
@@ -25,6 +26,28 @@ inline std::string slurp(const std::string& p) {
   s << f.rdbuf();
   return s.str();
 }
+// How much this process's peak resident memory grew while f ran, in MB; -1 where Linux's
+// /proc/self/clear_refs cannot reset the peak (then nothing can be said).
+template <class F>
+double peak_rss_growth_mb(F&& f) {
+  const auto kb = [](const char* field) {
+    std::ifstream s("/proc/self/status");
+    std::string line;
+    while (std::getline(s, line))
+      if (line.rfind(field, 0) == 0) return std::stol(line.substr(std::strlen(field)));
+    return -1L;
+  };
+  {
+    std::ofstream reset("/proc/self/clear_refs");
+    reset << "5";
+    if (!reset.good()) return -1;
+  }
+  const long before = kb("VmHWM:");
+  f();
+  const long after = kb("VmHWM:");
+  return before < 0 || after < 0 ? -1 : double(after - before) / 1024.0;
+}
+
 inline io::SafeTensors fixture(const std::string& name) {
   return io::SafeTensors::read(data_path("fixtures/" + name + ".safetensors"));
 }

@@ -8,6 +8,8 @@
 #pragma once
 #include <Eigen/Core>
 #include <Eigen/Geometry>
+#include <algorithm>
+#include <cctype>
 #include <cerrno>
 #include <cmath>
 #include <cstdio>
@@ -24,89 +26,135 @@ namespace tsfm::data {
 
 using Mat34 = Eigen::Matrix<double, 3, 4>;
 
+// The largest text files read (docs/reliability.md): a calibration file holds 9 or 16 numbers,
+// a pose file a line of 12 a frame (a million frames is about 200 MB).
+inline constexpr std::uint64_t kMaxCalibFile = std::uint64_t(1) << 20;
+inline constexpr std::uint64_t kMaxPosesFile = std::uint64_t(1) << 28;
+
 // The numbers of one non-blank line, with its 1-based line number.
 struct NumberLine {
   int line = 0;
   std::vector<double> values;
 };
 
-// The numbers on each non-blank line of a text file.
-inline std::vector<NumberLine> read_number_lines(const std::string& path) {
-  std::ifstream in(path);
-  check(in.is_open(), path, ": cannot open for reading");
+// The numbers on each non-blank line of a text (`name`, a file, for the messages).
+inline std::vector<NumberLine> parse_number_lines(const std::string& text,
+                                                  const std::string& name) {
   std::vector<NumberLine> lines;
-  std::string line;
-  for (int lineno = 1; std::getline(in, line); ++lineno) {
-    std::istringstream ls(line);
+  std::size_t pos = 0;
+  for (int lineno = 1; pos < text.size(); ++lineno) {
+    std::size_t end = text.find('\n', pos);
+    if (end == std::string::npos) end = text.size();
     std::vector<double> nums;
-    std::string tok;
-    while (ls >> tok) {
+    std::size_t i = pos;
+    while (true) {
+      while (i < end && std::isspace(static_cast<unsigned char>(text[i]))) ++i;
+      if (i == end) break;
+      std::size_t j = i;
+      while (j < end && !std::isspace(static_cast<unsigned char>(text[j]))) ++j;
+      const std::string tok = text.substr(i, j - i);
+      const bool printable = std::all_of(tok.begin(), tok.end(), [](char c) {
+        return static_cast<unsigned char>(c) >= 0x20 && static_cast<unsigned char>(c) < 0x7f;
+      });
+      check(printable && tok.size() <= 64, name, ": line ", lineno, ": ",
+            printable ? "a token of " + std::to_string(tok.size()) + " characters"
+                      : std::string("a non-printable character"),
+            " is not a finite number");
       errno = 0;
-      char* end = nullptr;
-      const double v = std::strtod(tok.c_str(), &end);
-      check(end == tok.c_str() + tok.size() && errno != ERANGE && std::isfinite(v), path, ": line ",
-            lineno, ": '", tok, "' is not a finite number");
+      char* stop = nullptr;
+      const double v = std::strtod(tok.c_str(), &stop);
+      check(stop == tok.c_str() + tok.size() && errno != ERANGE && std::isfinite(v), name,
+            ": line ", lineno, ": '", tok, "' is not a finite number");
       nums.push_back(v);
+      i = j;
     }
     if (!nums.empty()) lines.push_back({lineno, std::move(nums)});
+    pos = end + 1;
   }
-  check(!in.bad(), path, ": read failed");
   return lines;
 }
 
+// The numbers on each non-blank line of a text file (at most max_bytes).
+inline std::vector<NumberLine> read_number_lines(const std::string& path,
+                                                 std::uint64_t max_bytes = kMaxCalibFile) {
+  return parse_number_lines(io::detail::read_text(path, max_bytes, "calibration or pose file"),
+                            path);
+}
+
 namespace detail {
-inline std::vector<double> all_numbers(const std::string& path, std::size_t want,
+inline std::vector<double> all_numbers(const std::vector<NumberLine>& lines,
+                                       const std::string& name, std::size_t want,
                                        const char* what) {
   std::vector<double> v;
-  for (const auto& l : read_number_lines(path)) v.insert(v.end(), l.values.begin(), l.values.end());
-  check(v.size() == want, path, ": expected ", want, " numbers (", what, "), found ", v.size());
+  for (const auto& l : lines) {
+    check(v.size() + l.values.size() <= want, name, ": expected ", want, " numbers (", what,
+          "), found more by line ", l.line);
+    v.insert(v.end(), l.values.begin(), l.values.end());
+  }
+  check(v.size() == want, name, ": expected ", want, " numbers (", what, "), found ", v.size());
   return v;
 }
 }  // namespace detail
 
-// A 3 x 3 pinhole matrix [fx 0 cx; 0 fy cy; 0 0 1] (pixel units, integer pixel centres).
-inline Eigen::Matrix3d read_intrinsics(const std::string& path) {
-  const std::vector<double> v = detail::all_numbers(path, 9, "a 3 x 3 intrinsics matrix");
+// A 3 x 3 pinhole matrix [fx 0 cx; 0 fy cy; 0 0 1] (pixel units, integer pixel centres), from
+// the text of cam_T.txt or cam_RGB.txt.
+inline Eigen::Matrix3d parse_intrinsics(const std::string& text, const std::string& name) {
+  const std::vector<double> v =
+      detail::all_numbers(parse_number_lines(text, name), name, 9, "a 3 x 3 intrinsics matrix");
   const Eigen::Matrix3d K =
       Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(v.data());
-  check(K(2, 0) == 0 && K(2, 1) == 0 && K(2, 2) == 1, path,
+  check(K(2, 0) == 0 && K(2, 1) == 0 && K(2, 2) == 1, name,
         ": intrinsics must end with the row 0 0 1, found ", K(2, 0), " ", K(2, 1), " ", K(2, 2));
-  check(K(0, 0) > 0 && K(1, 1) > 0, path, ": focal lengths must be positive, found fx = ", K(0, 0),
+  check(K(0, 0) > 0 && K(1, 1) > 0, name, ": focal lengths must be positive, found fx = ", K(0, 0),
         ", fy = ", K(1, 1));
-  check(K(1, 0) == 0, path, ": intrinsics must have 0 below fx, found ", K(1, 0));
+  check(K(1, 0) == 0, name, ": intrinsics must have 0 below fx, found ", K(1, 0));
   return K;
 }
 
-// A rigid 4 x 4 transform (the last row 0 0 0 1; a rotation orthonormal to 1e-4).
-inline Eigen::Matrix4d read_rigid(const std::string& path) {
-  const std::vector<double> v = detail::all_numbers(path, 16, "a 4 x 4 rigid transform");
+inline Eigen::Matrix3d read_intrinsics(const std::string& path) {
+  return parse_intrinsics(io::detail::read_text(path, kMaxCalibFile, "calibration file"), path);
+}
+
+// A rigid 4 x 4 transform (the last row 0 0 0 1; a rotation orthonormal to 1e-4), from the text
+// of Tr_T2RGB.txt.
+inline Eigen::Matrix4d parse_rigid(const std::string& text, const std::string& name) {
+  const std::vector<double> v =
+      detail::all_numbers(parse_number_lines(text, name), name, 16, "a 4 x 4 rigid transform");
   const Eigen::Matrix4d T =
       Eigen::Map<const Eigen::Matrix<double, 4, 4, Eigen::RowMajor>>(v.data());
-  check(T(3, 0) == 0 && T(3, 1) == 0 && T(3, 2) == 0 && T(3, 3) == 1, path,
+  check(T(3, 0) == 0 && T(3, 1) == 0 && T(3, 2) == 0 && T(3, 3) == 1, name,
         ": a rigid transform must end with the row 0 0 0 1, found ", T(3, 0), " ", T(3, 1), " ",
         T(3, 2), " ", T(3, 3));
   const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
   const double err = (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
-  check(err < 1e-4 && R.determinant() > 0, path,
+  check(err < 1e-4 && R.determinant() > 0, name,
         ": the rotation part is not a rotation (|R'R - I| = ", err, ", det = ", R.determinant(),
         ")");
   return T;
 }
 
-// Camera-to-world poses, one row-major 3 x 4 matrix a line.
-inline std::vector<Mat34> read_poses(const std::string& path) {
+inline Eigen::Matrix4d read_rigid(const std::string& path) {
+  return parse_rigid(io::detail::read_text(path, kMaxCalibFile, "calibration file"), path);
+}
+
+// Camera-to-world poses, one row-major 3 x 4 matrix a line, from the text of poses_T.txt.
+inline std::vector<Mat34> parse_poses(const std::string& text, const std::string& name) {
   std::vector<Mat34> poses;
-  for (const NumberLine& l : read_number_lines(path)) {
-    check(l.values.size() == 12, path, ": line ", l.line, " has ", l.values.size(),
+  for (const NumberLine& l : parse_number_lines(text, name)) {
+    check(l.values.size() == 12, name, ": line ", l.line, " has ", l.values.size(),
           " numbers, expected 12 (a row-major 3 x 4 camera-to-world pose)");
     const Mat34 P = Eigen::Map<const Eigen::Matrix<double, 3, 4, Eigen::RowMajor>>(l.values.data());
     const Eigen::Matrix3d R = P.leftCols<3>();
     const double err = (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
-    check(err < 1e-4 && R.determinant() > 0, path, ": line ", l.line,
+    check(err < 1e-4 && R.determinant() > 0, name, ": line ", l.line,
           ": the rotation part is not a rotation (|R'R - I| = ", err, ")");
     poses.push_back(P);
   }
   return poses;
+}
+
+inline std::vector<Mat34> read_poses(const std::string& path) {
+  return parse_poses(io::detail::read_text(path, kMaxPosesFile, "pose file"), path);
 }
 
 namespace detail {

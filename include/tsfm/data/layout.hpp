@@ -83,19 +83,41 @@ inline void check_file(const fs::path& p) {
 }
 }  // namespace detail
 
-// The sequence folders a split file lists, relative to the root (blank lines skipped).
+// The largest split file read (docs/reliability.md).
+inline constexpr std::uint64_t kMaxSplitFile = std::uint64_t(1) << 20;
+
+// The sequence folders a split file's text lists, relative to the root (blank lines skipped;
+// `name`, the file, for the messages). A name must stay under the root: no absolute path, no "..".
+inline std::vector<std::string> parse_split(const std::string& text, const std::string& name) {
+  std::vector<std::string> names;
+  std::size_t pos = 0;
+  for (int lineno = 1; pos < text.size(); ++lineno) {
+    std::size_t end = text.find('\n', pos);
+    if (end == std::string::npos) end = text.size();
+    const std::string line = text.substr(pos, end - pos);
+    pos = end + 1;
+    const auto b = line.find_first_not_of(" \t\r"), e = line.find_last_not_of(" \t\r");
+    if (b == std::string::npos) continue;
+    const std::string seq = line.substr(b, e - b + 1);
+    const bool printable = std::all_of(seq.begin(), seq.end(), [](char c) {
+      return static_cast<unsigned char>(c) >= 0x20 && c != 0x7f;
+    });
+    check(printable, name, ": line ", lineno, ": a sequence name with a control character");
+    const std::string padded = "/" + seq + "/";
+    check(seq[0] != '/' && padded.find("/../") == std::string::npos, name, ": line ", lineno, ": '",
+          seq, "' is not a folder under the root (no absolute paths, no '..')");
+    names.push_back(seq);
+  }
+  check(!names.empty(), name, ": the split file lists no sequences");
+  return names;
+}
+
 inline std::vector<std::string> read_split(const std::string& root, const std::string& split_file) {
   const std::string path = root + "/" + split_file;
-  std::ifstream in(path);
-  check(in.is_open(), path, ": missing split file (cannot open it for reading)");
-  std::vector<std::string> names;
-  std::string line;
-  while (std::getline(in, line)) {
-    const auto b = line.find_first_not_of(" \t\r"), e = line.find_last_not_of(" \t\r");
-    if (b != std::string::npos) names.push_back(line.substr(b, e - b + 1));
-  }
-  check(!names.empty(), path, ": the split file lists no sequences");
-  return names;
+  std::error_code ec;
+  check(std::filesystem::is_regular_file(path, ec), path,
+        ": missing split file (cannot open it for reading)");
+  return parse_split(io::detail::read_text(path, kMaxSplitFile, "split file"), path);
 }
 
 // Opens one sequence folder: lists and checks its frames, reads its calibration and poses.

@@ -9,6 +9,7 @@
 // (H, W, C), rows top to bottom.
 #pragma once
 #include <array>
+#include <cerrno>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
@@ -52,6 +53,11 @@ struct PngOptions {
 struct PngInfo {
   int width = 0, height = 0, bit_depth = 0, color_type = 0, channels = 0;
 };
+
+// Limits no real frame reaches, checked before anything is decoded (docs/reliability.md): the
+// file's size, each side and the pixel count (an 8K frame has 33 million pixels).
+inline constexpr std::uint64_t kMaxPngFile = std::uint64_t(1) << 30;
+inline constexpr std::uint64_t kMaxPngPixels = std::uint64_t(1) << 26;
 
 namespace detail {
 inline constexpr std::uint8_t kPngSignature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
@@ -113,6 +119,9 @@ inline PngInfo parse_ihdr(const std::uint8_t* b, std::size_t n, const std::strin
   const std::uint32_t w = be32(b + 16), h = be32(b + 20);
   check(w > 0 && h > 0 && w <= kMaxSide && h <= kMaxSide, path, ": PNG size ", w, " x ", h,
         " is out of range (1 to ", kMaxSide, " per side)");
+  check(std::uint64_t(w) * h <= kMaxPngPixels, path, ": PNG size ", w, " x ", h, " is ",
+        std::uint64_t(w) * h, " pixels, more than the limit of ", kMaxPngPixels,
+        " (docs/reliability.md)");
   info.width = static_cast<int>(w);
   info.height = static_cast<int>(h);
   info.bit_depth = b[24];
@@ -148,6 +157,12 @@ inline PngInfo check_png(const std::vector<std::uint8_t>& bytes, const std::stri
   check(idat, path, ": malformed PNG: no IDAT chunk");
   return info;
 }
+
+// Frees what stb allocated when it goes out of scope (also when a check throws).
+struct StbFree {
+  void* p;
+  ~StbFree() { stbi_image_free(p); }
+};
 
 inline std::string stb_reason() {
   const char* r = stbi_failure_reason();
@@ -291,19 +306,20 @@ void check_image(const Img& img, const std::string& path) {
 // The IHDR of a PNG file, reading only its first 33 bytes.
 inline PngInfo png_info(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
-  check(in.is_open(), path, ": cannot open for reading");
+  check(in.is_open(), path, ": cannot open for reading (", std::strerror(errno), ")");
   std::uint8_t b[33];
   in.read(reinterpret_cast<char*>(b), 33);
   return detail::parse_ihdr(b, static_cast<std::size_t>(in.gcount()), path);
 }
 
-// A one-channel thermal PNG. 16-bit is expected; 8-bit is refused unless allow_8bit.
-inline ThermalImage read_thermal_png(const std::string& path, bool allow_8bit = false) {
-  const std::vector<std::uint8_t> bytes = detail::read_file(path);
-  const PngInfo info = detail::check_png(bytes, path);
-  check(info.color_type == 0, path, ": thermal PNG must be one-channel greyscale, found ",
+// A one-channel thermal PNG held in memory (`name` for the messages). 16-bit is expected; 8-bit
+// is refused unless allow_8bit.
+inline ThermalImage decode_thermal_png(const std::vector<std::uint8_t>& bytes,
+                                       const std::string& name, bool allow_8bit = false) {
+  const PngInfo info = detail::check_png(bytes, name);
+  check(info.color_type == 0, name, ": thermal PNG must be one-channel greyscale, found ",
         detail::png_color_name(info.color_type), " (colour type ", info.color_type, ")");
-  check(info.bit_depth == 16 || allow_8bit, path, ": thermal PNG is ", info.bit_depth,
+  check(info.bit_depth == 16 || allow_8bit, name, ": thermal PNG is ", info.bit_depth,
         "-bit, expected 16-bit raw counts (an 8-bit thermal image has lost its radiometry; allow "
         "8-bit thermal explicitly to read it anyway)");
   ThermalImage img;
@@ -312,32 +328,48 @@ inline ThermalImage read_thermal_png(const std::string& path, bool allow_8bit = 
   img.bit_depth = info.bit_depth == 16 ? 16 : 8;
   const std::size_t n = std::size_t(info.width) * info.height;
   int w = 0, h = 0, c = 0;
+  const auto same_size = [&] {
+    check(w == info.width && h == info.height, name, ": decoded ", w, " x ", h, ", its IHDR says ",
+          info.width, " x ", info.height);
+  };
   if (info.bit_depth == 16) {
     stbi_us* p =
         stbi_load_16_from_memory(bytes.data(), static_cast<int>(bytes.size()), &w, &h, &c, 1);
-    check(p != nullptr, path, ": cannot decode PNG (stb_image: ", detail::stb_reason(), ")");
+    check(p != nullptr, name, ": cannot decode PNG (stb_image: ", detail::stb_reason(), ")");
+    detail::StbFree guard{p};
+    same_size();
     img.data.assign(p, p + n);
-    stbi_image_free(p);
   } else {
     stbi_uc* p = stbi_load_from_memory(bytes.data(), static_cast<int>(bytes.size()), &w, &h, &c, 1);
-    check(p != nullptr, path, ": cannot decode PNG (stb_image: ", detail::stb_reason(), ")");
+    check(p != nullptr, name, ": cannot decode PNG (stb_image: ", detail::stb_reason(), ")");
+    detail::StbFree guard{p};
+    same_size();
     img.data.assign(p, p + n);
-    stbi_image_free(p);
   }
   return img;
 }
 
-// An 8-bit colour PNG as three channels (greyscale is replicated, alpha dropped, 16-bit reduced).
-inline Image8 read_rgb_png(const std::string& path) {
-  const std::vector<std::uint8_t> bytes = detail::read_file(path);
-  const PngInfo info = detail::check_png(bytes, path);
+inline ThermalImage read_thermal_png(const std::string& path, bool allow_8bit = false) {
+  return decode_thermal_png(detail::read_file(path, kMaxPngFile, "PNG file"), path, allow_8bit);
+}
+
+// An 8-bit colour PNG held in memory, as three channels (greyscale is replicated, alpha dropped,
+// 16-bit reduced).
+inline Image8 decode_rgb_png(const std::vector<std::uint8_t>& bytes, const std::string& name) {
+  const PngInfo info = detail::check_png(bytes, name);
   int w = 0, h = 0, c = 0;
   stbi_uc* p = stbi_load_from_memory(bytes.data(), static_cast<int>(bytes.size()), &w, &h, &c, 3);
-  check(p != nullptr, path, ": cannot decode PNG (stb_image: ", detail::stb_reason(), ")");
+  check(p != nullptr, name, ": cannot decode PNG (stb_image: ", detail::stb_reason(), ")");
+  detail::StbFree guard{p};
+  check(w == info.width && h == info.height, name, ": decoded ", w, " x ", h, ", its IHDR says ",
+        info.width, " x ", info.height);
   Image8 img{info.width, info.height, 3, {}};
   img.data.assign(p, p + std::size_t(w) * h * 3);
-  stbi_image_free(p);
   return img;
+}
+
+inline Image8 read_rgb_png(const std::string& path) {
+  return decode_rgb_png(detail::read_file(path, kMaxPngFile, "PNG file"), path);
 }
 
 inline void write_png(const std::string& path, const Image8& img, const PngOptions& opt = {}) {

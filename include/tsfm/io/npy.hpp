@@ -211,12 +211,15 @@ inline NpyHeader parse_npy_header(const std::vector<std::uint8_t>& bytes, const 
   return h;
 }
 
-// An .npy array as Tensor<T> (float or double); a scalar becomes shape (1).
+// The largest .npy file read (docs/reliability.md): a 4096 x 4096 float64 depth map is 128 MiB.
+inline constexpr std::uint64_t kMaxNpyFile = std::uint64_t(1) << 31;
+
+// An .npy file held in memory (`name` for the messages) as Tensor<T> (float or double); a scalar
+// becomes shape (1).
 template <class T>
-Tensor<T> read_npy(const std::string& path) {
-  static_assert(std::is_floating_point_v<T>, "read_npy: T must be float or double");
-  const std::vector<std::uint8_t> bytes = detail::read_file(path);
-  const NpyHeader h = parse_npy_header(bytes, path);
+Tensor<T> decode_npy(const std::vector<std::uint8_t>& bytes, const std::string& name) {
+  static_assert(std::is_floating_point_v<T>, "decode_npy: T must be float or double");
+  const NpyHeader h = parse_npy_header(bytes, name);
   const Shape s = h.shape.empty() ? Shape{1} : Shape::of(h.shape.begin(), h.shape.end());
   Tensor<T> t(s);
   const std::uint8_t* p = bytes.data() + h.data_offset;
@@ -232,6 +235,11 @@ Tensor<T> read_npy(const std::string& path) {
     }
   }
   return t;
+}
+
+template <class T>
+Tensor<T> read_npy(const std::string& path) {
+  return decode_npy<T>(detail::read_file(path, kMaxNpyFile, "NPY file"), path);
 }
 
 // Writes `data` (numel(shape) values, C order) as '<f4' or '<f8'.

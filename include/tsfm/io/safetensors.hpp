@@ -22,6 +22,7 @@
 #include "../core/error.hpp"
 #include "../core/tensor.hpp"
 #include "detail/file.hpp"
+#include "detail/hash.hpp"
 
 #if defined(__BYTE_ORDER__)
 static_assert(__BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__, "safetensors: host must be little-endian");
@@ -171,8 +172,10 @@ inline TensorInfo parse_info(const std::string& file, const std::string& name, c
 
 class SafeTensors {
  public:
-  // Reads the whole file into memory, then parses it.
-  static SafeTensors read(const std::string& path) { return parse(detail::read_file(path), path); }
+  // Reads the whole file into memory (at most kMaxFile bytes), then parses it.
+  static SafeTensors read(const std::string& path) {
+    return parse(detail::read_file(path, kMaxFile, "safetensors file"), path);
+  }
 
   static SafeTensors parse(std::vector<std::uint8_t> bytes, const std::string& name_for_errors) {
     const std::string& f = name_for_errors;
@@ -221,14 +224,39 @@ class SafeTensors {
       }
       prev = &k;
     }
+    const auto hash = st.metadata_.find(kHashKey);
+    if (hash != st.metadata_.end()) {
+      h["__metadata__"].erase(kHashKey);
+      if (h["__metadata__"].empty()) h.erase("__metadata__");
+      const std::string want = content_hash(h.dump(), bytes.data() + st.data_begin_, data_size);
+      check(hash->second == want, f, ": corrupted: its content hash is ", want, ", the header's ",
+            kHashKey, " says ", hash->second, " (a torn write or damaged storage)");
+      st.metadata_.erase(hash);
+      st.hash_checked_ = true;
+    }
     st.bytes_ = std::move(bytes);
     return st;
+  }
+
+  // The metadata key of the content hash that write_safetensors adds: a 64-bit hash (io/detail/
+  // hash.hpp) of the header's JSON without this key, then the data buffer, in hexadecimal. A file
+  // that has it is checked on reading; one without it (written by PyTorch) is read unchecked.
+  static constexpr const char* kHashKey = "tsfm.hash64";
+  static std::string content_hash(const std::string& header, const std::uint8_t* data,
+                                  std::size_t n) {
+    detail::Hash64 hs;
+    hs.update(header.data(), header.size());
+    hs.update(data, n);
+    return hs.hex();
   }
 
   bool has(const std::string& name) const { return infos_.count(name) != 0; }
   // Tensor names in data order (by begin offset; ties by name).
   const std::vector<std::string>& keys() const { return order_; }
+  // The header's metadata, without the content hash (checked on parsing, see hash_checked()).
   const std::map<std::string, std::string>& metadata() const { return metadata_; }
+  // Whether the file had a content hash, which then matched (files PyTorch writes have none).
+  bool hash_checked() const { return hash_checked_; }
 
   const TensorInfo& info(const std::string& name) const {
     const auto it = infos_.find(name);
@@ -269,6 +297,8 @@ class SafeTensors {
   }
 
  private:
+  // Limits no file of this project's networks reaches (docs/reliability.md).
+  static constexpr std::uint64_t kMaxFile = std::uint64_t(1) << 33;
   static constexpr std::uint64_t kMaxHeader = 100'000'000;
   std::string name_;
   std::vector<std::uint8_t> bytes_;  // the whole file
@@ -276,6 +306,7 @@ class SafeTensors {
   std::map<std::string, TensorInfo> infos_;
   std::vector<std::string> order_;
   std::map<std::string, std::string> metadata_;
+  bool hash_checked_ = false;
 };
 
 // One tensor to write: raw little-endian bytes with their dtype and shape.
@@ -305,9 +336,12 @@ struct WriteEntry {
   }
 };
 
-// Writes the entries in the given order, atomically: to path + ".tmp.<pid>", then renamed.
+// Writes the entries in the given order, atomically: to a temporary, then renamed (with
+// `previous`: the file it replaces is kept there, the generation before). The header gets the
+// content hash (SafeTensors::kHashKey) that the reader checks.
 inline void write_safetensors(const std::string& path, const std::vector<WriteEntry>& entries,
-                              const std::map<std::string, std::string>& metadata = {}) {
+                              const std::map<std::string, std::string>& metadata = {},
+                              const std::string& previous = "") {
   detail::json h = detail::json::object();
   std::uint64_t offset = 0;
   for (const WriteEntry& e : entries) {
@@ -325,20 +359,27 @@ inline void write_safetensors(const std::string& path, const std::vector<WriteEn
   if (!metadata.empty()) h["__metadata__"] = metadata;
   std::string header;
   try {
+    // The content hash covers this header (without the hash) and the data, as the reader sees it.
+    detail::Hash64 hs;
+    const std::string bare = h.dump();
+    hs.update(bare.data(), bare.size());
+    for (const WriteEntry& e : entries) hs.update(e.bytes.data(), e.bytes.size());
+    h["__metadata__"][SafeTensors::kHashKey] = hs.hex();
     header = h.dump();
   } catch (const nlohmann::json::exception& ex) {
     throw Error(tsfm::detail::cat(path, ": cannot encode header (", ex.what(), ")"));
   }
   header.resize((header.size() + 7) / 8 * 8, ' ');  // keeps the data buffer 8-byte aligned
 
-  detail::write_file_atomic_with(path, [&](std::ostream& out) {
-    const std::uint64_t n = header.size();
-    out.write(reinterpret_cast<const char*>(&n), 8);
-    out.write(header.data(), static_cast<std::streamsize>(header.size()));
-    for (const WriteEntry& e : entries)
-      out.write(reinterpret_cast<const char*>(e.bytes.data()),
-                static_cast<std::streamsize>(e.bytes.size()));
-  });
+  detail::write_file_atomic_with(
+      path,
+      [&](detail::AtomicFile& out) {
+        const std::uint64_t n = header.size();
+        out.write(&n, 8);
+        out.write(header.data(), header.size());
+        for (const WriteEntry& e : entries) out.write(e.bytes.data(), e.bytes.size());
+      },
+      previous);
 }
 
 // Every tensor of the map, in name order, as F32 (float) or F64 (double).

@@ -132,16 +132,16 @@ void save_state(Net& net, const std::string& path) {
   io::write_safetensors(path, state_entries<T>(net), {{"format", "pt"}});
 }
 
-// encoder: a ResNet18Encoder whose input is n images of image_channels each (1 or 3).
+// encoder: a ResNet18Encoder whose input is n images of image_channels each (1 or 3); st: the
+// parsed file (`path` names it in the messages).
 template <class T>
-void init_encoder_from_imagenet(ResNet18Encoder<T>& encoder, const std::string& path,
-                                Index image_channels) {
+void init_encoder_from_imagenet(ResNet18Encoder<T>& encoder, const io::SafeTensors& st,
+                                const std::string& path, Index image_channels) {
   check(image_channels == 1 || image_channels == 3, path,
         ": images must have 1 or 3 channels, got ", image_channels);
   check(encoder.in_channels % image_channels == 0, path, ": encoder input of ", encoder.in_channels,
         " channels is not a whole number of ", image_channels, "-channel images");
   const Index images = encoder.in_channels / image_channels;
-  const io::SafeTensors st = io::SafeTensors::read(path);
   auto convert = [&](const std::string& key, Tensor<T> v) {
     if (key != "conv1.weight" || v.rank() != 4 || v.dim(1) != 3) return v;
     const Index O = v.dim(0), K = v.dim(2) * v.dim(3);
@@ -158,6 +158,12 @@ void init_encoder_from_imagenet(ResNet18Encoder<T>& encoder, const std::string& 
   };
   detail::load_strict<T>(
       st, path, [&](auto&& f) { encoder.visit("", f); }, convert);
+}
+
+template <class T>
+void init_encoder_from_imagenet(ResNet18Encoder<T>& encoder, const std::string& path,
+                                Index image_channels) {
+  init_encoder_from_imagenet(encoder, io::SafeTensors::read(path), path, image_channels);
 }
 
 }  // namespace tsfm::nn

@@ -29,11 +29,20 @@ std::vector<std::pair<std::string, Var<T>*>> named_parameters(Model& model) {
   return ps;
 }
 
+// Refuses (before writing anything) a state with a non-finite value: a checkpoint never holds
+// one. With `previous`, the checkpoint at path is kept there (the generation before).
 template <class T, class Model>
-void save_checkpoint(const std::string& path, Model& model, const Adam<T>& opt,
-                     const TrainState& s) {
+void save_checkpoint(const std::string& path, Model& model, const Adam<T>& opt, const TrainState& s,
+                     const std::string& previous = "") {
+  const auto finite = [&](const std::string& name, const Tensor<T>& t) {
+    check(t.vec().allFinite(), path, ": refusing to write a checkpoint whose '", name,
+          "' holds a non-finite value");
+  };
+  model.visit("", [&](const std::string& name, nn::StateRef<T> r) { finite(name, *r.tensor); });
   std::vector<io::WriteEntry> es = nn::state_entries<T>(model);
   for (const auto& slot : opt.slots()) {
+    finite("adam.exp_avg." + slot.name, slot.exp_avg);
+    finite("adam.exp_avg_sq." + slot.name, slot.exp_avg_sq);
     es.push_back(io::WriteEntry::of("adam.exp_avg." + slot.name, slot.exp_avg));
     es.push_back(io::WriteEntry::of("adam.exp_avg_sq." + slot.name, slot.exp_avg_sq));
   }
@@ -42,7 +51,8 @@ void save_checkpoint(const std::string& path, Model& model, const Adam<T>& opt,
                          {"step", std::to_string(s.step)},
                          {"epoch", std::to_string(s.epoch)},
                          {"adam_step", std::to_string(opt.steps())},
-                         {"rng", std::to_string(s.rng)}});
+                         {"rng", std::to_string(s.rng)}},
+                        previous);
 }
 
 namespace detail {
@@ -61,21 +71,29 @@ inline std::uint64_t meta_u64(const io::SafeTensors& st, const std::string& path
 }
 }  // namespace detail
 
-// Restores the model, Adam's moments and step count; returns the trainer state.
+// Restores the model, Adam's moments and step count from a parsed checkpoint (`path` names it in
+// the messages); returns the trainer state. All or nothing: on an error nothing has changed.
 template <class T, class Model>
-TrainState load_checkpoint(const std::string& path, Model& model, Adam<T>& opt) {
-  const io::SafeTensors st = io::SafeTensors::read(path);
+TrainState load_checkpoint(const io::SafeTensors& st, const std::string& path, Model& model,
+                           Adam<T>& opt) {
+  check(st.metadata().count("format") && st.metadata().at("format") == "tsfm-checkpoint", path,
+        ": not a training checkpoint (its metadata has no format 'tsfm-checkpoint')");
   TrainState s;
   s.step = std::int64_t(detail::meta_u64(st, path, "step"));
   s.epoch = std::int64_t(detail::meta_u64(st, path, "epoch"));
   s.rng = detail::meta_u64(st, path, "rng");
   const auto adam_step = std::int64_t(detail::meta_u64(st, path, "adam_step"));
+  const auto finite = [&](const std::string& key, Tensor<T> t) {
+    check(t.vec().allFinite(), path, ": '", key, "' holds a non-finite value");
+    return t;
+  };
   auto moment = [&](const std::string& key, const Shape& shape) {
     check(st.has(key), path, ": checkpoint has no optimiser state '", key, "'");
-    Tensor<T> t = st.tensor<T>(key);
-    check(t.shape() == shape, path, ": '", key, "' is ", t.shape().str(), ", expected ",
-          shape.str());
-    return t;
+    const std::vector<std::int64_t>& dims = st.info(key).shape;
+    bool same = dims.size() == std::size_t(shape.rank());
+    for (std::size_t i = 0; same && i < dims.size(); ++i) same = dims[i] == shape[int(i)];
+    check(same, path, ": '", key, "' is ", nn::detail::shape_of(dims), ", expected ", shape.str());
+    return finite(key, st.tensor<T>(key));
   };
   std::vector<Tensor<T>> m, v;
   for (const auto& slot : opt.slots()) {
@@ -84,14 +102,18 @@ TrainState load_checkpoint(const std::string& path, Model& model, Adam<T>& opt) 
   }
   // The model's keys, strictly; Adam's were read above.
   nn::detail::load_strict<T>(
-      st, path, [&](auto&& f) { model.visit("", f); },
-      [](const std::string&, Tensor<T> t) { return t; }, "adam.");
+      st, path, [&](auto&& f) { model.visit("", f); }, finite, "adam.");
   for (std::size_t i = 0; i < opt.slots().size(); ++i) {
     opt.slots()[i].exp_avg = std::move(m[i]);
     opt.slots()[i].exp_avg_sq = std::move(v[i]);
   }
   opt.set_steps(adam_step);
   return s;
+}
+
+template <class T, class Model>
+TrainState load_checkpoint(const std::string& path, Model& model, Adam<T>& opt) {
+  return load_checkpoint(io::SafeTensors::read(path), path, model, opt);
 }
 
 }  // namespace tsfm

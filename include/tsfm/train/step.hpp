@@ -17,6 +17,7 @@
 // DistributedDataParallel broadcasts them; with sync_bn they are the same already).
 #pragma once
 #include <cmath>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -161,9 +162,11 @@ inline void broadcast_state(TrainModel& m, Group& g, int root, bool buffers_only
 }
 }  // namespace detail
 
+// after_backward, if given, sees the gradients before the guard does (a test's injected fault).
 inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch& b,
                              const loss::LossConfig& cfg, Group* group = nullptr,
-                             bool sync_bn = false) {
+                             bool sync_bn = false,
+                             const std::function<void(TrainModel&)>& after_backward = {}) {
   std::vector<Tensor<float>> stats;
   detail::for_each_buffer(m, [&](const std::string&, Tensor<float>& t) { stats.push_back(t); });
   const auto restore = [&] {
@@ -197,6 +200,7 @@ inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch&
     t.total.backward();
   }
   if (group && group->size() > 1) detail::sum_gradients(m, *group);
+  if (after_backward) after_backward(m);
   std::string bad;
   m.visit("", [&](const std::string& name, nn::StateRef<float> s) {
     if (bad.empty() && s.is_param() && !s.param->grad().vec().allFinite()) bad = name;

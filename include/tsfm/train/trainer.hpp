@@ -5,7 +5,11 @@
 //
 // Files under save_dir/name:
 //   checkpoint.safetensors        everything a resume needs: both nets (disp.*, pose.*), Adam's
-//                                 moments, step, epoch (train/checkpoint.hpp)
+//                                 moments, step, epoch (train/checkpoint.hpp), with a content
+//                                 hash; checkpoint.prev.safetensors is the epoch before, which a
+//                                 resume falls back to when the newest is damaged or missing
+//                                 (a damaged one is moved to checkpoint.damaged.safetensors)
+//   run.lock                      the pid of the trainer running here: a second one refuses
 //   dispnet_checkpoint.safetensors, exp_pose_checkpoint.safetensors
 //                                 each net alone, PyTorch's state_dict names (loads there)
 //   dispnet_model_best.safetensors, exp_pose_model_best.safetensors
@@ -51,6 +55,7 @@
 #include "../nn/weights.hpp"
 #include "../ops/conv.hpp"  // MatmulPrecision
 #include "checkpoint.hpp"
+#include "run_files.hpp"
 #include "step.hpp"
 
 namespace tsfm::train {
@@ -195,6 +200,10 @@ struct TrainEvents {
       on_step;
   std::function<void(Index epoch, const std::string& summary)> on_epoch;
   std::function<void(const std::string&)> on_message;
+  // Hooks for tests and tools (the faults of docs/reliability.md): a step's batch before the step
+  // (it may be changed), and the gradients after backward, before the guard looks at them.
+  std::function<void(Index step, data::Batch&)> on_batch;
+  std::function<void(Index step, TrainModel&)> on_gradients;
 };
 
 namespace detail {
@@ -259,7 +268,7 @@ class CsvLog {
     for (std::size_t i = 0; i < cells.size(); ++i) out_ << (i ? "," : "") << cells[i];
     out_ << "\n";
     out_.flush();
-    check(bool(out_), path_, ": write failed");
+    check(bool(out_), path_, ": write failed (", io::detail::errno_text(errno), ")");
   }
 
  private:
@@ -278,6 +287,10 @@ inline std::string summary_header(bool with_gt) {
 
 class Trainer {
  public:
+  // The resume checkpoint under the run folder, and the generation before it.
+  static constexpr const char* kCheckpoint = "checkpoint.safetensors";
+  static constexpr const char* kPreviousCheckpoint = "checkpoint.prev.safetensors";
+
   // group: the processes training this model together (null: this one alone).
   Trainer(TrainConfig cfg, TrainEvents ev = {}, Group* group = nullptr)
       : cfg_(std::move(cfg)),
@@ -360,15 +373,15 @@ class Trainer {
     namespace fs = std::filesystem;
     const bool writer = rank() == 0;
     const std::string dir = cfg_.run_dir();
-    if (writer) fs::create_directories(dir);
+    io::detail::LockFile lock;  // held to the end of the run
+    if (writer) open_run_dir(dir, lock);
     TrainState st;
     const std::string settings = dir + "/run.json";
     if (cfg_.resume) {
-      const std::string ck = dir + "/checkpoint.safetensors";
+      const std::string ck = dir + "/" + kCheckpoint;
       if (writer) {
-        check(fs::exists(ck), "TrainConfig.resume: no checkpoint at ", ck);
         check_settings(settings);
-        st = load_checkpoint(ck, model_, *opt_);
+        st = resume_state(ck, dir + "/" + kPreviousCheckpoint);
         read_history(dir + "/validation.json", st.epoch);
       }
       if (group_) broadcast_training_state(st);
@@ -394,7 +407,8 @@ class Trainer {
     int skipped_epoch = 0;
     const auto t0 = std::chrono::steady_clock::now();
     while (st.step < total && st.epoch < cfg_.epochs) {
-      const data::Batch b = loader_->next();
+      data::Batch b = loader_->next();
+      if (ev_.on_batch) ev_.on_batch(st.step, b);
       const double lambda = lambda_V(st.step);
       const StepResult r = take_step(st.step, b);
       const Index iter = st.step % cfg_.epoch_size;
@@ -528,7 +542,70 @@ class Trainer {
     if (lc.mode == loss::LossMode::MS && lc.lambda_V == 0) lc.mode = loss::LossMode::T;
     opt_->freeze("disp.", step < cfg_.depth_warmup);
     const MatmulPrecisionGuard precision(cfg_.precision);
-    return train_step(model_, *opt_, b, lc, group_, cfg_.sync_bn);
+    std::function<void(TrainModel&)> after_backward;
+    if (ev_.on_gradients) after_backward = [&](TrainModel& m) { ev_.on_gradients(step, m); };
+    return train_step(model_, *opt_, b, lc, group_, cfg_.sync_bn, after_backward);
+  }
+
+  // The run folder, created if missing and locked against a second trainer; a folder that cannot
+  // be written is refused here, before the first step.
+  void open_run_dir(const std::string& dir, io::detail::LockFile& lock) {
+    std::error_code ec;
+    std::filesystem::create_directories(dir, ec);
+    check(!ec, "TrainConfig.save_dir: cannot create the run folder ", dir, " (", ec.message(), ")");
+    std::string holder;
+    bool locked;
+    try {
+      locked = lock.lock(dir + "/run.lock", holder);
+    } catch (const Error& e) {
+      throw Error(tsfm::detail::cat("TrainConfig.save_dir: the run folder ", dir,
+                                    " cannot be written: ", e.what()));
+    }
+    check(locked, dir, ": another trainer (pid ", holder,
+          ") is running in this run folder (its lock: ", dir,
+          "/run.lock). Wait for it to end, or give another TrainConfig.name");
+    // With the lock held, a temporary file here is a killed trainer's unfinished write.
+    int stale = 0;
+    for (const auto& e : std::filesystem::directory_iterator(dir, ec))
+      if (e.path().filename().string().find(".tmp.") != std::string::npos &&
+          std::filesystem::remove(e.path(), ec))
+        ++stale;
+    if (stale)
+      say("removed " + std::to_string(stale) + " temporary file" + (stale == 1 ? "" : "s") +
+          " of an interrupted write in " + dir);
+  }
+
+  // The state of the newest readable checkpoint generation: `ck`, or else `prev` (the one
+  // before, which the run keeps), saying so.
+  TrainState resume_state(const std::string& ck, const std::string& prev) {
+    namespace fs = std::filesystem;
+    check(fs::exists(ck) || fs::exists(prev), "TrainConfig.resume: no checkpoint at ", ck);
+    std::string why = ck + ": missing";
+    if (fs::exists(ck)) {
+      try {
+        return load_checkpoint(ck, model_, *opt_);
+      } catch (const Error& e) { why = e.what(); }
+    }
+    check(fs::exists(prev), "TrainConfig.resume: ", why, " (and no previous generation ", prev,
+          " to fall back to)");
+    TrainState s;
+    try {
+      s = load_checkpoint(prev, model_, *opt_);
+    } catch (const Error& e) {
+      throw Error(tsfm::detail::cat("TrainConfig.resume: ", why,
+                                    "; the previous generation too: ", e.what()));
+    }
+    std::string kept;
+    if (fs::exists(ck)) {  // out of the way, so that the next save does not make it `prev`
+      const std::string damaged = fs::path(ck).replace_extension(".damaged.safetensors").string();
+      std::error_code ec;
+      fs::rename(ck, damaged, ec);
+      check(!ec, damaged, ": cannot move the damaged checkpoint aside (", ec.message(), ")");
+      kept = "; the damaged one is kept as " + damaged;
+    }
+    say(why + "; falling back to the previous generation " + prev + " (step " +
+        std::to_string(s.step) + ")" + kept);
+    return s;
   }
 
   // Refuses a resume with settings other than the run's (run.json); says so when the thread count
@@ -538,21 +615,15 @@ class Trainer {
       say("no " + path + ": the run's settings cannot be checked against this command's");
       return;
     }
-    const auto bytes = io::detail::read_file(path);
-    const auto j = nlohmann::ordered_json::parse(bytes.begin(), bytes.end(), nullptr, false);
-    check(!j.is_discarded() && j.is_object() && j.contains("settings") &&
-              j["settings"].is_object() && j.contains("threads") &&
-              j["threads"].is_number_integer(),
-          path, ": expected {\"settings\": {field: value, ...}, \"threads\": integer}");
+    const RunFile j = parse_run_file(io::detail::read_text(path, kMaxRunFile, "run file"), path);
     std::vector<std::string> unknown;
     std::vector<SettingChange> changes =
-        detail::setting_changes(j["settings"], cfg_.settings(), unknown);
+        detail::setting_changes(j.settings, cfg_.settings(), unknown);
     if (!changes.empty()) throw ResumeRefused(path, std::move(changes));
     if (!unknown.empty())
       say(path + ": " + std::to_string(unknown.size()) + " of the run's settings (" + unknown[0] +
           (unknown.size() > 1 ? ", ..." : "") + ") are unknown to this version and not checked");
-    const int was =
-        j.contains("ranks") && j["ranks"].is_number_integer() ? j["ranks"].get<int>() : 1;
+    const int was = j.ranks;
     if (was != ranks())
       say("the run used " + std::to_string(was) + " rank" + (was == 1 ? "" : "s") + ", this part " +
           std::to_string(ranks()) +
@@ -560,7 +631,7 @@ class Trainer {
                           "uninterrupted run's by rounding"
                         : ": batch norm's statistics are now taken over shards of another size, "
                           "so its numbers differ from an uninterrupted run's"));
-    const int threads = j["threads"].get<int>();
+    const int threads = j.threads;
     if (threads != max_threads())
       say("the run used " + std::to_string(threads) + " thread" + (threads == 1 ? "" : "s") +
           ", this part " + std::to_string(max_threads()) +
@@ -571,17 +642,9 @@ class Trainer {
   void read_history(const std::string& path, Index epoch) {
     history_ = nlohmann::json::array();
     if (!std::filesystem::exists(path)) return;
-    const auto bytes = io::detail::read_file(path);
-    const auto j = nlohmann::json::parse(bytes.begin(), bytes.end(), nullptr, false);
-    check(!j.is_discarded() && j.is_array(), path, ": expected a JSON array of {epoch, value}");
-    for (const auto& e : j) {
-      check(e.is_object() && e.contains("epoch") && e["epoch"].is_number_integer() &&
-                e.contains("value") && e["value"].is_number(),
-            path, ": expected entries {\"epoch\": integer, \"value\": number}, got ", e.dump());
-      if (e["epoch"].get<Index>() > epoch) continue;
-      history_.push_back(e);
-      best_ = std::min(best_, e["value"].get<double>());
-    }
+    history_ = parse_history(io::detail::read_text(path, kMaxRunFile, "validation file"), path,
+                             std::int64_t(epoch));
+    for (const auto& e : history_) best_ = std::min(best_, e["value"].get<double>());
   }
 
   void end_epoch(const TrainState& st, detail::CsvLog* summary, double train_loss, int skipped) {
@@ -629,7 +692,7 @@ class Trainer {
       io::detail::write_file_atomic(dir + "/best.json", j.dump(2) + "\n");
     }
     summary->row(row);
-    save_checkpoint(dir + "/checkpoint.safetensors", model_, *opt_, st);
+    save_checkpoint(dir + "/" + kCheckpoint, model_, *opt_, st, dir + "/" + kPreviousCheckpoint);
     if (ev_.on_epoch) ev_.on_epoch(st.epoch, text + (best ? " (best)" : ""));
   }
 
