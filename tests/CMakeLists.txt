@@ -104,7 +104,7 @@ if(TSFM_BUILD_EXAMPLES)
     COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/faults.sh $<TARGET_FILE:tsfm-train>
             ${PROJECT_SOURCE_DIR}/data/sample ${CMAKE_CURRENT_BINARY_DIR}/faults)
   set_tests_properties(faults_processes_and_disks PROPERTIES LABELS train_eval PROCESSORS 2
-                       COST 90)
+                       COST 90 SKIP_RETURN_CODE 77)
   # The kill soak: SIGKILL at 3 random moments (one during a checkpoint write), resumed each
   # time, ends bit for bit as an uninterrupted run. `tests/soak/kill_resume.sh 20 ...` by hand.
   set(TSFM_SOAK_KILLS 3 CACHE STRING "Kills of the kill soak in the test suite")

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Faults of a training run that need real processes or real file systems (the in-process ones are
 # tests/test_faults.cpp): two trainers on one run folder, the lock of a killed one; and, where this
-# user may mount a tmpfs (root), a disk that fills up at a checkpoint and a read-only run folder.
+# user may mount a tmpfs (root), a disk that fills up at a checkpoint and a read-only run folder
+# (elsewhere it exits 77 after the first part, which ctest reports as skipped).
 # Usage: faults.sh TSFM_TRAIN DATA WORK
 set -euo pipefail
 train=$1 data=$2 work=$3
@@ -14,6 +15,7 @@ fail() { echo "FAIL: $*"; exit 1; }
 # lock is gone with it.
 "$train" "${common[@]}" --save-dir "$work" --name two --epochs 50 > /dev/null 2>&1 &
 first=$!
+trap 'kill -9 $first 2> /dev/null || true' EXIT
 for _ in $(seq 1 600); do [ -s "$work/two/run.lock" ] && break; sleep 0.05; done
 [ "$(cat "$work/two/run.lock")" = "$first" ] || fail "run.lock does not hold the first's pid"
 if "$train" "${common[@]}" --save-dir "$work" --name two --epochs 1 2> "$work/second.txt"; then
@@ -31,7 +33,7 @@ mnt="$work/mnt"
 mkdir -p "$mnt"
 if ! mount -t tmpfs -o size=1m tmpfs "$mnt" 2> /dev/null; then
   echo "skipped: this user cannot mount a tmpfs (the full disk and the read-only folder)"
-  exit 0
+  exit 77
 fi
 umount "$mnt"
 trap 'umount "$mnt" 2> /dev/null || true' EXIT

@@ -1,7 +1,8 @@
 // Every fuzz harness (tests/fuzz) replayed over its committed seed corpus and over the inputs of
 // its past findings (tests/fuzz/regress/<harness>/, each a bug fixed): built into the sanitizer
-// binary, so a regression is caught by the test suite without clang or a fuzzing run. The seeds
-// are valid files: each must also load.
+// binary, so a regression is caught by the test suite without clang or a fuzzing run. A harness
+// fails the test by throwing what is not a tsfm::Error (fuzz::finding among them); a sanitizer
+// report ends the process.
 #include <doctest/doctest.h>
 
 #include <filesystem>
@@ -56,6 +57,46 @@ TEST_CASE("fuzz inputs: every seed and every past finding goes through its harne
         CHECK_NOTHROW(run(reinterpret_cast<const std::uint8_t*>(b.data()), b.size()));
       }
   }
+}
+
+TEST_CASE("fuzz inputs: the seeds are valid files, each read as the loaders read it") {
+  using namespace tsfm;
+  const fs::path c = fs::path(TSFM_DATA_DIR) / ".." / "tests" / "fuzz" / "corpus";
+  const auto bytes = [](const fs::path& p) {
+    const std::string b = test::slurp(p.string());
+    return std::vector<std::uint8_t>(b.begin(), b.end());
+  };
+  const io::ThermalImage t = io::decode_thermal_png(bytes(c / "png" / "grey16.png"), "grey16");
+  CHECK(t.width == 7);
+  CHECK(t.height == 5);
+  CHECK(t.data[3] == 3 * 997);
+  for (const fs::path& f : files_in(c / "png")) {
+    CAPTURE(f.string());
+    CHECK(io::decode_rgb_png(bytes(f), f.string()).data.size() > 0);
+  }
+  CHECK(io::decode_npy<float>(bytes(c / "npy" / "f4_3x4.npy"), "npy").shape() == Shape{3, 4});
+  CHECK(io::decode_npy<double>(bytes(c / "npy" / "f8_scalar.npy"), "npy")[0] == -2.25);
+  const io::SafeTensors st =
+      io::SafeTensors::parse(bytes(c / "safetensors" / "dtypes.safetensors"), "st");
+  CHECK(st.hash_checked());
+  CHECK(st.tensor<float>("half")[1] == -2.0f);
+  CHECK(st.int64s("steps") == std::vector<std::int64_t>{1, -2, 3});
+  CHECK(data::parse_intrinsics(test::slurp((c / "calib" / "cam_T.txt").string()), "K")(0, 0) > 0);
+  CHECK(data::parse_rigid(test::slurp((c / "calib" / "Tr_T2RGB.txt").string()), "T")(3, 3) == 1);
+  CHECK(data::parse_poses(test::slurp((c / "poses" / "poses_T.txt").string()), "P").size() == 3);
+  CHECK(!data::parse_split(test::slurp((c / "split" / "train_indoor.txt").string()), "s").empty());
+  const train::RunFile r =
+      train::parse_run_file(test::slurp((c / "run_json" / "run.json").string()), "run.json");
+  CHECK(r.threads == 2);
+  CHECK(r.settings == train::TrainConfig{}.settings());
+  CHECK(train::parse_history(test::slurp((c / "run_json" / "validation.json").string()), "v", 1)
+            .size() == 1);
+  // The weights and the checkpoint seeds hold real names and shapes, the small tensors only: they
+  // reach the name matching and its refusal (whole networks are tens of MB; test_weights.cpp and
+  // test_adam_checkpoint.cpp load whole ones).
+  const io::SafeTensors w =
+      io::SafeTensors::parse(bytes(c / "weights" / "dispnet_small.safetensors"), "w");
+  CHECK(w.keys().size() > 20);
 }
 
 }  // namespace test_fuzz_inputs

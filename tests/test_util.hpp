@@ -40,9 +40,11 @@ double peak_rss_growth_mb(F&& f) {
   {
     std::ofstream reset("/proc/self/clear_refs");
     reset << "5";
-    if (!reset.good()) return -1;
+    reset.close();
+    if (reset.fail()) return -1;
   }
   const long before = kb("VmHWM:");
+  if (before < 0 || before > kb("VmRSS:") + 1024) return -1;  // the peak was not reset
   f();
   const long after = kb("VmHWM:");
   return before < 0 || after < 0 ? -1 : double(after - before) / 1024.0;

@@ -18,7 +18,7 @@ whole_ms=$(( ($(date +%s%N) - start) / 1000000 ))
 echo "the uninterrupted run took ${whole_ms} ms; killing another $n times"
 
 cut="$work/cut"
-kills=0 finished=0 fallbacks=0 attempt=0
+kills=0 in_write=0 finished=0 fallbacks=0 attempt=0
 while [ $kills -lt "$n" ]; do
   attempt=$((attempt + 1))
   [ $attempt -gt $((4 * n + 10)) ] && { echo "the run keeps ending before it can be killed"; exit 1; }
@@ -30,9 +30,13 @@ while [ $kills -lt "$n" ]; do
   pid=$!
   kind=random
   if [ $(( (kills + 1) % 3 )) -eq 0 ]; then
-    kind="during a checkpoint write"
+    kind="before a checkpoint write was seen"
     for _ in $(seq 1 3000); do
-      compgen -G "$cut/checkpoint.safetensors.tmp.*" > /dev/null && break
+      # This process's own temporary (a killed one's is removed when the next one starts).
+      if compgen -G "$cut/checkpoint.safetensors.tmp.$pid.*" > /dev/null; then
+        kind="during a checkpoint write"
+        break
+      fi
       kill -0 $pid 2>/dev/null || break
       sleep 0.005
     done
@@ -44,6 +48,7 @@ while [ $kills -lt "$n" ]; do
   if kill -9 $pid 2>/dev/null; then
     wait $pid 2>/dev/null || true
     kills=$((kills + 1))
+    [ "$kind" = "during a checkpoint write" ] && in_write=$((in_write + 1))
     step=$( (tail -n 1 "$cut/progress_log_full.csv" 2>/dev/null || true) | cut -d, -f1)
     echo "kill $kills ($kind): after step ${step:-none}"
   else
@@ -60,7 +65,12 @@ if [ -f "$cut/checkpoint.safetensors" ] || [ -f "$cut/checkpoint.prev.safetensor
 fi
 "$train" "${args[@]}" > "$work/part.log" 2>&1 || { echo "the last part failed:"; cat "$work/part.log"; exit 1; }
 grep -q "falling back to the previous generation" "$work/part.log" && fallbacks=$((fallbacks + 1))
-echo "$kills kills, $fallbacks resumes from the previous generation, $finished runs that ended first"
+echo "$kills kills ($in_write during a checkpoint write), $fallbacks resumes from the previous" \
+  "generation, $finished runs that ended first"
+if [ "$n" -ge 3 ] && [ $in_write -eq 0 ]; then
+  echo "no kill landed during a checkpoint write"
+  exit 1
+fi
 
 status=0
 for f in dispnet_checkpoint.safetensors exp_pose_checkpoint.safetensors checkpoint.safetensors \

@@ -158,6 +158,31 @@ inline PngInfo check_png(const std::vector<std::uint8_t>& bytes, const std::stri
   return info;
 }
 
+// The PNG with its empty IDAT chunks left out (legal, but stb_image then passes a null pointer to
+// memcpy, which is undefined behaviour); `bytes` itself when it has none. check_png has walked
+// the chunks before.
+inline const std::vector<std::uint8_t>& without_empty_idat(const std::vector<std::uint8_t>& bytes,
+                                                           std::vector<std::uint8_t>& copy) {
+  bool any = false;
+  for (std::size_t pos = 8; pos + 12 <= bytes.size();) {
+    const std::uint32_t len = be32(&bytes[pos]);
+    any = any || (len == 0 && std::memcmp(&bytes[pos + 4], "IDAT", 4) == 0);
+    if (std::memcmp(&bytes[pos + 4], "IEND", 4) == 0) break;
+    pos += 12 + std::size_t(len);
+  }
+  if (!any) return bytes;
+  copy.assign(bytes.begin(), bytes.begin() + 8);
+  for (std::size_t pos = 8; pos + 12 <= bytes.size();) {
+    const std::size_t n = 12 + std::size_t(be32(&bytes[pos]));
+    if (n > 12 || std::memcmp(&bytes[pos + 4], "IDAT", 4) != 0)
+      copy.insert(copy.end(), bytes.begin() + std::ptrdiff_t(pos),
+                  bytes.begin() + std::ptrdiff_t(pos + n));
+    if (std::memcmp(&bytes[pos + 4], "IEND", 4) == 0) break;
+    pos += n;
+  }
+  return copy;
+}
+
 // Frees what stb allocated when it goes out of scope (also when a check throws).
 struct StbFree {
   void* p;
@@ -314,9 +339,11 @@ inline PngInfo png_info(const std::string& path) {
 
 // A one-channel thermal PNG held in memory (`name` for the messages). 16-bit is expected; 8-bit
 // is refused unless allow_8bit.
-inline ThermalImage decode_thermal_png(const std::vector<std::uint8_t>& bytes,
+inline ThermalImage decode_thermal_png(const std::vector<std::uint8_t>& file,
                                        const std::string& name, bool allow_8bit = false) {
-  const PngInfo info = detail::check_png(bytes, name);
+  const PngInfo info = detail::check_png(file, name);
+  std::vector<std::uint8_t> copy;
+  const std::vector<std::uint8_t>& bytes = detail::without_empty_idat(file, copy);
   check(info.color_type == 0, name, ": thermal PNG must be one-channel greyscale, found ",
         detail::png_color_name(info.color_type), " (colour type ", info.color_type, ")");
   check(info.bit_depth == 16 || allow_8bit, name, ": thermal PNG is ", info.bit_depth,
@@ -355,8 +382,10 @@ inline ThermalImage read_thermal_png(const std::string& path, bool allow_8bit = 
 
 // An 8-bit colour PNG held in memory, as three channels (greyscale is replicated, alpha dropped,
 // 16-bit reduced).
-inline Image8 decode_rgb_png(const std::vector<std::uint8_t>& bytes, const std::string& name) {
-  const PngInfo info = detail::check_png(bytes, name);
+inline Image8 decode_rgb_png(const std::vector<std::uint8_t>& file, const std::string& name) {
+  const PngInfo info = detail::check_png(file, name);
+  std::vector<std::uint8_t> copy;
+  const std::vector<std::uint8_t>& bytes = detail::without_empty_idat(file, copy);
   int w = 0, h = 0, c = 0;
   stbi_uc* p = stbi_load_from_memory(bytes.data(), static_cast<int>(bytes.size()), &w, &h, &c, 3);
   check(p != nullptr, name, ": cannot decode PNG (stb_image: ", detail::stb_reason(), ")");

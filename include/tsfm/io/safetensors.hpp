@@ -23,6 +23,7 @@
 #include "../core/tensor.hpp"
 #include "detail/file.hpp"
 #include "detail/hash.hpp"
+#include "detail/json_depth.hpp"
 
 #if defined(__BYTE_ORDER__)
 static_assert(__BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__, "safetensors: host must be little-endian");
@@ -189,6 +190,8 @@ class SafeTensors {
           " bytes follow the length prefix");
     st.data_begin_ = 8 + static_cast<std::size_t>(n);
     const std::size_t data_size = bytes.size() - st.data_begin_;
+    check(detail::json_depth_ok(reinterpret_cast<const char*>(bytes.data()) + 8, n), f,
+          ": header nests deeper than ", detail::kMaxJsonDepth, " levels");
     detail::json h;
     try {
       h = detail::json::parse(bytes.begin() + 8,
@@ -356,6 +359,8 @@ inline void write_safetensors(const std::string& path, const std::vector<WriteEn
                  {"data_offsets", {offset, offset + e.bytes.size()}}};
     offset += e.bytes.size();
   }
+  check(metadata.count(SafeTensors::kHashKey) == 0, path, ": metadata key '", SafeTensors::kHashKey,
+        "' is reserved (the content hash)");
   if (!metadata.empty()) h["__metadata__"] = metadata;
   std::string header;
   try {

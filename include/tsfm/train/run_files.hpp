@@ -10,6 +10,7 @@
 
 #include "../core/error.hpp"
 #include "../io/detail/file.hpp"
+#include "../io/detail/json_depth.hpp"
 
 namespace tsfm::train {
 
@@ -23,6 +24,8 @@ struct RunFile {
 
 // {"settings": {field: value, ...}, "threads": n, "ranks": n}; `name` for the messages.
 inline RunFile parse_run_file(const std::string& text, const std::string& name) {
+  check(io::detail::json_depth_ok(text.data(), text.size()), name, ": nests deeper than ",
+        io::detail::kMaxJsonDepth, " levels");
   const auto j = nlohmann::ordered_json::parse(text, nullptr, false);
   const auto positive_int = [&](const char* key) {
     return j.contains(key) && j[key].is_number_integer() && j[key].get<std::int64_t>() >= 1 &&
@@ -35,8 +38,9 @@ inline RunFile parse_run_file(const std::string& text, const std::string& name) 
   r.settings = j["settings"];
   r.threads = j["threads"].get<int>();
   if (j.contains("ranks")) {
-    check(positive_int("ranks"), name, ": \"ranks\" must be a positive integer, found ",
-          j["ranks"].dump());
+    if (!positive_int("ranks"))
+      throw Error(tsfm::detail::cat(name, ": \"ranks\" must be a positive integer, found ",
+                                    j["ranks"].dump().substr(0, 200)));
     r.ranks = j["ranks"].get<int>();
   }
   return r;
@@ -46,15 +50,19 @@ inline RunFile parse_run_file(const std::string& text, const std::string& name) 
 // written after the checkpoint a resume starts from), in the file's order.
 inline nlohmann::json parse_history(const std::string& text, const std::string& name,
                                     std::int64_t epoch) {
+  check(io::detail::json_depth_ok(text.data(), text.size()), name, ": nests deeper than ",
+        io::detail::kMaxJsonDepth, " levels");
   const auto j = nlohmann::json::parse(text, nullptr, false);
   check(!j.is_discarded() && j.is_array(), name, ": expected a JSON array of {epoch, value}");
   nlohmann::json kept = nlohmann::json::array();
   for (const auto& e : j) {
-    check(e.is_object() && e.contains("epoch") && e["epoch"].is_number_integer() &&
-              e.contains("value") && e["value"].is_number() &&
-              std::isfinite(e["value"].get<double>()),
+    const bool ok = e.is_object() && e.contains("epoch") && e["epoch"].is_number_integer() &&
+                    e.contains("value") && e["value"].is_number() &&
+                    std::isfinite(e["value"].get<double>());
+    if (!ok)
+      throw Error(tsfm::detail::cat(
           name, ": expected entries {\"epoch\": integer, \"value\": finite number}, got ",
-          e.dump().substr(0, 200));
+          e.dump().substr(0, 200)));
     if (e["epoch"].get<std::int64_t>() <= epoch) kept.push_back(e);
   }
   return kept;

@@ -36,6 +36,8 @@
 // sequence and reduced in the one-process order: its figures are the one-process figures. At
 // each checkpoint the processes check that their weights are the same bits.
 #pragma once
+#include <unistd.h>
+
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
@@ -43,6 +45,7 @@
 #include <functional>
 #include <nlohmann/json.hpp>
 #include <optional>
+#include <regex>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -268,7 +271,8 @@ class CsvLog {
     for (std::size_t i = 0; i < cells.size(); ++i) out_ << (i ? "," : "") << cells[i];
     out_ << "\n";
     out_.flush();
-    check(bool(out_), path_, ": write failed (", io::detail::errno_text(errno), ")");
+    const int e = errno;  // what the failed write set, if it failed
+    check(bool(out_), path_, ": write failed (", io::detail::errno_text(e), ")");
   }
 
  private:
@@ -564,15 +568,23 @@ class Trainer {
     check(locked, dir, ": another trainer (pid ", holder,
           ") is running in this run folder (its lock: ", dir,
           "/run.lock). Wait for it to end, or give another TrainConfig.name");
-    // With the lock held, a temporary file here is a killed trainer's unfinished write.
+    // With the lock held, a temporary file here (<name>.tmp.<pid>.<n>, io/detail/file.hpp) is a
+    // killed trainer's unfinished write.
+    static const std::regex temporary(R"(.*\.tmp\.[0-9]+\.[0-9]+)");
     int stale = 0;
     for (const auto& e : std::filesystem::directory_iterator(dir, ec))
-      if (e.path().filename().string().find(".tmp.") != std::string::npos &&
+      if (std::regex_match(e.path().filename().string(), temporary) &&
           std::filesystem::remove(e.path(), ec))
         ++stale;
     if (stale)
       say("removed " + std::to_string(stale) + " temporary file" + (stale == 1 ? "" : "s") +
           " of an interrupted write in " + dir);
+    // A new run in a folder that holds another run's checkpoints: they would be resumed under
+    // this run's settings after a kill, so they go now.
+    if (!cfg_.resume)
+      for (const char* f : {kCheckpoint, kPreviousCheckpoint})
+        if (std::filesystem::remove(dir + "/" + f, ec))
+          say("a new run in " + dir + " (no TrainConfig.resume): removed the earlier run's " + f);
   }
 
   // The state of the newest readable checkpoint generation: `ck`, or else `prev` (the one
@@ -582,6 +594,12 @@ class Trainer {
     check(fs::exists(ck) || fs::exists(prev), "TrainConfig.resume: no checkpoint at ", ck);
     std::string why = ck + ": missing";
     if (fs::exists(ck)) {
+      // A file that cannot be opened is not damaged: that error stands, nothing falls back.
+      if (::access(ck.c_str(), R_OK) != 0) {
+        const int e = errno;
+        throw Error(tsfm::detail::cat("TrainConfig.resume: ", ck, ": cannot open for reading (",
+                                      io::detail::errno_text(e), ")"));
+      }
       try {
         return load_checkpoint(ck, model_, *opt_);
       } catch (const Error& e) { why = e.what(); }

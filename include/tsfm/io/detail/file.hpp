@@ -48,7 +48,10 @@ inline std::vector<std::uint8_t> read_file(const std::string& path,
     ~FdCloser() { ::close(fd); }
   } closer{fd};
   struct stat sb {};
-  check(::fstat(fd, &sb) == 0, path, ": cannot read its size (", errno_text(errno), ")");
+  if (::fstat(fd, &sb) != 0) {
+    const int e = errno;
+    throw Error(tsfm::detail::cat(path, ": cannot read its size (", errno_text(e), ")"));
+  }
   check(!S_ISDIR(sb.st_mode), path, ": is a folder, expected a ", what);
   const bool regular = S_ISREG(sb.st_mode);
   check(!regular || std::uint64_t(sb.st_size) <= max_bytes, path, ": is ", sb.st_size,
@@ -57,14 +60,22 @@ inline std::vector<std::uint8_t> read_file(const std::string& path,
   std::vector<std::uint8_t> bytes(regular ? static_cast<std::size_t>(sb.st_size) : 0);
   std::size_t got = 0;
   while (true) {  // to the end: a file may not be regular (a pipe) or may have grown
-    if (got == bytes.size()) {
-      check(bytes.size() < max_bytes, path, ": more than the ", max_bytes, " bytes a ", what,
+    if (got == bytes.size() && got >= max_bytes) {  // full: only the end may follow
+      std::uint8_t probe;
+      const ssize_t n = ::read(fd, &probe, 1);
+      if (n < 0 && errno == EINTR) continue;
+      check(n == 0, path, ": more than the ", max_bytes, " bytes a ", what,
             " may have (the limits: docs/reliability.md)");
-      bytes.resize(std::min<std::uint64_t>(max_bytes, std::max<std::size_t>(4096, got * 2)));
+      break;
     }
+    if (got == bytes.size())
+      bytes.resize(std::min<std::uint64_t>(max_bytes, std::max<std::size_t>(4096, got * 2)));
     const ssize_t n = ::read(fd, bytes.data() + got, bytes.size() - got);
     if (n < 0 && errno == EINTR) continue;
-    check(n >= 0, path, ": read failed (", errno_text(errno), ")");
+    if (n < 0) {
+      const int e = errno;
+      throw Error(tsfm::detail::cat(path, ": read failed (", errno_text(e), ")"));
+    }
     if (n == 0) break;
     got += static_cast<std::size_t>(n);
   }
@@ -118,13 +129,14 @@ class AtomicFile {
 
   // Flushes the bytes to the disk, renames the temporary onto path and flushes the folder. With
   // `previous`, the file that was at path (if any) is kept there first: the generation before.
+  // It is hard-linked there, so that path names a whole file at every moment, also to a process
+  // killed between the steps; where the file system has no hard links, it is renamed there.
   void commit(const std::string& previous = "") {
     if (::fsync(fd_) != 0 && errno != EINVAL) fail("flushing to the disk failed", errno);
     const int rc = ::close(fd_);
     fd_ = -1;
     if (rc != 0) fail("closing failed", errno);
-    if (!previous.empty() && std::rename(path_.c_str(), previous.c_str()) != 0 && errno != ENOENT)
-      fail(("cannot keep the previous generation as '" + previous + "'").c_str(), errno);
+    if (!previous.empty()) keep_previous(previous);
     if (std::rename(tmp_.c_str(), path_.c_str()) != 0)
       fail("cannot rename the temporary file onto it", errno);
     committed_ = true;
@@ -138,6 +150,16 @@ class AtomicFile {
   }
 
  private:
+  void keep_previous(const std::string& previous) {
+    struct stat sb {};
+    if (::stat(path_.c_str(), &sb) != 0) return;  // no file yet: nothing to keep
+    if (::unlink(previous.c_str()) != 0 && errno != ENOENT)
+      fail(("cannot replace the previous generation '" + previous + "'").c_str(), errno);
+    if (::link(path_.c_str(), previous.c_str()) == 0) return;
+    if (std::rename(path_.c_str(), previous.c_str()) != 0)
+      fail(("cannot keep the previous generation as '" + previous + "'").c_str(), errno);
+  }
+
   [[noreturn]] void fail(const char* what, int e) {
     throw Error(
         tsfm::detail::cat(path_, ": ", what, " (", errno_text(e), "); the file is ", "unchanged"));

@@ -15,6 +15,7 @@ namespace tsfm::io::detail {
 class Hash64 {
  public:
   void update(const void* data, std::size_t n) {
+    if (n == 0) return;  // data may then be null, which memcpy must not see
     const auto* p = static_cast<const std::uint8_t*>(data);
     total_ += n;
     if (fill_ > 0) {
