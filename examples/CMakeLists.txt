@@ -5,7 +5,7 @@ find_package(CLI11 REQUIRED)
 add_executable(tsfm-synth tsfm_synth.cpp)
 target_link_libraries(tsfm-synth PRIVATE tsfm::tsfm tsfm_compiled CLI11::CLI11)
 
-foreach(tool train eval infer)
+foreach(tool train eval infer prepare)
   add_executable(tsfm-${tool} tsfm_${tool}.cpp)
   target_link_libraries(tsfm-${tool} PRIVATE tsfm::tsfm tsfm_compiled CLI11::CLI11)
 endforeach()
@@ -16,4 +16,4 @@ endif()
 # The four tools scripts/demo runs, as one target: building it compiles them side by side (the
 # Makefile generator builds the targets named on one command line one after another).
 add_custom_target(tsfm-tools)
-add_dependencies(tsfm-tools tsfm-synth tsfm-train tsfm-eval tsfm-infer)
+add_dependencies(tsfm-tools tsfm-synth tsfm-train tsfm-eval tsfm-infer tsfm-prepare)

@@ -1,7 +1,9 @@
 // tsfm-eval: depth (and pose) errors of trained networks on a test split of the prepared ViViD
 // layout, as the paper's Table I (reference-notes §6, §7).
 //   tsfm-eval DATA --pretrained-disp disp.safetensors [--pretrained-pose pose.safetensors]
-//             [--scene-type indoor|outdoor] [--split test_indoor.txt] [--json]
+//             [--scene-type indoor|outdoor] [--split test_indoor.txt ...] [--json]
+// --split may be given several times (MS2's test_day, test_night and test_rainy splits): each is
+// evaluated and reported in turn.
 // The scene type picks the split (test_<type>.txt), the depth cap and the thermal range τ
 // (core/scene.hpp: 10 m and 10-40 °C indoor, 80 m and 0-30 °C outdoor); without it they follow
 // the split's name (scene_of_split). The disp file's conv1 decides the input: 3 channels is the
@@ -9,11 +11,13 @@
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <filesystem>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <tsfm/core/parallel.hpp>
 #include <tsfm/core/scene.hpp>
 #include <tsfm/eval/evaluate.hpp>
 #include <tsfm/nn/net_files.hpp>
+#include <vector>
 
 namespace {
 // A scene type's depth cap in metres, as help text.
@@ -27,8 +31,8 @@ std::string cap_of(tsfm::Scene s) {
 int main(int argc, char** argv) {
   CLI::App app{"Depth and pose errors of trained networks on a test split (ViViD layout)"};
   std::string root, scene, disp_file, pose_file, name;
+  std::vector<std::string> splits;
   tsfm::eval::EvalOptions opt;
-  opt.data.split.clear();
   double cap = 0;
   int threads = 0;
   bool json = false;
@@ -37,9 +41,12 @@ int main(int argc, char** argv) {
   app.add_option("--scene-type", scene,
                  "indoor or outdoor: split test_<type>.txt, cap " + cap_in + " / " + cap_out + " m")
       ->check(CLI::IsMember({"indoor", "outdoor"}));
-  app.add_option("--split", opt.data.split,
+  app.add_option("--split", splits,
                  "Split file under the root (default " +
-                     tsfm::split_name(tsfm::Scene::Indoor, tsfm::Split::Test) + ")");
+                     tsfm::split_name(tsfm::Scene::Indoor, tsfm::Split::Test) +
+                     "); give it again for more splits, each reported in turn")
+      ->expected(1)
+      ->take_all();
   app.add_option("--pretrained-disp", disp_file, "DispResNet weights (safetensors)")->required();
   app.add_option("--pretrained-pose", pose_file, "PoseResNet weights (safetensors)");
   app.add_option("--height", opt.data.height, "Network input height")
@@ -77,13 +84,9 @@ int main(int argc, char** argv) {
   }
   tsfm::set_threads(threads);
   try {
-    if (opt.data.split.empty())
-      opt.data.split = tsfm::split_name(
-          scene.empty() ? tsfm::Scene::Indoor : tsfm::parse_scene(scene), tsfm::Split::Test);
-    const tsfm::Scene sc =
-        scene.empty() ? tsfm::scene_of_split(opt.data.split) : tsfm::parse_scene(scene);
-    opt.data.range = tsfm::thermal::ThermalRange::of(sc);
-    opt.depth_cap = cap > 0 ? cap : tsfm::scene_defaults(sc).depth_cap;
+    if (splits.empty())
+      splits.push_back(tsfm::split_name(
+          scene.empty() ? tsfm::Scene::Indoor : tsfm::parse_scene(scene), tsfm::Split::Test));
     if (name.empty()) name = std::filesystem::path(disp_file).stem().string();
 
     tsfm::nn::DispResNet<float> disp = tsfm::nn::open_disp_net<float>(disp_file);
@@ -95,32 +98,45 @@ int main(int argc, char** argv) {
                   ": the PoseResNet takes ", pose.image_channels, "-channel images, but ",
                   disp_file, " takes ", disp.encoder.in_channels);
     }
-    const tsfm::eval::EvalResult r =
-        tsfm::eval::evaluate(disp, pose_file.empty() ? nullptr : &pose, root, opt);
-    if (json) {
-      std::printf("%s\n", tsfm::eval::to_json(r).dump(2).c_str());
-    } else if (row) {
-      const auto line = [&](const std::string& label, const tsfm::eval::DepthMetrics& m,
-                            bool with_pose) {
-        std::string t = "| " + label;
-        for (double v : {m.abs_rel, m.sq_rel, m.rms, m.rms_log, m.a1, m.a2, m.a3})
-          t += " | " + tsfm::eval::detail::fixed(v, 3);
-        if (with_pose && r.has_pose)
-          t += " | " + tsfm::eval::detail::fixed(r.pose.ate, 4) + " | " +
-               tsfm::eval::detail::fixed(r.pose.re, 4) + " |";
-        else
-          t += " | – | – |";
-        std::printf("%s\n", t.c_str());
-      };
-      line(name, r.depth, true);
-      if (row_constant) line("constant depth (median-scaled)", r.constant, false);
-    } else {
-      std::printf("tsfm-eval: %s on %s/%s, %s input at %d x %d, %d thread%s\n\n", name.c_str(),
-                  root.c_str(), opt.data.split.c_str(), opt.rgb_input ? "RGB" : "thermal",
-                  opt.data.height, opt.data.width, tsfm::max_threads(),
-                  tsfm::max_threads() == 1 ? "" : "s");
-      std::printf("%s", tsfm::eval::format_table(r, name).c_str());
+    nlohmann::json all = nlohmann::json::array();
+    for (const std::string& split : splits) {
+      opt.data.split = split;
+      const tsfm::Scene sc = scene.empty() ? tsfm::scene_of_split(split) : tsfm::parse_scene(scene);
+      opt.data.range = tsfm::thermal::ThermalRange::of(sc);
+      opt.depth_cap = cap > 0 ? cap : tsfm::scene_defaults(sc).depth_cap;
+      const tsfm::eval::EvalResult r =
+          tsfm::eval::evaluate(disp, pose_file.empty() ? nullptr : &pose, root, opt);
+      const std::string label = splits.size() > 1 ? name + " (" + split + ")" : name;
+      if (json) {
+        nlohmann::json j = tsfm::eval::to_json(r);
+        if (splits.size() > 1) j["split"] = split;
+        all.push_back(j);
+      } else if (row) {
+        const auto line = [&](const std::string& what, const tsfm::eval::DepthMetrics& m,
+                              bool with_pose) {
+          std::string t = "| " + what;
+          for (double v : {m.abs_rel, m.sq_rel, m.rms, m.rms_log, m.a1, m.a2, m.a3})
+            t += " | " + tsfm::eval::detail::fixed(v, 3);
+          if (with_pose && r.has_pose)
+            t += " | " + tsfm::eval::detail::fixed(r.pose.ate, 4) + " | " +
+                 tsfm::eval::detail::fixed(r.pose.re, 4) + " |";
+          else
+            t += " | – | – |";
+          std::printf("%s\n", t.c_str());
+        };
+        line(label, r.depth, true);
+        if (row_constant) line("constant depth (median-scaled)", r.constant, false);
+      } else {
+        std::printf("%stsfm-eval: %s on %s/%s, %s input at %d x %d, %d thread%s\n\n",
+                    &split == &splits.front() ? "" : "\n", name.c_str(), root.c_str(),
+                    split.c_str(), opt.rgb_input ? "RGB" : "thermal", opt.data.height,
+                    opt.data.width, tsfm::max_threads(), tsfm::max_threads() == 1 ? "" : "s");
+        std::printf("%s", tsfm::eval::format_table(r, label).c_str());
+      }
     }
+    if (json)
+      std::printf("%s\n",
+                  (splits.size() > 1 ? nlohmann::json{{"splits", all}} : all[0]).dump(2).c_str());
   } catch (const std::exception& e) {
     std::fprintf(stderr, "tsfm-eval: %s\n", e.what());
     return 1;

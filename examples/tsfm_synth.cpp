@@ -1,6 +1,8 @@
 // tsfm-synth: renders the synthetic RGB-thermal world in the prepared ViViD layout (with GT depth
-// and poses), and/or a contact sheet of what it looks like.
+// and poses), or in ViViD's or MS2's layout as distributed (for tsfm-prepare), and/or a contact
+// sheet of what it looks like.
 //   tsfm-synth --out data/synth                 the demo dataset (4 train + 2 test x 200 frames)
+//   tsfm-synth --out raw --layout ms2           the same world as MS2 distributes its files
 //   tsfm-synth --preview sheet.png              one frame of each sequence: RGB | thermal | depth
 #include <CLI/CLI.hpp>
 #include <chrono>
@@ -9,6 +11,8 @@
 #include <map>
 #include <string>
 #include <tsfm/core/parallel.hpp>
+#include <tsfm/synth/ms2_layout.hpp>
+#include <tsfm/synth/vivid_layout.hpp>
 #include <tsfm/synth/world.hpp>
 
 int main(int argc, char** argv) {
@@ -67,6 +71,12 @@ int main(int argc, char** argv) {
       ->transform(CLI::CheckedTransformer(motions, CLI::ignore_case))
       ->default_str("mixed");
   app.add_option("--threads", threads, "OpenMP threads (0: all)");
+  std::string layout = "prepared";
+  app.add_option("--layout", layout,
+                 "prepared (what tsfm-train reads), vivid or ms2 (those datasets as distributed, "
+                 "for tsfm-prepare; vivid renders at twice the size)")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"prepared", "vivid", "ms2"}));
   app.add_flag("--compact", o.compact, "Compress the PNGs at full effort (smaller, slower)");
   app.add_flag("--quiet", quiet, "Print nothing but errors");
   CLI11_PARSE(app, argc, argv);
@@ -78,10 +88,13 @@ int main(int argc, char** argv) {
   try {
     const auto t0 = std::chrono::steady_clock::now();
     if (!out.empty()) {
-      const auto specs = tsfm::synth::write_dataset(out, o, [&](const auto& s, double sec) {
+      const auto report = [&](const tsfm::synth::SequenceSpec& s, double sec) {
         if (!quiet) std::printf("  %-32s %5d frames  %6.2f s\n", s.name.c_str(), s.frames, sec);
         std::fflush(stdout);
-      });
+      };
+      const auto specs = layout == "ms2"     ? tsfm::synth::write_dataset_ms2(out, o, report)
+                         : layout == "vivid" ? tsfm::synth::write_dataset_vivid(out, o, report)
+                                             : tsfm::synth::write_dataset(out, o, report);
       const double sec =
           std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       std::uintmax_t bytes = 0;
@@ -91,7 +104,8 @@ int main(int argc, char** argv) {
         std::printf(
             "tsfm-synth: %zu sequences x %d frames at %d x %d in %.2f s (%d thread%s), %.1f MB "
             "in %s\n",
-            specs.size(), o.frames, o.height, o.width, sec, tsfm::max_threads(),
+            specs.size(), o.frames, o.height * (layout == "vivid" ? 2 : 1),
+            o.width * (layout == "vivid" ? 2 : 1), sec, tsfm::max_threads(),
             tsfm::max_threads() == 1 ? "" : "s", bytes / 1e6, out.c_str());
     }
     if (!preview.empty()) {

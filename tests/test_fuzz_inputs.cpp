@@ -12,6 +12,7 @@
 #include "fuzz/fuzz_calib.cpp"
 #include "fuzz/fuzz_checkpoint.cpp"
 #include "fuzz/fuzz_npy.cpp"
+#include "fuzz/fuzz_npy_dict.cpp"
 #include "fuzz/fuzz_png.cpp"
 #include "fuzz/fuzz_poses.cpp"
 #include "fuzz/fuzz_run_json.cpp"
@@ -36,15 +37,12 @@ std::vector<fs::path> files_in(const fs::path& dir) {
 
 TEST_CASE("fuzz inputs: every seed and every past finding goes through its harness cleanly") {
   using Harness = int (*)(const std::uint8_t*, std::size_t);
-  const std::map<std::string, Harness> harnesses = {{"png", fuzz_png},
-                                                    {"npy", fuzz_npy},
-                                                    {"safetensors", fuzz_safetensors},
-                                                    {"weights", fuzz_weights},
-                                                    {"checkpoint", fuzz_checkpoint},
-                                                    {"calib", fuzz_calib},
-                                                    {"poses", fuzz_poses},
-                                                    {"split", fuzz_split},
-                                                    {"run_json", fuzz_run_json}};
+  const std::map<std::string, Harness> harnesses = {
+      {"png", fuzz_png},           {"npy", fuzz_npy},
+      {"npy_dict", fuzz_npy_dict}, {"safetensors", fuzz_safetensors},
+      {"weights", fuzz_weights},   {"checkpoint", fuzz_checkpoint},
+      {"calib", fuzz_calib},       {"poses", fuzz_poses},
+      {"split", fuzz_split},       {"run_json", fuzz_run_json}};
   const fs::path root = fs::path(TSFM_DATA_DIR) / ".." / "tests" / "fuzz";
   for (const auto& [name, run] : harnesses) {
     CAPTURE(name);

@@ -4,7 +4,7 @@ if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
   message(FATAL_ERROR "TSFM_FUZZ needs clang (libFuzzer is clang's): configure with "
                       "-DCMAKE_CXX_COMPILER=clang++, as scripts/fuzz does")
 endif()
-set(TSFM_FUZZERS png npy safetensors weights checkpoint calib poses split run_json)
+set(TSFM_FUZZERS png npy npy_dict safetensors weights checkpoint calib poses split run_json)
 foreach(name IN LISTS TSFM_FUZZERS)
   add_executable(fuzz_${name} fuzz_${name}.cpp)
   target_link_libraries(fuzz_${name} PRIVATE tsfm::tsfm)

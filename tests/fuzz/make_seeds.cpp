@@ -9,6 +9,7 @@
 
 #include "tsfm/io/image.hpp"
 #include "tsfm/io/npy.hpp"
+#include "tsfm/io/npy_dict.hpp"
 #include "tsfm/io/safetensors.hpp"
 #include "tsfm/nn/weights.hpp"
 #include "tsfm/train/trainer.hpp"
@@ -50,8 +51,8 @@ int main(int argc, char** argv) {
   }
   const fs::path sample = argv[1], out = argv[2];
   const fs::path seq = sample / "indoor_dark_slow_00";
-  for (const char* h : {"png", "npy", "safetensors", "weights", "checkpoint", "calib", "poses",
-                        "split", "run_json"})
+  for (const char* h : {"png", "npy", "npy_dict", "safetensors", "weights", "checkpoint", "calib",
+                        "poses", "split", "run_json"})
     fs::create_directories(out / h);
   const auto at = [&](const char* h, const std::string& f) { return (out / h / f).string(); };
 
@@ -78,6 +79,15 @@ int main(int argc, char** argv) {
   io::write_npy(at("npy", "f8_2.npy"), d.data(), {2});
   io::write_npy(at("npy", "f8_scalar.npy"), d.data(), {});
   io::write_npy(at("npy", "f4_1x2x3x4.npy"), f.data(), {1, 2, 3, 4});
+
+  // Pickled dicts: the files NumPy wrote (data/fixtures/pickle: protocols 2 to 5, every element
+  // type, a pickle calling os.system), and one of the project's writer.
+  for (const auto& e : fs::directory_iterator(sample / ".." / "fixtures" / "pickle"))
+    fs::copy_file(e.path(), out / "npy_dict" / e.path().filename(),
+                  fs::copy_options::overwrite_existing);
+  io::write_npy_dict(at("npy_dict", "tsfm_written.npy"),
+                     {{"K_thrL", {{3, 3}, {400, 0, 160, 0, 400, 128, 0, 0, 1}}},
+                      {"T_nir2thr", {{3, 1}, {-31, 4, 2}}}});
 
   // safetensors: every dtype, a scalar, an empty tensor, metadata.
   {

@@ -96,6 +96,28 @@ inline std::vector<double> all_numbers(const std::vector<NumberLine>& lines,
 }
 }  // namespace detail
 
+// Checks that K is a pinhole matrix [fx s cx; 0 fy cy; 0 0 1] with positive focal lengths
+// (`name`, where it came from, for the message).
+inline void check_intrinsics(const Eigen::Matrix3d& K, const std::string& name) {
+  check(K(2, 0) == 0 && K(2, 1) == 0 && K(2, 2) == 1, name,
+        ": intrinsics must end with the row 0 0 1, found ", K(2, 0), " ", K(2, 1), " ", K(2, 2));
+  check(K(0, 0) > 0 && K(1, 1) > 0, name, ": focal lengths must be positive, found fx = ", K(0, 0),
+        ", fy = ", K(1, 1));
+  check(K(1, 0) == 0, name, ": intrinsics must have 0 below fx, found ", K(1, 0));
+}
+
+// Checks that T is rigid: the last row 0 0 0 1 and a rotation orthonormal to 1e-4.
+inline void check_rigid(const Eigen::Matrix4d& T, const std::string& name) {
+  check(T(3, 0) == 0 && T(3, 1) == 0 && T(3, 2) == 0 && T(3, 3) == 1, name,
+        ": a rigid transform must end with the row 0 0 0 1, found ", T(3, 0), " ", T(3, 1), " ",
+        T(3, 2), " ", T(3, 3));
+  const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
+  const double err = (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
+  check(err < 1e-4 && R.determinant() > 0, name,
+        ": the rotation part is not a rotation (|R'R - I| = ", err, ", det = ", R.determinant(),
+        ")");
+}
+
 // A 3 x 3 pinhole matrix [fx 0 cx; 0 fy cy; 0 0 1] (pixel units, integer pixel centres), from
 // the text of cam_T.txt or cam_RGB.txt.
 inline Eigen::Matrix3d parse_intrinsics(const std::string& text, const std::string& name) {
@@ -103,11 +125,7 @@ inline Eigen::Matrix3d parse_intrinsics(const std::string& text, const std::stri
       detail::all_numbers(parse_number_lines(text, name), name, 9, "a 3 x 3 intrinsics matrix");
   const Eigen::Matrix3d K =
       Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(v.data());
-  check(K(2, 0) == 0 && K(2, 1) == 0 && K(2, 2) == 1, name,
-        ": intrinsics must end with the row 0 0 1, found ", K(2, 0), " ", K(2, 1), " ", K(2, 2));
-  check(K(0, 0) > 0 && K(1, 1) > 0, name, ": focal lengths must be positive, found fx = ", K(0, 0),
-        ", fy = ", K(1, 1));
-  check(K(1, 0) == 0, name, ": intrinsics must have 0 below fx, found ", K(1, 0));
+  check_intrinsics(K, name);
   return K;
 }
 
@@ -122,14 +140,7 @@ inline Eigen::Matrix4d parse_rigid(const std::string& text, const std::string& n
       detail::all_numbers(parse_number_lines(text, name), name, 16, "a 4 x 4 rigid transform");
   const Eigen::Matrix4d T =
       Eigen::Map<const Eigen::Matrix<double, 4, 4, Eigen::RowMajor>>(v.data());
-  check(T(3, 0) == 0 && T(3, 1) == 0 && T(3, 2) == 0 && T(3, 3) == 1, name,
-        ": a rigid transform must end with the row 0 0 0 1, found ", T(3, 0), " ", T(3, 1), " ",
-        T(3, 2), " ", T(3, 3));
-  const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
-  const double err = (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
-  check(err < 1e-4 && R.determinant() > 0, name,
-        ": the rotation part is not a rotation (|R'R - I| = ", err, ", det = ", R.determinant(),
-        ")");
+  check_rigid(T, name);
   return T;
 }
 

@@ -225,10 +225,9 @@ class Dataset {
         if (s.has_depth[static_cast<std::size_t>(f)]) {
           const std::string p = s.depth_path(f);
           const Tensor<float> gt = io::read_npy<float>(p);
-          check(gt.rank() == 2 && gt.dim(0) == s.thermal_height && gt.dim(1) == s.thermal_width, p,
-                ": depth is ", gt.shape().str(), ", expected (", s.thermal_height, ", ",
-                s.thermal_width, ") like the thermal frames");
-          resample_nearest(gt.data(), s.thermal_height, s.thermal_width, d.data(), H, W, tm.x, tm.y,
+          check_depth_shape(gt, s, p);
+          const FrameMap dm = frame_map(int(gt.dim(1)), int(gt.dim(0)), W, H, g);
+          resample_nearest(gt.data(), int(gt.dim(0)), int(gt.dim(1)), d.data(), H, W, dm.x, dm.y,
                            g.flip);
         }
         b.depth.push_back(std::move(d));

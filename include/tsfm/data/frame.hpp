@@ -8,6 +8,8 @@
 // and each is normalised (x - 0.45) / 0.225 when asked.
 #pragma once
 #include <algorithm>
+#include <cmath>
+#include <string>
 #include <vector>
 
 #include "../core/error.hpp"
@@ -33,6 +35,18 @@ struct FrameMap {
 inline FrameMap frame_map(int stored_w, int stored_h, int W, int H, const Augmentation& g = {}) {
   return {H, W, axis_map(stored_w, W, g.zoomed_w, g.crop_x),
           axis_map(stored_h, H, g.zoomed_h, g.crop_y), g.flip};
+}
+
+// A depth map of a frame of s: (H, W) with the thermal frames' aspect ratio. It may be larger
+// than the frames: the published ViViD preparation resizes the images and copies the depth at the
+// raw resolution.
+inline void check_depth_shape(const Tensor<float>& gt, const Sequence& s, const std::string& path) {
+  const bool two_d = gt.rank() == 2 && gt.dim(0) > 0 && gt.dim(1) > 0;
+  const double aspect = two_d ? double(gt.dim(1)) / double(gt.dim(0)) : 0;
+  const double frame_aspect = double(s.thermal_width) / s.thermal_height;
+  check(two_d && std::abs(aspect - frame_aspect) <= 0.01 * frame_aspect, path, ": depth is ",
+        gt.shape().str(), ", expected (", s.thermal_height, ", ", s.thermal_width,
+        ") like the thermal frames, or a multiple of that size");
 }
 
 // Frame f of s, checked against the sequence's size.

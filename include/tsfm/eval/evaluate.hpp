@@ -122,10 +122,8 @@ inline void evaluate_depth(nn::DispResNet<float>& disp, const data::Sequence& s,
                            const std::vector<Index>& frames, const EvalOptions& opt,
                            const thermal::ThermalRange& range, SequenceResult& out) {
   const int H = opt.data.height, W = opt.data.width;
-  const int gh = s.thermal_height, gw = s.thermal_width;
-  const Index gn = static_cast<Index>(gh) * gw;
   DepthAccumulator depth, constant;
-  std::vector<float> pred(static_cast<std::size_t>(gn)), net_depth(static_cast<std::size_t>(H) * W);
+  std::vector<float> pred, net_depth(static_cast<std::size_t>(H) * W);
   for (std::size_t a = 0; a < frames.size(); a += static_cast<std::size_t>(opt.batch)) {
     const std::size_t e = std::min(frames.size(), a + static_cast<std::size_t>(opt.batch));
     std::vector<Tensor<float>> xs;
@@ -135,8 +133,10 @@ inline void evaluate_depth(nn::DispResNet<float>& disp, const data::Sequence& s,
     for (std::size_t i = a; i < e; ++i) {
       const std::string path = s.depth_path(frames[i]);
       const Tensor<float> gt = io::read_npy<float>(path);
-      check(gt.rank() == 2 && gt.dim(0) == gh && gt.dim(1) == gw, path, ": depth is ",
-            gt.shape().str(), ", expected (", gh, ", ", gw, ") like the thermal frames");
+      data::check_depth_shape(gt, s, path);  // the prediction is resized to the GT's size
+      const int gh = int(gt.dim(0)), gw = int(gt.dim(1));
+      const Index gn = static_cast<Index>(gh) * gw;
+      pred.resize(static_cast<std::size_t>(gn));
       if (std::none_of(gt.data(), gt.data() + gn,
                        [&](float g) { return kept(g, opt.depth_cap); })) {
         ++out.skipped;

@@ -24,8 +24,12 @@ static_assert(__BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__, "npy: host must be litt
 
 namespace tsfm::io {
 
+// What a caller of parse_npy_header reads: float32/float64 arrays, or a pickled Python object
+// (dtype '|O', shape (): np.save of a dict; npy_dict.hpp).
+enum class NpyDtypes { kFloat, kPickledObject };
+
 struct NpyHeader {
-  int itemsize = 0;                 // 4 (float32) or 8 (float64)
+  int itemsize = 0;                 // 4 (float32) or 8 (float64); 0 for a pickled object
   std::vector<std::int64_t> shape;  // as in the file; may be empty (a scalar)
   std::size_t data_offset = 0;      // where the data starts
   std::int64_t numel() const {
@@ -39,7 +43,8 @@ namespace detail {
 // A cursor over the header dict's text; every read is bounds-checked.
 class NpyDictParser {
  public:
-  NpyDictParser(const std::string& text, const std::string& path) : s_(text), path_(path) {}
+  NpyDictParser(const std::string& text, const std::string& path, NpyDtypes want)
+      : s_(text), path_(path), want_(want) {}
 
   NpyHeader parse() {
     NpyHeader h;
@@ -57,14 +62,21 @@ class NpyDictParser {
         check(!have_descr, path_, ": npy header: 'descr' given twice");
         have_descr = true;
         const std::string d = string_literal();
-        if (d == "<f4")
+        if (want_ == NpyDtypes::kPickledObject) {
+          if (d != "|O") fail("dtype '" + d + "' is not a pickled object ('|O')");
+        } else if (d == "<f4") {
           h.itemsize = 4;
-        else if (d == "<f8")
+        } else if (d == "<f8") {
           h.itemsize = 8;
-        else
+        } else if (d == "|O") {
+          fail(
+              "dtype '|O' (pickled Python objects) is not read here; expected '<f4' float32 or "
+              "'<f8' float64");
+        } else {
           fail("dtype '" + d +
                "' is not supported (expected '<f4' float32 or '<f8' float64, "
                "little-endian)");
+        }
       } else if (key == "fortran_order") {
         check(!have_order, path_, ": npy header: 'fortran_order' given twice");
         have_order = true;
@@ -167,12 +179,15 @@ class NpyDictParser {
 
   const std::string& s_;
   const std::string& path_;
+  NpyDtypes want_;
   std::size_t i_ = 0;
 };
 }  // namespace detail
 
-// Parses and checks the header of an .npy file held in `bytes` (the whole file).
-inline NpyHeader parse_npy_header(const std::vector<std::uint8_t>& bytes, const std::string& path) {
+// Parses and checks the header of an .npy file held in `bytes` (the whole file). For a pickled
+// object the data (the pickle) is left to its reader.
+inline NpyHeader parse_npy_header(const std::vector<std::uint8_t>& bytes, const std::string& path,
+                                  NpyDtypes dtypes = NpyDtypes::kFloat) {
   static const char magic[6] = {'\x93', 'N', 'U', 'M', 'P', 'Y'};
   check(bytes.size() >= 10 && std::memcmp(bytes.data(), magic, 6) == 0, path,
         ": not an .npy file (",
@@ -192,7 +207,13 @@ inline NpyHeader parse_npy_header(const std::vector<std::uint8_t>& bytes, const 
   for (unsigned char ch : text)
     check(ch == '\n' || (ch >= 0x20 && ch < 0x7f), path,
           ": npy header holds a non-printable character (code ", int(ch), ")");
-  NpyHeader h = detail::NpyDictParser(text, path).parse();
+  NpyHeader h = detail::NpyDictParser(text, path, dtypes).parse();
+  if (dtypes == NpyDtypes::kPickledObject) {
+    check(h.shape.empty(), path, ": npy header: a pickled dict's shape must be (), found rank ",
+          h.shape.size());
+    h.data_offset = pre + hlen;
+    return h;
+  }
   check(h.shape.size() <= static_cast<std::size_t>(Shape::kMaxRank), path, ": npy array has rank ",
         h.shape.size(), ", expected 0 to ", Shape::kMaxRank);
   const std::uint64_t avail = bytes.size() - pre - hlen;

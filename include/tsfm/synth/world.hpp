@@ -241,6 +241,32 @@ inline std::uint64_t frame_seed(const SequenceSpec& s, int frame, int stream) {
   return r.next_u64();
 }
 
+// One rendered frame: thermal raw counts and its depth (metres, 0 = sky), and the RGB image.
+struct RenderedFrame {
+  io::Image16 thermal;       // (H, W) raw counts
+  io::Image8 rgb;            // (H, W, 3)
+  std::vector<float> depth;  // (H, W) in the thermal camera
+};
+
+// Frame f of sequence s (scene sc, camera-to-world poses of its thermal camera).
+inline RenderedFrame render_frame(const Scene& sc, const std::vector<Eigen::Matrix4d>& poses,
+                                  const SequenceSpec& s, const Rig& rig,
+                                  const ThermalSensor& sensor, int f) {
+  const int W = rig.thermal.width, H = rig.thermal.height;
+  RenderedFrame fr;
+  fr.thermal = {W, H, 1, std::vector<std::uint16_t>(static_cast<std::size_t>(W) * H)};
+  fr.rgb = {
+      rig.rgb.width, rig.rgb.height, 3,
+      std::vector<std::uint8_t>(static_cast<std::size_t>(rig.rgb.width) * rig.rgb.height * 3)};
+  fr.depth.resize(static_cast<std::size_t>(W) * H);
+  const Eigen::Matrix4d& P = poses[static_cast<std::size_t>(f)];
+  render_thermal(sc, P, rig.thermal, sensor, frame_seed(s, f, 0), fr.thermal.data.data(),
+                 fr.depth.data());
+  render_rgb(sc, rgb_pose(P, rig), rig.rgb, light_state(sc, s.lighting, f), frame_seed(s, f, 1),
+             fr.rgb.data.data());
+  return fr;
+}
+
 // Renders one sequence into dir (created) in the ViViD layout.
 inline void write_sequence(const std::string& dir, const SequenceSpec& s, const Rig& rig,
                            const ThermalSensor& sensor, const io::PngOptions& png = {0, 0}) {
@@ -260,21 +286,13 @@ inline void write_sequence(const std::string& dir, const SequenceSpec& s, const 
 #pragma omp parallel for schedule(dynamic, 1)
   for (int f = 0; f < s.frames; ++f) {
     try {
-      const int W = rig.thermal.width, H = rig.thermal.height;
-      io::Image16 th{W, H, 1, std::vector<std::uint16_t>(static_cast<std::size_t>(W) * H)};
-      io::Image8 rgb{
-          rig.rgb.width, rig.rgb.height, 3,
-          std::vector<std::uint8_t>(static_cast<std::size_t>(rig.rgb.width) * rig.rgb.height * 3)};
-      std::vector<float> depth(static_cast<std::size_t>(W) * H);
-      const Eigen::Matrix4d& P = poses[static_cast<std::size_t>(f)];
-      render_thermal(sc, P, rig.thermal, sensor, frame_seed(s, f, 0), th.data.data(), depth.data());
-      render_rgb(sc, rgb_pose(P, rig), rig.rgb, light_state(sc, s.lighting, f), frame_seed(s, f, 1),
-                 rgb.data.data());
+      const RenderedFrame fr = render_frame(sc, poses, s, rig, sensor, f);
       const std::string stem = frame_stem(f);
-      io::write_png(dir + "/" + data::layout::kThermal + "/" + stem + ".png", th, png);
-      io::write_png(dir + "/" + data::layout::kRGB + "/" + stem + ".png", rgb, png);
-      io::write_npy(dir + "/" + data::layout::kDepth + "/" + stem + ".npy", depth.data(),
-                    {static_cast<std::int64_t>(H), static_cast<std::int64_t>(W)});
+      io::write_png(dir + "/" + data::layout::kThermal + "/" + stem + ".png", fr.thermal, png);
+      io::write_png(dir + "/" + data::layout::kRGB + "/" + stem + ".png", fr.rgb, png);
+      io::write_npy(dir + "/" + data::layout::kDepth + "/" + stem + ".npy", fr.depth.data(),
+                    {static_cast<std::int64_t>(fr.thermal.height),
+                     static_cast<std::int64_t>(fr.thermal.width)});
     } catch (...) {
 #pragma omp critical(tsfm_synth_error)
       if (!error) error = std::current_exception();

@@ -36,7 +36,9 @@ inline float expm1_nonpositive(float v) {
   p = std::fma(p, r, 1.0f / 6);
   p = std::fma(p, r, 0.5f);
   const float q = std::fma(p * r, r, r);  // expm1(r)
-  const std::int32_t sbits = (ni + 127) << 23;
+  // Unsigned: for a NaN input ni is garbage, and a signed shift of it would be undefined (the
+  // result is NaN either way, through q).
+  const std::uint32_t sbits = static_cast<std::uint32_t>(ni + 127) << 23;
   float s;  // 2ⁿ
   std::memcpy(&s, &sbits, sizeof s);
   return std::fma(s, q, s - 1.0f);
