@@ -155,6 +155,10 @@ inline std::vector<Flag> train_flags() {
       choice("--scene-type", TSFM_FIELD(scene),
              "indoor or outdoor (splits, thermal range, loss preset)", {"indoor", "outdoor"}, scene,
              scene_str),
+      option("--camera", TSFM_FIELD(camera),
+             "Thermal camera: a65 (ViViD's and MS2's FLIR A65), planck:R,B,F,O, tlinear:0.01 or "
+             "tlinear:0.1 (Boson, Lepton TLinear), agc8 (8-bit AGC, no radiometry); "
+             "docs/cameras.md"),
       choice("--mode", TSFM_FIELD(loss.mode),
              "T (thermal), MS (multi-spectral) or RGB (the RGB baseline)", {"T", "MS", "RGB"}, mode,
              mode_name),

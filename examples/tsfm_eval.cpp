@@ -47,6 +47,11 @@ int main(int argc, char** argv) {
                      "); give it again for more splits, each reported in turn")
       ->expected(1)
       ->take_all();
+  std::string camera = "a65";
+  app.add_option("--camera", camera,
+                 "Thermal camera: a65, planck:R,B,F,O, tlinear:0.01, tlinear:0.1 or agc8 "
+                 "(docs/cameras.md)")
+      ->capture_default_str();
   app.add_option("--pretrained-disp", disp_file, "DispResNet weights (safetensors)")->required();
   app.add_option("--pretrained-pose", pose_file, "PoseResNet weights (safetensors)");
   app.add_option("--height", opt.data.height, "Network input height")
@@ -88,6 +93,11 @@ int main(int argc, char** argv) {
       splits.push_back(tsfm::split_name(
           scene.empty() ? tsfm::Scene::Indoor : tsfm::parse_scene(scene), tsfm::Split::Test));
     if (name.empty()) name = std::filesystem::path(disp_file).stem().string();
+    try {
+      opt.data.camera = tsfm::thermal::parse_camera(camera);
+    } catch (const tsfm::Error& e) { throw tsfm::Error(std::string("--camera: ") + e.what()); }
+    if (const char* w = tsfm::thermal::camera_warning(opt.data.camera))
+      std::fprintf(stderr, "tsfm-eval: warning: %s\n", w);
 
     tsfm::nn::DispResNet<float> disp = tsfm::nn::open_disp_net<float>(disp_file);
     opt.rgb_input = disp.encoder.in_channels == 3;

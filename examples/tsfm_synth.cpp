@@ -45,6 +45,11 @@ int main(int argc, char** argv) {
   app.add_option("--outdoor-test", o.outdoor_test, "Outdoor val/test sequences (night)")
       ->capture_default_str()
       ->check(CLI::Range(0, 100));
+  std::string camera = "a65";
+  app.add_option("--camera", camera,
+                 "Thermal camera to render for: a65, planck:R,B,F,O, tlinear:0.01, tlinear:0.1 or "
+                 "agc8 (8-bit PNGs; docs/cameras.md)")
+      ->capture_default_str();
   app.add_option("--netd", o.sensor.netd, "Thermal noise (NETD), °C")->capture_default_str();
   app.add_option("--blur", o.sensor.blur_sigma, "Thermal optics blur sigma, px")
       ->capture_default_str();
@@ -86,6 +91,9 @@ int main(int argc, char** argv) {
   }
   tsfm::set_threads(threads);
   try {
+    try {
+      o.sensor.camera = tsfm::thermal::parse_camera(camera);
+    } catch (const tsfm::Error& e) { throw tsfm::Error(std::string("--camera: ") + e.what()); }
     const auto t0 = std::chrono::steady_clock::now();
     if (!out.empty()) {
       const auto report = [&](const tsfm::synth::SequenceSpec& s, double sec) {

@@ -108,6 +108,8 @@ int main(int argc, char** argv) {
     };
     train::Trainer t(cfg, ev, ranks);
     const auto& c = t.config();
+    if (const char* w = thermal::camera_warning(c.thermal_camera()); w && rank == 0)
+      std::fprintf(stderr, "tsfm-train: warning: %s\n", w);
     if (!quiet && rank == 0)
       std::printf(
           "tsfm-train: %s, mode %s, %s preset [γT %.2f, γV %.2f, λT %.2f, λV %.2f], "

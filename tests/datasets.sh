@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The real datasets' layouts end to end: the synthetic world written as ViViD and as MS2 are
 # distributed (tsfm-synth --layout), converted by tsfm-prepare, trained on for two steps and
-# evaluated, MS2 on its test_day and test_night splits; the results must be finite numbers.
+# evaluated, MS2 on its test_day and test_night splits; the results must be finite numbers. And
+# tsfm-infer --stream, frames piped through it.
 # Usage: datasets.sh BIN_DIR WORK
 set -euo pipefail
 bin=$1 work=$2
@@ -31,6 +32,23 @@ finite() {
   --pretrained-pose "$work/runs/vivid/exp_pose_model_best.safetensors" > "$work/vivid_eval.json"
 finite abs_rel "$work/vivid_eval.json"
 finite ate "$work/vivid_eval.json"
+
+# Streaming, as a robot runs it: three raw 64 x 64 16-bit frames on stdin, their depth (float32,
+# 64 x 64) on stdout, the rate on stderr.
+head -c $((3 * 64 * 64 * 2)) /dev/zero | "$bin/tsfm-infer" --stream 64x64 --height 64 --width 64 \
+  --threads 1 --pretrained-disp "$work/runs/vivid/dispnet_model_best.safetensors" \
+  > "$work/stream.f32" 2> "$work/stream.log"
+size=$(stat -c %s "$work/stream.f32")
+[ "$size" -eq $((3 * 64 * 64 * 4)) ] || { echo "stream: $size bytes of depth, expected 3 frames"; exit 1; }
+grep -q "3 frames of 64 x 64 16-bit in" "$work/stream.log" || { cat "$work/stream.log"; exit 1; }
+echo "stream: $(tail -1 "$work/stream.log")"
+# 8-bit AGC frames (--camera agc8), which the tool warns about.
+head -c $((2 * 64 * 64)) /dev/zero | "$bin/tsfm-infer" --stream 64x64 --camera agc8 --height 64 \
+  --width 64 --threads 1 --pretrained-disp "$work/runs/vivid/dispnet_model_best.safetensors" \
+  > "$work/stream8.f32" 2> "$work/stream8.log"
+[ "$(stat -c %s "$work/stream8.f32")" -eq $((2 * 64 * 64 * 4)) ] || { echo "agc8 stream"; exit 1; }
+grep -q "warning: --camera agc8" "$work/stream8.log" || { cat "$work/stream8.log"; exit 1; }
+grep -q "2 frames of 64 x 64 8-bit in" "$work/stream8.log" || { cat "$work/stream8.log"; exit 1; }
 
 # MS2: outdoor, one training sequence, one night and one day test sequence.
 "${synth[@]}" --layout ms2 --out "$work/ms2_raw" --indoor-train 0 --indoor-test 0 \

@@ -4,6 +4,7 @@
 #include <doctest/doctest.h>
 
 #include <cmath>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
@@ -429,6 +430,22 @@ TEST_CASE("infer: a run over data/sample with fresh networks writes depth, pictu
     TSFM_CHECK_CLOSE(io::read_npy<float>(out2 + "/depth/000003.npy"),
                      io::read_npy<float>(out + "/depth/000003.npy"), 1e-6);
   }
+  {  // The outputs take the input frames' names, whatever their numbering.
+    const std::string named = fresh_dir("named_frames"), out3 = scratch_dir().string() + "/named";
+    fs::copy_file(in + "/000000.png", named + "/000001.png");
+    fs::copy_file(in + "/000003.png", named + "/frame_b.png");
+    eval::InferOptions o3 = opt;
+    o3.intrinsics.clear();
+    const eval::InferResult r3 = eval::infer_folder(named, out3, disp, nullptr, o3);
+    std::vector<std::string> files = r3.files;
+    std::sort(files.begin(), files.end());
+    CHECK(files == std::vector<std::string>{"contact_sheet.png", "depth/000001.npy",
+                                            "depth/000001.png", "depth/frame_b.npy",
+                                            "depth/frame_b.png", "disp/000001.png",
+                                            "disp/frame_b.png"});
+    TSFM_CHECK_CLOSE(io::read_npy<float>(out3 + "/depth/frame_b.npy"),
+                     io::read_npy<float>(out + "/depth/000003.npy"), 1e-6);
+  }
 }
 
 TEST_CASE("infer: bad input fails with the file or flag named") {
@@ -461,6 +478,14 @@ TEST_CASE("infer: bad input fails with the file or flag named") {
     // First in name order, it is refused as 8-bit thermal unless allowed.
     fs::rename(in + "/000005.png", in + "/0.png");
     CHECK_THROWS_WITH_AS(run(in, opt), has(in + "/0.png: thermal PNG is 8-bit, expected 16-bit"),
+                         Error);
+  }
+  SUBCASE("two frames of one name") {
+    const std::string in = thermal_copy("twins");
+    fs::copy_file(in + "/000001.png", in + "/000001.PNG");
+    CHECK_THROWS_WITH_AS(run(in, opt),
+                         has(in + ": two frames are named '000001' (the outputs take the frames' "
+                                  "names)"),
                          Error);
   }
   SUBCASE("a file named .png that is not one") {
@@ -522,6 +547,66 @@ TEST_CASE("infer: bad input fails with the file or flag named") {
                          doctest::Contains("(InferOptions.range) must have min < max"), Error);
   }
   CHECK_FALSE(fs::exists(out));  // every failure comes before anything is written
+}
+
+TEST_CASE("infer: a stream of raw frames gives the folder run's depth, frame by frame") {
+  nn::DispResNet<float>& disp = fresh_disp_net();
+  eval::InferOptions opt;
+  opt.height = 96, opt.width = 128;
+  const std::string in = thermal_copy("stream_in"), out = scratch_dir().string() + "/stream_ref";
+  eval::InferOptions ref_opt = opt;
+  eval::infer_folder(in, out, disp, nullptr, ref_opt);
+  // Frames 0, 1 and 2 as a camera sends them: 16-bit little-endian, back to back.
+  std::string raw;
+  for (const char* f : {"000000", "000001", "000002"}) {
+    const io::ThermalImage t = io::read_thermal_png(in + "/" + f + ".png");
+    for (std::uint16_t v : t.data) {
+      raw += static_cast<char>(v & 0xff);
+      raw += static_cast<char>(v >> 8);
+    }
+  }
+  eval::StreamOptions so;
+  so.width = 128, so.height = 96;
+  std::istringstream frames(raw);
+  std::ostringstream depth;
+  const eval::StreamResult r = eval::infer_stream(frames, "stdin", &depth, disp, opt, so);
+  CHECK(r.frames == 3);
+  const std::string bytes = depth.str();
+  REQUIRE(bytes.size() == 3 * 128 * 96 * sizeof(float));
+  for (int f = 0; f < 3; ++f) {
+    CAPTURE(f);
+    Tensor<float> d({96, 128});
+    std::memcpy(d.data(), bytes.data() + std::size_t(f) * 128 * 96 * 4, 128 * 96 * 4);
+    // The input is at the network size: the depth is the folder run's, unresized.
+    TSFM_CHECK_CLOSE(d, io::read_npy<float>(out + "/depth/00000" + std::to_string(f) + ".npy"),
+                     1e-6);
+  }
+  SUBCASE("to a folder") {
+    so.out_dir = scratch_dir().string() + "/stream_dir";
+    std::istringstream again(raw);
+    CHECK(eval::infer_stream(again, "stdin", nullptr, disp, opt, so).frames == 3);
+    TSFM_CHECK_CLOSE(io::read_npy<float>(so.out_dir + "/000002.npy"),
+                     io::read_npy<float>(out + "/depth/000002.npy"), 1e-6);
+  }
+  SUBCASE("a stream that ends inside a frame") {
+    std::istringstream cut(raw.substr(0, raw.size() - 100));
+    std::ostringstream sink;
+    CHECK_THROWS_WITH_AS(eval::infer_stream(cut, "stdin", &sink, disp, opt, so),
+                         has("stdin: the stream ended 24476 bytes into frame 2 (a 128 x 96 16-bit "
+                             "frame is 24576 bytes)"),
+                         Error);
+  }
+  SUBCASE("8-bit frames only when allowed") {
+    so.bits = 8;
+    std::istringstream f8(std::string(128 * 96, '\x40'));
+    std::ostringstream sink;
+    CHECK_THROWS_WITH_AS(eval::infer_stream(f8, "stdin", &sink, disp, opt, so),
+                         has("stream: 8-bit frames have no radiometry"), Error);
+    opt.allow_8bit = true;
+    std::istringstream f8b(std::string(2 * 128 * 96, '\x40'));
+    CHECK(eval::infer_stream(f8b, "stdin", &sink, disp, opt, so).frames == 2);
+    CHECK(sink.str().size() == 2 * 128 * 96 * sizeof(float));
+  }
 }
 
 }  // namespace test_infer

@@ -11,6 +11,7 @@
 #include <tsfm/data/layout.hpp>
 #include <tsfm/data/ms2.hpp>
 #include <tsfm/data/vivid.hpp>
+#include <tsfm/data/yaml_intrinsics.hpp>
 #include <tsfm/synth/ms2_layout.hpp>
 #include <tsfm/synth/vivid_layout.hpp>
 #include <vector>
@@ -299,6 +300,52 @@ TEST_CASE("ms2: bad input is named") {
     fs::remove(raw + "/train_list.txt");
     CHECK(prep().find(": no list file (train_list.txt") != std::string::npos);
   }
+}
+
+TEST_CASE("intrinsics from OpenCV's and ROS's YAML files, and cam.txt") {
+  const std::string opencv =
+      "%YAML:1.0\n---\nimage_width: 640\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n"
+      "   dt: d\n   data: [ 4.1025e+02, 0., 3.195e+02, 0., 4.1e+02,\n       2.555e+02, 0., 0., 1. "
+      "]\n"
+      "distortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n"
+      "   data: [ -0.1, 0.01, 0., 0., 0. ]\n";
+  const Eigen::Matrix3d K = data::parse_yaml_intrinsics(opencv, "cam.yaml");
+  CHECK(K(0, 0) == 410.25);
+  CHECK(K(1, 1) == 410);
+  CHECK(K(0, 2) == 319.5);
+  CHECK(K(1, 2) == 255.5);
+  CHECK(K(2, 2) == 1);
+  const std::string ros =
+      "image_width: 640\ncamera_name: boson\ncamera_matrix:\n  rows: 3\n  cols: 3\n"
+      "  data: [410.25, 0, 319.5, 0, 410.25, 255.5, 0, 0, 1]\ndistortion_model: plumb_bob\n";
+  CHECK(data::parse_yaml_intrinsics(ros, "ros.yaml")(1, 2) == 255.5);
+  // A single 3 x 3 matrix under another name is taken.
+  CHECK(
+      data::parse_yaml_intrinsics("Kthr: !!opencv-matrix\n rows: 3\n cols: 3\n data: [1, 0, 2, 0, "
+                                  "1, 3, 0, 0, 1]\n",
+                                  "one.yaml")(0, 2) == 2);
+  const auto bad = [](const std::string& text) {
+    return error_of([&] { (void)data::parse_yaml_intrinsics(text, "cam.yaml"); });
+  };
+  CHECK(bad("image_width: 640\n").find("cam.yaml: no camera matrix") == 0);
+  CHECK(bad("camera_matrix: !!opencv-matrix\n rows: 3\n cols: 3\n data: [1, 0, 2]\n")
+            .find("'camera_matrix' is 3 x 3 but its data has 3 values") != std::string::npos);
+  CHECK(bad("camera_matrix:\n rows: 3\n cols: 3\n data: [1, 0, 2, 0, 1, 3, 0, 0, x]\n")
+            .find("line 4: 'x' in the data of 'camera_matrix' is not a finite number") !=
+        std::string::npos);
+  CHECK(bad("camera_matrix:\n rows: 3\n cols: 3\n data: [1, 0, 2, 0, 1, 3, 0, 0, 1\n")
+            .find("has no closing ']'") != std::string::npos);
+  CHECK(bad("camera_matrix:\n rows: 3\n cols: 3\n data: [1, 0, 2, 0, 1, 3, 0, 0, 2]\n")
+            .find("cam.yaml ('camera_matrix'): intrinsics must end with the row 0 0 1") == 0);
+  CHECK(bad("a: !!opencv-matrix\n rows: 3\n cols: 3\n data: [1,0,2,0,1,3,0,0,1]\n"
+            "b: !!opencv-matrix\n rows: 3\n cols: 3\n data: [1,0,2,0,1,3,0,0,1]\n")
+            .find("found 'a', 'b'") != std::string::npos);
+  // read_any_intrinsics tells the two kinds apart.
+  const std::string dir = test::fresh_dir("yaml_intrinsics");
+  std::ofstream(dir + "/cam.yaml") << ros;
+  std::ofstream(dir + "/cam.txt") << "410.25 0 319.5\n0 410.25 255.5\n0 0 1\n";
+  CHECK(data::read_any_intrinsics(dir + "/cam.yaml") ==
+        data::read_any_intrinsics(dir + "/cam.txt"));
 }
 
 }  // namespace test_prepare

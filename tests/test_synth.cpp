@@ -200,7 +200,7 @@ TEST_CASE(
                             depth.data());
       for (std::size_t i = 0; i < raw.size(); ++i)
         if (depth[i] > 0)
-          near_ambient.push_back(std::abs(clean.planck.celsius(raw[i]) - sc.ambient_c));
+          near_ambient.push_back(std::abs(clean.camera.celsius(raw[i]) - sc.ambient_c));
     }
     // Hot objects: a look around from the first pose, level and upwards.
     double hottest = -100;
@@ -211,7 +211,7 @@ TEST_CASE(
                                     .toRotationMatrix();
       synth::render_thermal(sc, P, w.rig.thermal, clean, 0, raw.data(), depth.data());
       for (std::size_t i = 0; i < raw.size(); ++i)
-        if (depth[i] > 0) hottest = std::max(hottest, clean.planck.celsius(raw[i]));
+        if (depth[i] > 0) hottest = std::max(hottest, clean.camera.celsius(raw[i]));
     }
     std::sort(near_ambient.begin(), near_ambient.end());
     CHECK(near_ambient[near_ambient.size() / 2] < 5.0);       // median within 5 °C of ambient
@@ -226,8 +226,8 @@ TEST_CASE(
     int n = 0;
     for (std::size_t i = 0; i < raw.size(); ++i) {
       if (depth[i] <= 0) continue;
-      const double c = w.opt.sensor.planck.celsius(noisy1[i]);
-      const double d = (double(noisy1[i]) - noisy2[i]) / w.opt.sensor.planck.counts_per_kelvin(c);
+      const double c = w.opt.sensor.camera.celsius(noisy1[i]);
+      const double d = (double(noisy1[i]) - noisy2[i]) / w.opt.sensor.camera.counts_per_kelvin(c);
       s2 += d * d;
       ++n;
     }
@@ -244,8 +244,8 @@ TEST_CASE("synth: RGB is richly textured where thermal is smooth; dark and night
     const io::ThermalImage t = io::read_thermal_png(seq.thermal_path(4));
     const thermal::ThermalRange range =
         spec.outdoor() ? thermal::ThermalRange::outdoor() : thermal::ThermalRange::indoor();
-    const double lo = w.opt.sensor.planck.raw(range.min_c),
-                 hi = w.opt.sensor.planck.raw(range.max_c);
+    const double lo = w.opt.sensor.camera.raw(range.min_c),
+                 hi = w.opt.sensor.camera.raw(range.max_c);
     double mean = 0, grad_rgb = 0, grad_t = 0;
     const int W = c.width, H = c.height;
     const auto lum = [&](int y, int x) {
@@ -466,7 +466,7 @@ TEST_CASE("synth: thermal detail adds fine surface texture and changes nothing e
       std::vector<std::uint16_t> raw(std::size_t(W) * H);
       depth.assign(raw.size(), 0);
       synth::render_thermal(sc, poses[3], w.rig.thermal, clean, 0, raw.data(), depth.data());
-      const double lo = clean.planck.raw(10), hi = clean.planck.raw(40);
+      const double lo = clean.camera.raw(10), hi = clean.camera.raw(40);
       const auto nc = [&](int y, int x) {
         return (std::clamp<double>(raw[std::size_t(y) * W + x], lo, hi) - lo) / (hi - lo);
       };

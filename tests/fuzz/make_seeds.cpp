@@ -132,6 +132,44 @@ int main(int argc, char** argv) {
   // The sample's text files.
   for (const char* c : {"cam_T.txt", "cam_RGB.txt", "Tr_T2RGB.txt"})
     fs::copy_file(seq / c, out / "calib" / c, fs::copy_options::overwrite_existing);
+  // The YAML calibrations: OpenCV's and ROS's intrinsics (tsfm-infer --intrinsics), ViViD's
+  // calib_ther_to_rgb.yaml.
+  io::detail::write_file_atomic(at("calib", "opencv_camera_matrix.yaml"), R"(%YAML:1.0
+---
+image_width: 640
+image_height: 512
+camera_matrix: !!opencv-matrix
+   rows: 3
+   cols: 3
+   dt: d
+   data: [ 4.1025e+02, 0., 3.195e+02, 0., 4.1025e+02,
+       2.555e+02, 0., 0., 1. ]
+distortion_coefficients: !!opencv-matrix
+   rows: 1
+   cols: 5
+   dt: d
+   data: [ -0.1, 0.01, 0., 0., 0. ]
+)");
+  io::detail::write_file_atomic(at("calib", "ros_camera_info.yaml"), R"(image_width: 640
+image_height: 512
+camera_name: boson
+camera_matrix:
+  rows: 3
+  cols: 3
+  data: [410.25, 0, 319.5, 0, 410.25, 255.5, 0, 0, 1]
+distortion_model: plumb_bob
+distortion_coefficients:
+  rows: 1
+  cols: 5
+  data: [-0.1, 0.01, 0, 0, 0]
+)");
+  io::detail::write_file_atomic(at("calib", "vivid_calib_ther_to_rgb.yaml"), R"(%YAML:1.0
+calib_time: synthetic
+K_Thermal: 400 0 320 0 401 256 0 0 1
+K_RGB: 600 0 640 0 601 512 0 0 1
+R: 1 0 0 0 1 0 0 0 1
+T: 0.1 -0.02 0.003
+)");
   copy_head(seq / "poses_T.txt", out / "poses" / "poses_T.txt", 3);
   for (const char* s : {"train_indoor.txt", "test_indoor.txt"})
     fs::copy_file(sample / s, out / "split" / s, fs::copy_options::overwrite_existing);

@@ -41,13 +41,18 @@ struct DatasetOptions {
   // τ, set by a caller who knows the scene type (ThermalRange::of); unset: the scene type that
   // the split's name says (scene_of_split)
   std::optional<thermal::ThermalRange> range;
-  thermal::Planck planck;
+  thermal::Camera camera;  // what the thermal counts mean (--camera)
   thermal::Representation input = thermal::Representation::NarrowClip;
   thermal::Representation loss = thermal::Representation::ClipColour;
   bool normalise_input = true, normalise_loss = true;
-  bool allow_8bit_thermal = false;
+  bool allow_8bit_thermal = false;            // 8-bit thermal without the agc8 camera: values / 255
   bool load_depth = true, load_poses = true;  // ground truth, where present
 };
+
+// Whether 8-bit thermal frames are read: allowed, or the camera gives 8 bits (agc8).
+inline bool eight_bit_ok(const DatasetOptions& o) {
+  return o.allow_8bit_thermal || o.camera.bits() == 8;
+}
 
 // The τ the options give: theirs, or that of the split's scene type.
 inline thermal::ThermalRange thermal_range(const DatasetOptions& o) {
@@ -157,7 +162,7 @@ class Dataset {
   static Dataset open(const std::string& root, const DatasetOptions& opt) {
     std::vector<Sequence> seqs;
     for (const std::string& name : read_split(root, opt.split))
-      seqs.push_back(open_sequence(root + "/" + name, name, opt.allow_8bit_thermal));
+      seqs.push_back(open_sequence(root + "/" + name, name, eight_bit_ok(opt)));
     return Dataset(std::move(seqs), opt);
   }
 
@@ -212,12 +217,12 @@ class Dataset {
           thermal::representation_name(opt_.input));
     for (Index f : info.frames) {
       // Thermal: raw counts resampled once, then the two representations.
-      const io::ThermalImage th = read_thermal_frame(s, f, opt_.allow_8bit_thermal);
+      const io::ThermalImage th = read_thermal_frame(s, f, eight_bit_ok(opt_));
       const std::vector<float> raw = resample_thermal(th, tm);
       b.thermal.push_back(thermal_image(raw, th.bit_depth, H, W, opt_.input, *opt_.range,
-                                        opt_.planck, opt_.normalise_input));
+                                        opt_.camera, opt_.normalise_input));
       b.thermal_loss.push_back(thermal_image(raw, th.bit_depth, H, W, opt_.loss, *opt_.range,
-                                             opt_.planck, opt_.normalise_loss));
+                                             opt_.camera, opt_.normalise_loss));
       b.rgb.push_back(rgb_image(read_rgb_frame(s, f), cm, opt_.normalise_loss));
 
       if (depth) {

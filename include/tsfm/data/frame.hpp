@@ -1,9 +1,10 @@
 // A stored frame as the networks see it: the one preprocessing behind training (Dataset),
 // evaluation and inference. The image is resampled onto the network grid (data::resample: a plain
 // resize, or a sample's zoom, crop and flip; augment.hpp), then
-//   thermal  raw counts -> a representation (thermal/representation.hpp); an 8-bit file, which has
-//            no radiometry, gives its values / 255 clamped to [0, 1] in place of the clipped image
-//            (through jet for the three-channel N_CC)
+//   thermal  raw counts -> a representation (thermal/representation.hpp) through the camera's
+//            radiometry (thermal::Camera); an 8-bit file, which has none, gives its values / 255
+//            in place of the clipped image, or with the agc8 camera its values stretched between
+//            the frame's 1st and 99th percentiles (through jet for the three-channel N_CC)
 //   RGB      rgb / 255
 // and each is normalised (x - 0.45) / 0.225 when asked.
 #pragma once
@@ -81,18 +82,31 @@ inline std::vector<float> resample_thermal(const io::ThermalImage& th, const Fra
 // C = representation_channels(rep).
 inline Tensor<float> thermal_image(const std::vector<float>& raw, int bits, int H, int W,
                                    thermal::Representation rep, const thermal::ThermalRange& range,
-                                   const thermal::Planck& planck, bool normalise) {
+                                   const thermal::Camera& camera, bool normalise) {
   const Index n = static_cast<Index>(H) * W;
   check(static_cast<Index>(raw.size()) == n, "thermal_image: ", raw.size(), " raw values for a ", H,
         " x ", W, " image");
   const int C = thermal::representation_channels(rep);
   Tensor<float> out({1, C, H, W});
-  if (bits == 16) {
-    thermal::thermal_representation(raw.data(), n, rep, range, planck, out.data());
-  } else {  // 8-bit: already a clipped image
+  if (bits == 16 && camera.radiometric()) {
+    thermal::thermal_representation(raw.data(), n, rep, range, camera, out.data());
+  } else {  // no radiometry: the 8-bit image stands in for the clipped one
     float* x = out.data() + (C - 1) * n;
+    float lo = 0, hi = 255;
+    if (camera.kind == thermal::Camera::Kind::Agc8 && n > 0) {
+      // The frame's own gain: its 1st to 99th percentile (nearest rank) onto [0, 1].
+      std::vector<float> v(raw);
+      const auto at = [&](double q) {
+        const auto k = static_cast<std::ptrdiff_t>(q * static_cast<double>(v.size() - 1) + 0.5);
+        std::nth_element(v.begin(), v.begin() + k, v.end());
+        return v[static_cast<std::size_t>(k)];
+      };
+      lo = at(0.01);
+      hi = at(0.99);
+      if (hi <= lo) hi = lo + 1;
+    }
     for (Index i = 0; i < n; ++i)
-      x[i] = std::clamp(raw[static_cast<std::size_t>(i)] / 255.0f, 0.0f, 1.0f);
+      x[i] = std::clamp((raw[static_cast<std::size_t>(i)] - lo) / (hi - lo), 0.0f, 1.0f);
     if (C == 3) thermal::apply_colormap(thermal::Colormap::Jet, x, n, out.data());
   }
   if (normalise) thermal::normalise(out.data(), out.numel());
@@ -102,8 +116,8 @@ inline Tensor<float> thermal_image(const std::vector<float>& raw, int bits, int 
 // A thermal frame on the grid in one representation, (1, C, H, W).
 inline Tensor<float> thermal_image(const io::ThermalImage& th, const FrameMap& m,
                                    thermal::Representation rep, const thermal::ThermalRange& range,
-                                   const thermal::Planck& planck, bool normalise) {
-  return thermal_image(resample_thermal(th, m), th.bit_depth, m.height, m.width, rep, range, planck,
+                                   const thermal::Camera& camera, bool normalise) {
+  return thermal_image(resample_thermal(th, m), th.bit_depth, m.height, m.width, rep, range, camera,
                        normalise);
 }
 

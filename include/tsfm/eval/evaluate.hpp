@@ -88,9 +88,9 @@ inline Tensor<float> frame_input(const data::Sequence& s, Index f, const data::D
   if (rgb)
     return data::rgb_image(data::read_rgb_frame(s, f),
                            data::frame_map(s.rgb_width, s.rgb_height, W, H), opt.normalise_input);
-  return data::thermal_image(data::read_thermal_frame(s, f, opt.allow_8bit_thermal),
+  return data::thermal_image(data::read_thermal_frame(s, f, data::eight_bit_ok(opt)),
                              data::frame_map(s.thermal_width, s.thermal_height, W, H), opt.input,
-                             range, opt.planck, opt.normalise_input);
+                             range, opt.camera, opt.normalise_input);
 }
 
 namespace detail {
@@ -264,7 +264,7 @@ inline EvalResult evaluate(nn::DispResNet<float>& disp, nn::PoseResNet<float>* p
 
   std::vector<data::Sequence> seqs;
   for (const std::string& name : data::read_split(root, d.split))
-    seqs.push_back(data::open_sequence(root + "/" + name, name, d.allow_8bit_thermal));
+    seqs.push_back(data::open_sequence(root + "/" + name, name, data::eight_bit_ok(d)));
   std::vector<std::vector<Index>> frames;
   bool any_gt = false;
   for (const data::Sequence& s : seqs) {

@@ -4,11 +4,12 @@
 // resolution by data::resample, clipped to τ (N_NC, thermal::thermal_representation), then
 // (x - 0.45) / 0.225. An 8-bit frame (read only when allowed) stands in as values / 255.
 //
-// Outputs under the output folder, NNNNNN being the frame's index in the name-sorted input:
-//   depth/NNNNNN.npy   float32 (H, W), depth = 1 / disp at scale 0, network units
-//   depth/NNNNNN.png   16-bit, round(depth · 1000) clamped to 65535 (millimetres if the units are
+// Outputs under the output folder, NAME being the input frame's file name without its extension
+// (frame 000001.png gives depth/000001.npy):
+//   depth/NAME.npy     float32 (H, W), depth = 1 / disp at scale 0, network units
+//   depth/NAME.png     16-bit, round(depth · 1000) clamped to 65535 (millimetres if the units are
 //                      metres); 0 where the depth is not a positive finite number
-//   disp/NNNNNN.png    disparity through magma, normalised as Monodepth2 does: vmin = its minimum,
+//   disp/NAME.png      disparity through magma, normalised as Monodepth2 does: vmin = its minimum,
 //                      vmax = its 95th percentile (numpy's linear interpolation)
 //   contact_sheet.png  a few frames: the clipped thermal image in grey beside its disparity
 //   with a pose net:   trajectory_kitti.txt, trajectory_tum.txt (timestamp = frame index),
@@ -32,7 +33,9 @@
 #include <cstdio>
 #include <filesystem>
 #include <functional>
+#include <istream>
 #include <optional>
+#include <ostream>
 #include <string>
 #include <vector>
 
@@ -42,6 +45,7 @@
 #include "../data/augment.hpp"
 #include "../data/calib.hpp"
 #include "../data/frame.hpp"
+#include "../data/yaml_intrinsics.hpp"
 #include "../geometry/pose.hpp"
 #include "../io/detail/file.hpp"
 #include "../io/image.hpp"
@@ -94,6 +98,14 @@ inline ThermalFolder open_thermal_folder(const std::string& dir, bool allow_8bit
                                    ", e.g. '", other, "')")
                : std::string(" (the folder is empty)"));
   std::sort(f.paths.begin(), f.paths.end());
+  // The outputs take the frames' names, so two frames may not share one ("a.png", "a.PNG").
+  std::vector<std::string> stems;
+  for (const std::string& p : f.paths) stems.push_back(fs::path(p).stem().string());
+  std::vector<std::string> sorted = stems;
+  std::sort(sorted.begin(), sorted.end());
+  const auto twin = std::adjacent_find(sorted.begin(), sorted.end());
+  check(twin == sorted.end(), dir, ": two frames are named '", twin == sorted.end() ? "" : *twin,
+        "' (the outputs take the frames' names)");
   for (std::size_t i = 0; i < f.paths.size(); ++i) {
     const std::string& p = f.paths[i];
     const io::PngInfo info = io::png_info(p);
@@ -129,16 +141,16 @@ inline void check_network_size(int height, int width) {
 // 8-bit values / 255 clamped to [0, 1].
 inline Tensor<float> clipped_thermal(const io::ThermalImage& th, int H, int W,
                                      const thermal::ThermalRange& range,
-                                     const thermal::Planck& planck = {}) {
+                                     const thermal::Camera& camera = {}) {
   return data::thermal_image(th, data::frame_map(th.width, th.height, W, H),
-                             thermal::Representation::NarrowClip, range, planck, false);
+                             thermal::Representation::NarrowClip, range, camera, false);
 }
 
 // The network input of a frame, (1, 1, H, W): the clipped image, then (x - 0.45) / 0.225.
 inline Tensor<float> thermal_input(const io::ThermalImage& th, int H, int W,
                                    const thermal::ThermalRange& range,
-                                   const thermal::Planck& planck = {}) {
-  Tensor<float> x = clipped_thermal(th, H, W, range, planck);
+                                   const thermal::Camera& camera = {}) {
+  Tensor<float> x = clipped_thermal(th, H, W, range, camera);
   thermal::normalise(x.data(), x.numel());
   return x;
 }
@@ -150,10 +162,11 @@ inline Eigen::Matrix3d scale_intrinsics(const Eigen::Matrix3d& K, int in_w, int 
   return data::transform_intrinsics(K, m.x, m.y, false, W);
 }
 
-// A 3 x 3 intrinsics file for (width, height) images: read strictly (data::read_intrinsics), and
-// the principal point inside the image (a K for another resolution usually fails here).
+// A 3 x 3 intrinsics file for (width, height) images, cam.txt's 9 numbers or an OpenCV or ROS
+// YAML file: read strictly (data::read_any_intrinsics), and the principal point inside the image
+// (a K for another resolution usually fails here).
 inline Eigen::Matrix3d read_input_intrinsics(const std::string& path, int width, int height) {
-  const Eigen::Matrix3d K = data::read_intrinsics(path);
+  const Eigen::Matrix3d K = data::read_any_intrinsics(path);
   check(K(0, 2) >= 0 && K(0, 2) <= width - 1 && K(1, 2) >= 0 && K(1, 2) <= height - 1, path,
         ": principal point (", K(0, 2), ", ", K(1, 2), ") lies outside the ", width, " x ", height,
         " input frames (expected cx in [0, ", width - 1, "], cy in [0, ", height - 1,
@@ -290,8 +303,9 @@ inline void write_point_cloud(const std::string& path, const float* depth, const
 struct InferOptions {
   int height = 256, width = 320;  // network resolution, multiples of 32
   thermal::ThermalRange range = thermal::ThermalRange::indoor();  // τ
-  thermal::Planck planck;
-  bool allow_8bit = false;
+  thermal::Camera camera;   // what the counts mean (--camera); agc8 reads 8-bit frames
+  bool allow_8bit = false;  // 8-bit frames with another camera: values / 255
+  bool eight_bit_ok() const { return allow_8bit || camera.bits() == 8; }
   int every = 1;           // use frames 0, every, 2·every, ...
   int batch = 4;           // frames per network call
   std::string intrinsics;  // 3 x 3 K of the input frames; empty: no cam.txt, no point cloud
@@ -337,11 +351,6 @@ inline void append_motions(const nn::FoldedPoseResNet<float>& pose, const Tensor
   for (Index j = 0; j < p; ++j) relative.push_back(se3_at(mats, j).cast<double>());
 }
 
-inline std::string frame_name(Index i) {
-  char s[32];
-  std::snprintf(s, sizeof s, "%06lld", static_cast<long long>(i));
-  return s;
-}
 }  // namespace detail
 
 // Runs the networks over the frames of folder `input` and writes the outputs under `out`
@@ -367,7 +376,7 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
         pose ? pose->image_channels : 0,
         " channels per image; inference takes one-channel thermal input");
 
-  const ThermalFolder folder = open_thermal_folder(input, opt.allow_8bit);
+  const ThermalFolder folder = open_thermal_folder(input, opt.eight_bit_ok());
   std::vector<Index> index;  // input frames used
   for (Index i = 0; i < static_cast<Index>(folder.paths.size()); i += opt.every) index.push_back(i);
   const Index n = static_cast<Index>(index.size());
@@ -415,13 +424,13 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
     Tensor<float> clipped({m, 1, H, W});  // N_NC in [0, 1]
     for (Index j = 0; j < m; ++j) {
       const std::string& p = folder.paths[static_cast<std::size_t>(index[b0 + j])];
-      const io::ThermalImage th = io::read_thermal_png(p, opt.allow_8bit);
+      const io::ThermalImage th = io::read_thermal_png(p, opt.eight_bit_ok());
       check(th.width == folder.width && th.height == folder.height &&
                 th.bit_depth == folder.bit_depth,
             p, ": frame is ", th.width, " x ", th.height, " ", th.bit_depth, "-bit, expected ",
             folder.width, " x ", folder.height, " ", folder.bit_depth, "-bit like ",
             folder.paths[0]);
-      const Tensor<float> c = clipped_thermal(th, H, W, opt.range, opt.planck);
+      const Tensor<float> c = clipped_thermal(th, H, W, opt.range, opt.camera);
       std::copy(c.data(), c.data() + hw, clipped.data() + j * hw);
     }
     Tensor<float> x = clipped;  // (m, 1, H, W) the network input
@@ -429,7 +438,10 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
 
     const Tensor<float> d = fdisp(Var<float>(x))[0].value();  // (m, 1, H, W)
     for (Index j = 0; j < m; ++j) {
-      const std::string name = detail::frame_name(index[b0 + j]);
+      const std::string name =
+          std::filesystem::path(folder.paths[static_cast<std::size_t>(index[b0 + j])])
+              .stem()
+              .string();
       std::vector<float> depth(d.data() + j * hw, d.data() + (j + 1) * hw);
       for (float& v : depth) v = 1.0f / v;
       io::write_npy(path("depth/" + name + ".npy"), depth.data(), {H, W});
@@ -462,6 +474,99 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
   res.frame_seconds = std::chrono::duration<double>(t1 - t_first_read).count();
   res.seconds = std::chrono::duration<double>(t1 - t0).count();
   return res;
+}
+
+// ---- streaming: raw frames in, depth frames out ----------------------------------------------
+
+// What infer_stream reads and writes. A frame in is width x height little-endian values of `bits`
+// bits (16: raw counts; 8: an 8-bit image, no radiometry), back to back with nothing between
+// them. A frame out is the depth (1 / disp, network units) resized to the input's width x height,
+// as float32 little-endian, written to `out` or, when out_dir is set, to out_dir/NNNNNN.npy.
+struct StreamOptions {
+  int width = 0, height = 0;  // of the input frames
+  int bits = 16;
+  std::string out_dir;          // empty: the depth frames go to the output stream
+  double report_seconds = 1.0;  // how often progress(frames, frames/s) is called
+};
+
+struct StreamResult {
+  Index frames = 0;
+  double seconds = 0;
+  double frames_per_second() const { return seconds > 0 ? frames / seconds : 0; }
+};
+
+// Runs the depth network over the frames of `in` until it ends (`in_name` for the messages). A
+// stream that ends inside a frame is an error naming the frame and the bytes that came.
+inline StreamResult infer_stream(std::istream& in, const std::string& in_name, std::ostream* out,
+                                 const nn::DispResNet<float>& disp, const InferOptions& opt,
+                                 const StreamOptions& so,
+                                 const std::function<void(Index, double)>& progress = {}) {
+  const int H = opt.height, W = opt.width;
+  check_network_size(H, W);
+  check(so.width >= 1 && so.height >= 1 && so.width <= 16384 && so.height <= 16384,
+        "stream: the frame size must be 1 to 16384 on each side, got ", so.width, " x ", so.height);
+  check(so.bits == 16 || so.bits == 8, "stream: frames must be 16- or 8-bit, got ", so.bits);
+  check(so.bits == 16 || opt.eight_bit_ok(),
+        "stream: 8-bit frames have no radiometry; allow 8-bit thermal explicitly to read them");
+  check(!so.out_dir.empty() || out != nullptr, "stream: no output (a stream or a folder)");
+  check(disp.encoder.in_channels == 1, "the depth network takes ", disp.encoder.in_channels,
+        " input channels; inference takes one-channel thermal input");
+  if (!so.out_dir.empty()) {
+    std::error_code ec;
+    std::filesystem::create_directories(so.out_dir, ec);
+    check(std::filesystem::is_directory(so.out_dir, ec), so.out_dir,
+          ": cannot create the output folder");
+  }
+  NoGradGuard no_grad;
+  nn::FoldedDispResNet<float> fdisp = nn::fold_batch_norm(disp);
+  const FixedConvWeights<float> fixed(nn::parameter_data<float>(fdisp));
+  const std::size_t pixels = static_cast<std::size_t>(so.width) * so.height;
+  const std::size_t frame_bytes = pixels * static_cast<std::size_t>(so.bits / 8);
+  std::vector<unsigned char> buf(frame_bytes);
+  std::vector<float> net_depth(static_cast<std::size_t>(H) * W), depth(pixels);
+  io::ThermalImage th;
+  th.width = so.width, th.height = so.height, th.bit_depth = so.bits;
+  th.data.resize(pixels);
+  StreamResult r;
+  const auto t0 = std::chrono::steady_clock::now();
+  auto last = t0;
+  while (true) {
+    in.read(reinterpret_cast<char*>(buf.data()), static_cast<std::streamsize>(frame_bytes));
+    const std::size_t got = static_cast<std::size_t>(in.gcount());
+    if (got == 0) break;
+    check(got == frame_bytes, in_name, ": the stream ended ", got, " bytes into frame ", r.frames,
+          " (a ", so.width, " x ", so.height, " ", so.bits, "-bit frame is ", frame_bytes,
+          " bytes)");
+    for (std::size_t i = 0; i < pixels; ++i)
+      th.data[i] =
+          so.bits == 16 ? static_cast<std::uint16_t>(buf[2 * i] | (buf[2 * i + 1] << 8)) : buf[i];
+    Tensor<float> x = clipped_thermal(th, H, W, opt.range, opt.camera);
+    thermal::normalise(x.data(), x.numel());
+    const Tensor<float> d = fdisp(Var<float>(x))[0].value();  // (1, 1, H, W)
+    for (std::size_t i = 0; i < net_depth.size(); ++i)
+      net_depth[i] = 1.0f / d[static_cast<Index>(i)];
+    data::resample(net_depth.data(), 1, H, W, false, depth.data(), so.height, so.width,
+                   data::axis_map(W, so.width, 0, 0), data::axis_map(H, so.height, 0, 0), false);
+    if (!so.out_dir.empty()) {
+      char name[32];
+      std::snprintf(name, sizeof name, "/%06lld.npy", static_cast<long long>(r.frames));
+      io::write_npy(so.out_dir + name, depth.data(),
+                    {static_cast<std::int64_t>(so.height), static_cast<std::int64_t>(so.width)});
+    } else {
+      out->write(reinterpret_cast<const char*>(depth.data()),
+                 static_cast<std::streamsize>(pixels * sizeof(float)));
+      out->flush();
+      check(out->good(), "stream: writing the depth of frame ", r.frames, " failed");
+    }
+    ++r.frames;
+    const auto now = std::chrono::steady_clock::now();
+    if (progress && std::chrono::duration<double>(now - last).count() >= so.report_seconds) {
+      last = now;
+      progress(r.frames, r.frames / std::chrono::duration<double>(now - t0).count());
+    }
+  }
+  r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return r;
 }
 
 }  // namespace tsfm::eval

@@ -123,7 +123,7 @@ inline std::vector<SequenceSpec> write_dataset_ms2(
       try {
         const RenderedFrame fr = render_frame(sc, poses, s, rig, o.sensor, f);
         const std::string stem = frame_stem(f);
-        io::write_png((thr / (stem + ".png")).string(), fr.thermal, o.png());
+        write_thermal_png((thr / (stem + ".png")).string(), fr.thermal, o.sensor.camera, o.png());
         io::write_png((rgb / (stem + ".png")).string(), fr.rgb, o.png());
         io::Image16 d{fr.thermal.width, fr.thermal.height, 1, {}};
         d.data.reserve(fr.depth.size());

@@ -1,8 +1,9 @@
 // The synthetic world's two sensors, rendering a frame by per-pixel ray casting.
 //
 // Thermal: temperature (smooth, low-contrast fields around ambient, hot objects at 35-45 °C) ->
-// raw counts through the Planck model -> Gaussian optics blur -> sensor noise of NETD (°C, turned
-// into counts by d raw / d °C) -> 16-bit. Sky is very cold. Visible: albedo · irradiance (lamps,
+// raw counts through the camera's radiometry (the Planck model of the A65 by default;
+// thermal::Camera) -> Gaussian optics blur -> sensor noise of NETD (°C, turned into counts by
+// d raw / d °C) -> 16-bit, or with the agc8 camera 8-bit by the frame's own gain. Sky is very cold. Visible: albedo · irradiance (lamps,
 // sun, sky, a little indirect light; no shadows) + emission, times exposure, with shot and read
 // noise in electrons, then gamma 1/2.2 -> 8-bit.
 //
@@ -33,7 +34,7 @@ struct Camera {
 };
 
 struct ThermalSensor {
-  thermal::Planck planck;
+  thermal::Camera camera;   // what its counts mean: the A65's Planck counts by default
   double netd = 0.05;       // °C, per-pixel temporal noise
   double blur_sigma = 0.7;  // px, optics
 };
@@ -130,7 +131,7 @@ inline void render_thermal(const Scene& sc, const Eigen::Matrix4d& c2w, const Ca
   const detail::RayGen g(c2w, cam);
   std::vector<float> counts(static_cast<std::size_t>(W) * H), temp(counts.size()),
       tmp(counts.size());
-  const double sky_raw = sensor.planck.raw(sc.sky_c);
+  const double sky_raw = sensor.camera.raw(sc.sky_c);
   parallel_for(H, [&](Index y) {
     Hit h;
     for (int x = 0; x < W; ++x) {
@@ -138,7 +139,7 @@ inline void render_thermal(const Scene& sc, const Eigen::Matrix4d& c2w, const Ca
       if (trace(sc, g.o, g.dir(x, double(y)), h)) {
         const double t = detail::temperature(sc, sc.materials[static_cast<std::size_t>(h.mat)], h);
         temp[i] = static_cast<float>(t);
-        counts[i] = static_cast<float>(sensor.planck.raw(t));
+        counts[i] = static_cast<float>(sensor.camera.raw(t));
         if (depth) depth[i] = static_cast<float>(h.t);
       } else {
         temp[i] = static_cast<float>(sc.sky_c);
@@ -176,18 +177,32 @@ inline void render_thermal(const Scene& sc, const Eigen::Matrix4d& c2w, const Ca
   blur(counts.data(), tmp.data(), true);
   blur(tmp.data(), counts.data(), false);
   std::vector<char> bad_row(static_cast<std::size_t>(H), 0);  // a non-finite signal
+  const bool agc = sensor.camera.kind == thermal::Camera::Kind::Agc8;
+  // With agc8 the counts are those of the Planck model behind the gain, 14-bit.
+  const long top = static_cast<long>(agc ? thermal::kRawMax : sensor.camera.max_count());
   parallel_for(H, [&](Index y) {
     detail::NormalStream noise(detail::row_seed(noise_seed, int(y)));
     for (int x = 0; x < W; ++x) {
       const std::size_t i = static_cast<std::size_t>(y * W + x);
-      const double sigma = sensor.netd * sensor.planck.counts_per_kelvin(temp[i]);
+      const double sigma = sensor.netd * sensor.camera.counts_per_kelvin(temp[i]);
       double v = counts[i] + sigma * noise.next();
       if (!std::isfinite(v)) v = 0, bad_row[static_cast<std::size_t>(y)] = 1;
-      raw[i] = static_cast<std::uint16_t>(
-          std::clamp(std::lround(v), 0L, static_cast<long>(thermal::kRawMax)));
+      raw[i] = static_cast<std::uint16_t>(std::clamp(std::lround(v), 0L, top));
     }
   });
   detail::check_rows(bad_row, "render_thermal");
+  if (agc) {  // 8-bit automatic gain: the frame's 1st to 99th percentile onto 0-255
+    std::vector<std::uint16_t> v(raw, raw + counts.size());
+    const auto at = [&](double q) {
+      const auto k = static_cast<std::ptrdiff_t>(q * static_cast<double>(v.size() - 1) + 0.5);
+      std::nth_element(v.begin(), v.begin() + k, v.end());
+      return static_cast<double>(v[static_cast<std::size_t>(k)]);
+    };
+    const double lo = at(0.01), hi = std::max(at(0.99), lo + 1);
+    for (std::size_t i = 0; i < counts.size(); ++i)
+      raw[i] = static_cast<std::uint16_t>(
+          std::clamp(std::lround(255 * (raw[i] - lo) / (hi - lo)), 0L, 255L));
+  }
 }
 
 // Visible image (H, W, 3) under light L and, if wanted, depth (H, W).

@@ -125,7 +125,7 @@ inline std::vector<SequenceSpec> write_dataset_vivid(
       try {
         const RenderedFrame fr = render_frame(sc, poses, s, rig, o.sensor, f);
         const std::string id = data::vivid::frame_id(f);
-        io::write_png((th / (id + ".png")).string(), fr.thermal, o.png());
+        write_thermal_png((th / (id + ".png")).string(), fr.thermal, o.sensor.camera, o.png());
         io::write_png((rgb / (id + ".png")).string(), fr.rgb, o.png());
         io::write_npy((depth / (id + ".npy")).string(), fr.depth.data(),
                       {static_cast<std::int64_t>(fr.thermal.height),

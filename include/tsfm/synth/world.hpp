@@ -248,6 +248,14 @@ struct RenderedFrame {
   std::vector<float> depth;  // (H, W) in the thermal camera
 };
 
+// A thermal frame as the camera stores it: 16-bit, or 8-bit for the agc8 camera.
+inline void write_thermal_png(const std::string& path, const io::Image16& th,
+                              const thermal::Camera& camera, const io::PngOptions& png) {
+  if (camera.bits() == 16) return io::write_png(path, th, png);
+  io::Image8 t8{th.width, th.height, 1, std::vector<std::uint8_t>(th.data.begin(), th.data.end())};
+  io::write_png(path, t8, png);
+}
+
 // Frame f of sequence s (scene sc, camera-to-world poses of its thermal camera).
 inline RenderedFrame render_frame(const Scene& sc, const std::vector<Eigen::Matrix4d>& poses,
                                   const SequenceSpec& s, const Rig& rig,
@@ -288,7 +296,8 @@ inline void write_sequence(const std::string& dir, const SequenceSpec& s, const 
     try {
       const RenderedFrame fr = render_frame(sc, poses, s, rig, sensor, f);
       const std::string stem = frame_stem(f);
-      io::write_png(dir + "/" + data::layout::kThermal + "/" + stem + ".png", fr.thermal, png);
+      write_thermal_png(dir + "/" + data::layout::kThermal + "/" + stem + ".png", fr.thermal,
+                        sensor.camera, png);
       io::write_png(dir + "/" + data::layout::kRGB + "/" + stem + ".png", fr.rgb, png);
       io::write_npy(dir + "/" + data::layout::kDepth + "/" + stem + ".npy", fr.depth.data(),
                     {static_cast<std::int64_t>(fr.thermal.height),
@@ -316,10 +325,12 @@ inline nlohmann::json describe(const SynthOptions& o, const std::vector<Sequence
   j["indoor_scenes"] = scene_mix_name(o.indoor_scenes);
   j["motion"] = motion_mix_name(o.motion);
   j["compact"] = o.compact;
-  j["planck"] = {{"R", o.sensor.planck.R},
-                 {"B", o.sensor.planck.B},
-                 {"F", o.sensor.planck.F},
-                 {"O", o.sensor.planck.O}};
+  j["planck"] = {{"R", o.sensor.camera.planck.R},
+                 {"B", o.sensor.camera.planck.B},
+                 {"F", o.sensor.camera.planck.F},
+                 {"O", o.sensor.camera.planck.O}};
+  if (o.sensor.camera.kind != thermal::Camera::Kind::Planck)
+    j["camera"] = thermal::camera_spec(o.sensor.camera);
   j["baseline_m"] = rig.T_T2RGB.topRightCorner<3, 1>().norm();
   for (const auto& s : specs)
     j["sequences"].push_back({{"name", s.name},
@@ -394,7 +405,7 @@ inline io::Image8 contact_sheet(const std::vector<SequenceSpec>& specs, const Ri
     thermal::thermal_representation(
         rawf.data(), n, thermal::Representation::ClipColour,
         s.outdoor() ? thermal::ThermalRange::outdoor() : thermal::ThermalRange::indoor(),
-        sensor.planck, cc.data());
+        sensor.camera, cc.data());
     std::vector<float> disp(raw.size());
     for (std::size_t i = 0; i < raw.size(); ++i) disp[i] = depth[i] > 0 ? 1.0f / depth[i] : 0.0f;
     std::vector<float> sorted = disp;

@@ -65,7 +65,7 @@ inline void clip_scale(const float* raw, Index n, double lo, double hi, float* o
 // One image of n raw counts to the representation's planes: out holds
 // representation_channels(rep) planes of n values.
 inline void thermal_representation(const float* raw, Index n, Representation rep,
-                                   const ThermalRange& range, const Planck& planck, float* out) {
+                                   const ThermalRange& range, const Camera& camera, float* out) {
   check(range.max_c > range.min_c, "thermal_representation: range must have min < max, got [",
         range.min_c, ", ", range.max_c, "] °C");
   switch (rep) {
@@ -79,15 +79,15 @@ inline void thermal_representation(const float* raw, Index n, Representation rep
       return;
     }
     case Representation::WideClip:
-      detail::clip_scale(raw, n, planck.raw(ThermalRange::wide().min_c),
-                         planck.raw(ThermalRange::wide().max_c), out);
+      detail::clip_scale(raw, n, camera.raw(ThermalRange::wide().min_c),
+                         camera.raw(ThermalRange::wide().max_c), out);
       return;
     case Representation::NarrowClip:
-      detail::clip_scale(raw, n, planck.raw(range.min_c), planck.raw(range.max_c), out);
+      detail::clip_scale(raw, n, camera.raw(range.min_c), camera.raw(range.max_c), out);
       return;
     case Representation::ClipColour:
       // The clipped image goes into the last plane, then is colourised over all three.
-      detail::clip_scale(raw, n, planck.raw(range.min_c), planck.raw(range.max_c), out + 2 * n);
+      detail::clip_scale(raw, n, camera.raw(range.min_c), camera.raw(range.max_c), out + 2 * n);
       for (Index i = 0; i < n; ++i) {
         const int k = colormap_index(out[2 * n + i]);
         for (int c = 2; c >= 0; --c)  // plane 2 is read above before it is overwritten
@@ -100,7 +100,7 @@ inline void thermal_representation(const float* raw, Index n, Representation rep
 // raw (N, 1, H, W) counts -> (N, C, H, W) in [0, 1], C = representation_channels(rep).
 inline Tensor<float> thermal_representation(const Tensor<float>& raw, Representation rep,
                                             const ThermalRange& range = ThermalRange::indoor(),
-                                            const Planck& planck = {}) {
+                                            const Camera& camera = {}) {
   check_rank4(raw, "thermal_representation", "raw");
   check(raw.c() == 1, "thermal_representation: raw must have 1 channel, got ", raw.shape().str());
   const int C = representation_channels(rep);
@@ -109,7 +109,7 @@ inline Tensor<float> thermal_representation(const Tensor<float>& raw, Representa
   parallel_for(
       raw.n(),
       [&](Index n) {
-        thermal_representation(raw.data() + n * hw, hw, rep, range, planck,
+        thermal_representation(raw.data() + n * hw, hw, rep, range, camera,
                                out.data() + n * C * hw);
       },
       raw.numel() * 8);

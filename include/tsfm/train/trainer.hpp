@@ -70,6 +70,7 @@ struct TrainConfig {
   std::string name = "tsfm";  // run name: the folder under save_dir
   std::string save_dir = "checkpoints";
   Scene scene = Scene::Indoor;  // the splits, τ and the GT depth cap (loss: its own preset)
+  std::string camera = "a65";   // what the thermal counts mean (thermal::parse_camera)
   loss::LossConfig loss;
   int epochs = 150;
   Index epoch_size = 400;  // steps an epoch; 0: one pass over the training split
@@ -101,6 +102,19 @@ struct TrainConfig {
 
   std::string split(Split kind) const { return split_name(scene, kind); }
   std::string run_dir() const { return save_dir + "/" + name; }
+  // The camera, parsed; an error names the field.
+  thermal::Camera thermal_camera() const {
+    try {
+      return thermal::parse_camera(camera);
+    } catch (const Error& e) { throw Error(std::string("TrainConfig.camera: ") + e.what()); }
+  }
+  // The camera as run.json records it: its canonical spelling ("tlinear:0.01"), or as given when
+  // it does not parse (the run then stops at its start, naming it).
+  std::string camera_setting() const {
+    try {
+      return thermal::camera_spec(thermal::parse_camera(camera));
+    } catch (const Error&) { return camera; }
+  }
 
   // The settings a run's numbers depend on, by field. Left out: what may change between a run's
   // parts without changing its numbers (epochs, max_steps, recompute, print_freq, max_bad_steps,
@@ -111,6 +125,7 @@ struct TrainConfig {
     return {
         {"loss.mode", loss::mode_name(l.mode)},
         {"scene", scene_name(scene)},
+        {"camera", camera_setting()},
         {"batch", batch},
         {"height", height},
         {"width", width},
@@ -336,6 +351,7 @@ class Trainer {
     data::DatasetOptions d;
     d.split = cfg_.split(Split::Train);
     d.range = thermal::ThermalRange::of(cfg_.scene);
+    d.camera = cfg_.thermal_camera();
     d.height = cfg_.height, d.width = cfg_.width;
     d.sequence_length = cfg_.sequence_length, d.interval = cfg_.interval;
     d.augment = cfg_.augment;

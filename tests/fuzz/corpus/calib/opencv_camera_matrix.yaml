@@ -1,0 +1,15 @@
+%YAML:1.0
+---
+image_width: 640
+image_height: 512
+camera_matrix: !!opencv-matrix
+   rows: 3
+   cols: 3
+   dt: d
+   data: [ 4.1025e+02, 0., 3.195e+02, 0., 4.1025e+02,
+       2.555e+02, 0., 0., 1. ]
+distortion_coefficients: !!opencv-matrix
+   rows: 1
+   cols: 5
+   dt: d
+   data: [ -0.1, 0.01, 0., 0., 0. ]
