@@ -2,6 +2,9 @@
 // always lands on the same thread for a given thread count and results are reproducible.
 // Small loops run inline; nothing here nests.
 #pragma once
+#include <atomic>
+#include <exception>
+
 #include "tensor.hpp"
 #ifdef _OPENMP
 #include <omp.h>
@@ -47,6 +50,31 @@ void parallel_for(Index n, F&& f, Index work = -1) {
 #endif
   (void)total;
   for (Index i = 0; i < n; ++i) f(i);
+}
+
+// Calls f(i) for i in [0, n) over all threads, handed out dynamically `chunk` at a time: for loops
+// of independent items of uneven cost, such as files to decode and write. An exception cannot
+// leave an OpenMP region, so each is caught; once one is caught, items after it are skipped, and
+// after the loop the one of the lowest index is rethrown: the same error whatever the thread
+// count and timing.
+template <class F>
+void parallel_for_items(Index n, int chunk, F&& f) {
+  std::exception_ptr error;
+  std::atomic<Index> failed{n};  // the lowest index that has thrown so far
+#pragma omp parallel for schedule(dynamic, chunk)
+  for (Index i = 0; i < n; ++i) {
+    if (i > failed.load(std::memory_order_relaxed)) continue;
+    try {
+      f(i);
+    } catch (...) {
+#pragma omp critical(tsfm_parallel_items_error)
+      if (i < failed.load(std::memory_order_relaxed)) {
+        failed.store(i, std::memory_order_relaxed);
+        error = std::current_exception();
+      }
+    }
+  }
+  if (error) std::rethrow_exception(error);
 }
 
 }  // namespace tsfm

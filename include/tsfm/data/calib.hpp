@@ -14,9 +14,12 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <fstream>
+#include <optional>
 #include <sstream>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "../core/error.hpp"
@@ -37,40 +40,77 @@ struct NumberLine {
   std::vector<double> values;
 };
 
+// The scanning shared by the text readers of the data layer.
+namespace detail {
+// Calls f(lineno, line) for each line of text, numbered from 1, without its '\n' (a final line
+// without one included; nothing after a final '\n').
+template <class F>
+void for_each_line(const std::string& text, F&& f) {
+  const std::string_view all(text);
+  std::size_t pos = 0;
+  for (int lineno = 1; pos < all.size(); ++lineno) {
+    std::size_t end = all.find('\n', pos);
+    if (end == std::string_view::npos) end = all.size();
+    f(lineno, all.substr(pos, end - pos));
+    pos = end + 1;
+  }
+}
+
+// Calls f(token) for each run of non-space characters of s, in order, while f returns true.
+template <class F>
+void for_each_token(std::string_view s, F&& f) {
+  const auto space = [](char c) { return std::isspace(static_cast<unsigned char>(c)) != 0; };
+  std::size_t i = 0;
+  while (true) {
+    while (i < s.size() && space(s[i])) ++i;
+    if (i == s.size()) return;
+    std::size_t j = i;
+    while (j < s.size() && !space(s[j])) ++j;
+    if (!f(s.substr(i, j - i))) return;
+    i = j;
+  }
+}
+
+// The longest token read as a number: 17 significant digits, a sign, a point and an exponent
+// take 25; longer is a corrupt file, not a number.
+inline constexpr std::size_t kMaxNumberToken = 64;
+
+// tok as a finite double: all of it one number (strtod's syntax), within double's range, at most
+// kMaxNumberToken characters; nothing otherwise.
+inline std::optional<double> finite_number(std::string_view tok) {
+  if (tok.empty() || tok.size() > kMaxNumberToken) return std::nullopt;
+  char buf[kMaxNumberToken + 1];
+  std::memcpy(buf, tok.data(), tok.size());
+  buf[tok.size()] = '\0';
+  errno = 0;
+  char* stop = nullptr;
+  const double v = std::strtod(buf, &stop);
+  if (stop != buf + tok.size() || errno == ERANGE || !std::isfinite(v)) return std::nullopt;
+  return v;
+}
+}  // namespace detail
+
 // The numbers on each non-blank line of a text (`name`, a file, for the messages).
 inline std::vector<NumberLine> parse_number_lines(const std::string& text,
                                                   const std::string& name) {
   std::vector<NumberLine> lines;
-  std::size_t pos = 0;
-  for (int lineno = 1; pos < text.size(); ++lineno) {
-    std::size_t end = text.find('\n', pos);
-    if (end == std::string::npos) end = text.size();
+  detail::for_each_line(text, [&](int lineno, std::string_view line) {
     std::vector<double> nums;
-    std::size_t i = pos;
-    while (true) {
-      while (i < end && std::isspace(static_cast<unsigned char>(text[i]))) ++i;
-      if (i == end) break;
-      std::size_t j = i;
-      while (j < end && !std::isspace(static_cast<unsigned char>(text[j]))) ++j;
-      const std::string tok = text.substr(i, j - i);
+    detail::for_each_token(line, [&](std::string_view tok) {
       const bool printable = std::all_of(tok.begin(), tok.end(), [](char c) {
         return static_cast<unsigned char>(c) >= 0x20 && static_cast<unsigned char>(c) < 0x7f;
       });
-      check(printable && tok.size() <= 64, name, ": line ", lineno, ": ",
+      check(printable && tok.size() <= detail::kMaxNumberToken, name, ": line ", lineno, ": ",
             printable ? "a token of " + std::to_string(tok.size()) + " characters"
                       : std::string("a non-printable character"),
             " is not a finite number");
-      errno = 0;
-      char* stop = nullptr;
-      const double v = std::strtod(tok.c_str(), &stop);
-      check(stop == tok.c_str() + tok.size() && errno != ERANGE && std::isfinite(v), name,
-            ": line ", lineno, ": '", tok, "' is not a finite number");
-      nums.push_back(v);
-      i = j;
-    }
+      const std::optional<double> v = detail::finite_number(tok);
+      check(v.has_value(), name, ": line ", lineno, ": '", tok, "' is not a finite number");
+      nums.push_back(*v);
+      return true;
+    });
     if (!nums.empty()) lines.push_back({lineno, std::move(nums)});
-    pos = end + 1;
-  }
+  });
   return lines;
 }
 

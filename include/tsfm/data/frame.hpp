@@ -94,16 +94,10 @@ inline Tensor<float> thermal_image(const std::vector<float>& raw, int bits, int 
     float* x = out.data() + (C - 1) * n;
     float lo = 0, hi = 255;
     if (camera.kind == thermal::Camera::Kind::Agc8 && n > 0) {
-      // The frame's own gain: its 1st to 99th percentile (nearest rank) onto [0, 1].
-      std::vector<float> v(raw);
-      const auto at = [&](double q) {
-        const auto k = static_cast<std::ptrdiff_t>(q * static_cast<double>(v.size() - 1) + 0.5);
-        std::nth_element(v.begin(), v.begin() + k, v.end());
-        return v[static_cast<std::size_t>(k)];
-      };
-      lo = at(0.01);
-      hi = at(0.99);
-      if (hi <= lo) hi = lo + 1;
+      // The frame's own gain: its 1st to 99th percentile onto [0, 1].
+      const thermal::AgcStretch s = thermal::agc_stretch(raw.data(), raw.size());
+      lo = static_cast<float>(s.lo);
+      hi = static_cast<float>(s.hi);
     }
     for (Index i = 0; i < n; ++i)
       x[i] = std::clamp((raw[static_cast<std::size_t>(i)] - lo) / (hi - lo), 0.0f, 1.0f);

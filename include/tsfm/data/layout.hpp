@@ -15,7 +15,9 @@
 #include <algorithm>
 #include <filesystem>
 #include <fstream>
+#include <optional>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "../core/error.hpp"
@@ -90,15 +92,10 @@ inline constexpr std::uint64_t kMaxSplitFile = std::uint64_t(1) << 20;
 // `name`, the file, for the messages). A name must stay under the root: no absolute path, no "..".
 inline std::vector<std::string> parse_split(const std::string& text, const std::string& name) {
   std::vector<std::string> names;
-  std::size_t pos = 0;
-  for (int lineno = 1; pos < text.size(); ++lineno) {
-    std::size_t end = text.find('\n', pos);
-    if (end == std::string::npos) end = text.size();
-    const std::string line = text.substr(pos, end - pos);
-    pos = end + 1;
+  detail::for_each_line(text, [&](int lineno, std::string_view line) {
     const auto b = line.find_first_not_of(" \t\r"), e = line.find_last_not_of(" \t\r");
-    if (b == std::string::npos) continue;
-    const std::string seq = line.substr(b, e - b + 1);
+    if (b == std::string_view::npos) return;
+    const std::string seq(line.substr(b, e - b + 1));
     const bool printable = std::all_of(seq.begin(), seq.end(), [](char c) {
       return static_cast<unsigned char>(c) >= 0x20 && c != 0x7f;
     });
@@ -107,7 +104,7 @@ inline std::vector<std::string> parse_split(const std::string& text, const std::
     check(seq[0] != '/' && padded.find("/../") == std::string::npos, name, ": line ", lineno, ": '",
           seq, "' is not a folder under the root (no absolute paths, no '..')");
     names.push_back(seq);
-  }
+  });
   check(!names.empty(), name, ": the split file lists no sequences");
   return names;
 }

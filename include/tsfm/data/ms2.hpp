@@ -18,13 +18,13 @@
 #include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
-#include <exception>
 #include <filesystem>
 #include <functional>
 #include <string>
 #include <vector>
 
 #include "../core/error.hpp"
+#include "../core/parallel.hpp"
 #include "../io/detail/file.hpp"
 #include "../io/image.hpp"
 #include "../io/npy.hpp"
@@ -207,55 +207,46 @@ inline std::vector<PreparedSequence> prepare(
     p.height = first.height;
     std::vector<Mat34> rows(frames.size());
     std::vector<int> has_depth(frames.size(), 0);
-    std::exception_ptr error;
-#pragma omp parallel for schedule(dynamic, 4)
-    for (std::ptrdiff_t i = 0; i < static_cast<std::ptrdiff_t>(frames.size()); ++i) {
-      try {
-        const std::string& f = frames[static_cast<std::size_t>(i)];
-        const std::string th = (thr_dir / (f + ".png")).string();
-        const std::vector<std::uint8_t> th_bytes =
-            io::detail::read_file(th, io::kMaxPngFile, "PNG file");
-        const io::PngInfo ti = io::detail::check_png(th_bytes, th);
-        check(ti.color_type == 0 && ti.bit_depth == 16, th,
-              ": thermal frame must be 16-bit "
-              "one-channel raw counts, found ",
-              ti.bit_depth, "-bit ", io::detail::png_color_name(ti.color_type));
-        check(ti.width == p.width && ti.height == p.height, th, ": frame is ", ti.width, " x ",
-              ti.height, ", expected ", p.width, " x ", p.height, " like the sequence's first");
-        const std::string rg = (rgb_dir / (f + ".png")).string();
-        const std::vector<std::uint8_t> rgb_bytes =
-            io::detail::read_file(rg, io::kMaxPngFile, "PNG file");
-        const io::PngInfo ri = io::detail::check_png(rgb_bytes, rg);
-        check(ri.color_type == 2 && ri.bit_depth == 8, rg,
-              ": RGB frame must be 8-bit colour, found ", ri.bit_depth, "-bit ",
-              io::detail::png_color_name(ri.color_type));
-        io::detail::write_file_atomic(dst + "/" + layout::kThermal + "/" + f + ".png",
-                                      th_bytes.data(), th_bytes.size());
-        io::detail::write_file_atomic(dst + "/" + layout::kRGB + "/" + f + ".png", rgb_bytes.data(),
-                                      rgb_bytes.size());
-        const fs::path dp = depth_dir / (f + ".png");
-        std::error_code e2;
-        if (depth && fs::exists(dp, e2)) {
-          const std::vector<float> m =
-              decode_depth_png(io::detail::read_file(dp.string(), io::kMaxPngFile, "PNG file"),
-                               dp.string(), p.width, p.height);
-          io::write_npy(dst + "/" + layout::kDepth + "/" + f + ".npy", m.data(),
-                        {static_cast<std::int64_t>(p.height), static_cast<std::int64_t>(p.width)});
-          has_depth[static_cast<std::size_t>(i)] = 1;
-        }
-        if (poses) {
-          const std::string op = (odom_dir / (f + ".txt")).string();
-          check(fs::exists(op, e2), op, ": missing (", odom_dir.string(),
-                " holds poses, so every frame needs one)");
-          rows[static_cast<std::size_t>(i)] =
-              parse_odom(io::detail::read_text(op, kMaxCalibFile, "pose file"), op);
-        }
-      } catch (...) {
-#pragma omp critical(tsfm_ms2_error)
-        if (!error) error = std::current_exception();
+    parallel_for_items(static_cast<Index>(frames.size()), 4, [&](Index i) {
+      const std::string& f = frames[static_cast<std::size_t>(i)];
+      const std::string th = (thr_dir / (f + ".png")).string();
+      const std::vector<std::uint8_t> th_bytes =
+          io::detail::read_file(th, io::kMaxPngFile, "PNG file");
+      const io::PngInfo ti = io::detail::check_png(th_bytes, th);
+      check(ti.color_type == 0 && ti.bit_depth == 16, th,
+            ": thermal frame must be 16-bit "
+            "one-channel raw counts, found ",
+            ti.bit_depth, "-bit ", io::detail::png_color_name(ti.color_type));
+      check(ti.width == p.width && ti.height == p.height, th, ": frame is ", ti.width, " x ",
+            ti.height, ", expected ", p.width, " x ", p.height, " like the sequence's first");
+      const std::string rg = (rgb_dir / (f + ".png")).string();
+      const std::vector<std::uint8_t> rgb_bytes =
+          io::detail::read_file(rg, io::kMaxPngFile, "PNG file");
+      const io::PngInfo ri = io::detail::check_png(rgb_bytes, rg);
+      check(ri.color_type == 2 && ri.bit_depth == 8, rg, ": RGB frame must be 8-bit colour, found ",
+            ri.bit_depth, "-bit ", io::detail::png_color_name(ri.color_type));
+      io::detail::write_file_atomic(dst + "/" + layout::kThermal + "/" + f + ".png",
+                                    th_bytes.data(), th_bytes.size());
+      io::detail::write_file_atomic(dst + "/" + layout::kRGB + "/" + f + ".png", rgb_bytes.data(),
+                                    rgb_bytes.size());
+      const fs::path dp = depth_dir / (f + ".png");
+      std::error_code e2;
+      if (depth && fs::exists(dp, e2)) {
+        const std::vector<float> m =
+            decode_depth_png(io::detail::read_file(dp.string(), io::kMaxPngFile, "PNG file"),
+                             dp.string(), p.width, p.height);
+        io::write_npy(dst + "/" + layout::kDepth + "/" + f + ".npy", m.data(),
+                      {static_cast<std::int64_t>(p.height), static_cast<std::int64_t>(p.width)});
+        has_depth[static_cast<std::size_t>(i)] = 1;
       }
-    }
-    if (error) std::rethrow_exception(error);
+      if (poses) {
+        const std::string op = (odom_dir / (f + ".txt")).string();
+        check(fs::exists(op, e2), op, ": missing (", odom_dir.string(),
+              " holds poses, so every frame needs one)");
+        rows[static_cast<std::size_t>(i)] =
+            parse_odom(io::detail::read_text(op, kMaxCalibFile, "pose file"), op);
+      }
+    });
     for (int d : has_depth) p.depth_frames += d;
     write_matrix(dst + "/" + layout::kCamT, calib.K_thr);
     write_matrix(dst + "/" + layout::kCamRGB, calib.K_rgb);

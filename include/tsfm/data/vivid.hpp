@@ -20,14 +20,16 @@
 #include <Eigen/Core>
 #include <cmath>
 #include <cstdlib>
-#include <exception>
 #include <filesystem>
 #include <functional>
 #include <map>
+#include <optional>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "../core/error.hpp"
+#include "../core/parallel.hpp"
 #include "../io/detail/file.hpp"
 #include "../io/image.hpp"
 #include "../io/npy.hpp"
@@ -81,39 +83,26 @@ struct Calib {
 inline std::map<std::string, std::vector<double>> parse_key_numbers(const std::string& text,
                                                                     const std::string& name) {
   std::map<std::string, std::vector<double>> out;
-  std::size_t pos = 0;
-  for (int lineno = 1; pos < text.size(); ++lineno) {
-    std::size_t end = text.find('\n', pos);
-    if (end == std::string::npos) end = text.size();
-    const std::string line = text.substr(pos, end - pos);
-    pos = end + 1;
+  detail::for_each_line(text, [&](int lineno, std::string_view line) {
     const auto b = line.find_first_not_of(" \t\r");
-    if (b == std::string::npos || line[b] == '#') continue;
+    if (b == std::string_view::npos || line[b] == '#') return;
     const auto colon = line.find(':');
-    check(colon != std::string::npos, name, ": line ", lineno,
+    check(colon != std::string_view::npos, name, ": line ", lineno,
           ": expected 'key: numbers', found no ':' in '", line.substr(0, 80), "'");
-    std::string key = line.substr(b, colon > b ? colon - b : 0);
+    std::string key(line.substr(b, colon > b ? colon - b : 0));
     while (!key.empty() && (key.back() == ' ' || key.back() == '\t')) key.pop_back();
     std::vector<double> values;
     bool numbers = true;
-    const std::string rest = line.substr(colon + 1);
-    std::size_t i = 0;
-    while (numbers) {
-      while (i < rest.size() && std::isspace(static_cast<unsigned char>(rest[i]))) ++i;
-      if (i == rest.size()) break;
-      std::size_t j = i;
-      while (j < rest.size() && !std::isspace(static_cast<unsigned char>(rest[j]))) ++j;
-      const std::string tok = rest.substr(i, j - i);
-      char* stop = nullptr;
-      const double v = std::strtod(tok.c_str(), &stop);
-      numbers = tok.size() <= 64 && stop == tok.c_str() + tok.size() && std::isfinite(v);
-      values.push_back(v);
-      i = j;
-    }
-    if (!numbers) continue;
+    detail::for_each_token(line.substr(colon + 1), [&](std::string_view tok) {
+      const std::optional<double> v = detail::finite_number(tok);
+      numbers = v.has_value();
+      if (numbers) values.push_back(*v);
+      return numbers;
+    });
+    if (!numbers) return;
     check(!out.count(key), name, ": line ", lineno, ": the key '", key, "' is given twice");
     out[key] = std::move(values);
-  }
+  });
   return out;
 }
 
@@ -281,38 +270,30 @@ inline PrepareResult prepare(const std::string& raw, const std::string& out,
       const bool depth = opt.with_depth && fs::is_directory(depth_dir, ec);
       for (const char* sub : {layout::kThermal, layout::kRGB}) fs::create_directories(dst / sub);
       if (depth) fs::create_directories(dst / layout::kDepth);
-      std::exception_ptr error;
-#pragma omp parallel for schedule(dynamic, 2)
-      for (std::ptrdiff_t k = 0; k < static_cast<std::ptrdiff_t>(kept.size()); ++k) {
-        try {
-          const std::string id = frame_id(kept[static_cast<std::size_t>(k)]);
-          const std::string tp = (th_dir / (id + ".png")).string();
-          const io::ThermalImage t = io::read_thermal_png(tp);
-          const io::Image16 t16{t.width, t.height, 1, t.data};
-          io::write_png((dst / layout::kThermal / (id + ".png")).string(),
-                        resize_linear(t16, opt.width, opt.height), {0, 0});
-          const std::string cp = (rgb_dir / (id + ".png")).string();
-          const io::Image8 c = io::read_rgb_png(cp);
-          io::write_png((dst / layout::kRGB / (id + ".png")).string(),
-                        resize_linear(c, opt.width, opt.height), {0, 0});
-          const fs::path dp = depth_dir / (id + ".npy");
-          std::error_code e2;
-          if (depth && fs::exists(dp, e2)) {
-            const std::vector<std::uint8_t> bytes =
-                io::detail::read_file(dp.string(), io::kMaxNpyFile, "NPY file");
-            const io::NpyHeader h = io::parse_npy_header(bytes, dp.string());
-            check(h.shape.size() == 2, dp.string(), ": depth must be a 2-D array, found rank ",
-                  h.shape.size());
-            io::detail::write_file_atomic((dst / layout::kDepth / (id + ".npy")).string(),
-                                          bytes.data(), bytes.size());
-            has_depth[static_cast<std::size_t>(k)] = 1;
-          }
-        } catch (...) {
-#pragma omp critical(tsfm_vivid_error)
-          if (!error) error = std::current_exception();
+      parallel_for_items(static_cast<Index>(kept.size()), 2, [&](Index k) {
+        const std::string id = frame_id(kept[static_cast<std::size_t>(k)]);
+        const std::string tp = (th_dir / (id + ".png")).string();
+        const io::ThermalImage t = io::read_thermal_png(tp);
+        const io::Image16 t16{t.width, t.height, 1, t.data};
+        io::write_png((dst / layout::kThermal / (id + ".png")).string(),
+                      resize_linear(t16, opt.width, opt.height), {0, 0});
+        const std::string cp = (rgb_dir / (id + ".png")).string();
+        const io::Image8 c = io::read_rgb_png(cp);
+        io::write_png((dst / layout::kRGB / (id + ".png")).string(),
+                      resize_linear(c, opt.width, opt.height), {0, 0});
+        const fs::path dp = depth_dir / (id + ".npy");
+        std::error_code e2;
+        if (depth && fs::exists(dp, e2)) {
+          const std::vector<std::uint8_t> bytes =
+              io::detail::read_file(dp.string(), io::kMaxNpyFile, "NPY file");
+          const io::NpyHeader h = io::parse_npy_header(bytes, dp.string());
+          check(h.shape.size() == 2, dp.string(), ": depth must be a 2-D array, found rank ",
+                h.shape.size());
+          io::detail::write_file_atomic((dst / layout::kDepth / (id + ".npy")).string(),
+                                        bytes.data(), bytes.size());
+          has_depth[static_cast<std::size_t>(k)] = 1;
         }
-      }
-      if (error) std::rethrow_exception(error);
+      });
       for (int d : has_depth) s.depth_frames += d;
       const double zx = static_cast<double>(opt.width) / t2.width;
       const double zy = static_cast<double>(opt.height) / t2.height;

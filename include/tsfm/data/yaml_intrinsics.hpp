@@ -17,7 +17,9 @@
 #include <cerrno>
 #include <cmath>
 #include <cstdlib>
+#include <optional>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "../core/error.hpp"
@@ -41,12 +43,7 @@ inline std::string trim(const std::string& s) {
 
 inline std::vector<YamlMatrix> yaml_matrices(const std::string& text, const std::string& name) {
   std::vector<std::string> lines;
-  for (std::size_t pos = 0; pos <= text.size();) {
-    std::size_t end = text.find('\n', pos);
-    if (end == std::string::npos) end = text.size();
-    lines.push_back(text.substr(pos, end - pos));
-    pos = end + 1;
-  }
+  for_each_line(text, [&](int, std::string_view l) { lines.emplace_back(l); });
   const auto indent = [](const std::string& l) { return l.find_first_not_of(" \t"); };
   std::vector<YamlMatrix> out;
   for (std::size_t i = 0; i < lines.size(); ++i) {
@@ -87,24 +84,14 @@ inline std::vector<YamlMatrix> yaml_matrices(const std::string& text, const std:
         list = list.substr(0, list.find(']'));
         for (char& ch : list)
           if (ch == ',') ch = ' ';
-        std::size_t p = 0;
-        while (true) {
-          while (p < list.size() && std::isspace(static_cast<unsigned char>(list[p]))) ++p;
-          if (p == list.size()) break;
-          std::size_t q = p;
-          while (q < list.size() && !std::isspace(static_cast<unsigned char>(list[q]))) ++q;
-          const std::string tok = list.substr(p, q - p);
-          errno = 0;
-          char* stop = nullptr;
-          const double x = std::strtod(tok.c_str(), &stop);
-          check(tok.size() <= 64 && stop == tok.c_str() + tok.size() && errno != ERANGE &&
-                    std::isfinite(x),
-                name, ": line ", j + 1, ": '", tok.substr(0, 64), "' in the data of '", m.key,
-                "' is not a finite number");
+        for_each_token(list, [&](std::string_view tok) {
+          const std::optional<double> x = finite_number(tok);
+          check(x.has_value(), name, ": line ", j + 1, ": '", tok.substr(0, kMaxNumberToken),
+                "' in the data of '", m.key, "' is not a finite number");
           check(m.data.size() < 4096, name, ": the data of '", m.key, "' has over 4096 values");
-          m.data.push_back(x);
-          p = q;
-        }
+          m.data.push_back(*x);
+          return true;
+        });
       }
     }
     if (m.rows > 0 || m.cols > 0 || !m.data.empty()) {

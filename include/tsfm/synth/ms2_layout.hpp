@@ -17,6 +17,7 @@
 #include <utility>
 #include <vector>
 
+#include "../core/parallel.hpp"
 #include "../data/ms2.hpp"
 #include "../data/pose.hpp"
 #include "../io/detail/file.hpp"
@@ -100,9 +101,7 @@ inline std::vector<SequenceSpec> write_dataset_ms2(
     const std::string& root, const SynthOptions& o,
     const std::function<void(const SequenceSpec&, double)>& progress = {}) {
   namespace fs = std::filesystem;
-  check(o.width >= 16 && o.height >= 16 && o.frames >= 3,
-        "write_dataset_ms2: need at least 16 x 16 pixels and 3 frames, got ", o.width, " x ",
-        o.height, " and ", o.frames);
+  check_dataset_size(o, "write_dataset_ms2");
   const std::vector<SequenceSpec> specs = ms2_sequences(o);
   const Rig rig = make_rig(o.width, o.height, o.seed);
   const auto calib = detail::ms2_calib(rig);
@@ -117,30 +116,23 @@ inline std::vector<SequenceSpec> write_dataset_ms2(
     const Scene sc = make_scene(s);
     const std::vector<Eigen::Matrix4d> poses = make_trajectory(sc, s);
     const Eigen::Matrix4d first_inv = data::rigid_inverse(poses[0]);
-    std::exception_ptr error;
-#pragma omp parallel for schedule(dynamic, 1)
-    for (int f = 0; f < s.frames; ++f) {
-      try {
-        const RenderedFrame fr = render_frame(sc, poses, s, rig, o.sensor, f);
-        const std::string stem = frame_stem(f);
-        write_thermal_png((thr / (stem + ".png")).string(), fr.thermal, o.sensor.camera, o.png());
-        io::write_png((rgb / (stem + ".png")).string(), fr.rgb, o.png());
-        io::Image16 d{fr.thermal.width, fr.thermal.height, 1, {}};
-        d.data.reserve(fr.depth.size());
-        for (float m : fr.depth) {
-          const double v = std::round(m * data::ms2::kDepthScale);
-          d.data.push_back(m > 0 && v <= 65535 ? static_cast<std::uint16_t>(v) : 0);
-        }
-        io::write_png((depth / (stem + ".png")).string(), d, o.png());
-        io::detail::write_file_atomic(
-            (odom / (stem + ".txt")).string(),
-            detail::odom_text(first_inv * poses[static_cast<std::size_t>(f)]));
-      } catch (...) {
-#pragma omp critical(tsfm_synth_error)
-        if (!error) error = std::current_exception();
+    parallel_for_items(s.frames, 1, [&](Index fi) {
+      const int f = static_cast<int>(fi);
+      const RenderedFrame fr = render_frame(sc, poses, s, rig, o.sensor, f);
+      const std::string stem = frame_stem(f);
+      write_thermal_png((thr / (stem + ".png")).string(), fr.thermal, o.sensor.camera, o.png());
+      io::write_png((rgb / (stem + ".png")).string(), fr.rgb, o.png());
+      io::Image16 d{fr.thermal.width, fr.thermal.height, 1, {}};
+      d.data.reserve(fr.depth.size());
+      for (float m : fr.depth) {
+        const double v = std::round(m * data::ms2::kDepthScale);
+        d.data.push_back(m > 0 && v <= 65535 ? static_cast<std::uint16_t>(v) : 0);
       }
-    }
-    if (error) std::rethrow_exception(error);
+      io::write_png((depth / (stem + ".png")).string(), d, o.png());
+      io::detail::write_file_atomic(
+          (odom / (stem + ".txt")).string(),
+          detail::odom_text(first_inv * poses[static_cast<std::size_t>(f)]));
+    });
     if (progress)
       progress(s, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }

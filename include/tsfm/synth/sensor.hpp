@@ -192,13 +192,8 @@ inline void render_thermal(const Scene& sc, const Eigen::Matrix4d& c2w, const Ca
   });
   detail::check_rows(bad_row, "render_thermal");
   if (agc) {  // 8-bit automatic gain: the frame's 1st to 99th percentile onto 0-255
-    std::vector<std::uint16_t> v(raw, raw + counts.size());
-    const auto at = [&](double q) {
-      const auto k = static_cast<std::ptrdiff_t>(q * static_cast<double>(v.size() - 1) + 0.5);
-      std::nth_element(v.begin(), v.begin() + k, v.end());
-      return static_cast<double>(v[static_cast<std::size_t>(k)]);
-    };
-    const double lo = at(0.01), hi = std::max(at(0.99), lo + 1);
+    const thermal::AgcStretch s = thermal::agc_stretch(raw, counts.size());
+    const double lo = s.lo, hi = s.hi;
     for (std::size_t i = 0; i < counts.size(); ++i)
       raw[i] = static_cast<std::uint16_t>(
           std::clamp(std::lround(255 * (raw[i] - lo) / (hi - lo)), 0L, 255L));

@@ -19,6 +19,7 @@
 #include <string>
 #include <vector>
 
+#include "../core/parallel.hpp"
 #include "../data/pose.hpp"
 #include "../data/vivid.hpp"
 #include "../io/detail/file.hpp"
@@ -82,9 +83,7 @@ inline std::vector<SequenceSpec> write_dataset_vivid(
     const std::string& root, const SynthOptions& o,
     const std::function<void(const SequenceSpec&, double)>& progress = {}) {
   namespace fs = std::filesystem;
-  check(o.width >= 16 && o.height >= 16 && o.frames >= 3,
-        "write_dataset_vivid: need at least 16 x 16 pixels and 3 frames, got ", o.width, " x ",
-        o.height, " and ", o.frames);
+  check_dataset_size(o, "write_dataset_vivid");
   const std::vector<SequenceSpec> specs = vivid_sequences(o);
   const Rig rig = make_rig(2 * o.width, 2 * o.height, o.seed);
   fs::create_directories(fs::path(root) / "calibration");
@@ -119,23 +118,16 @@ inline std::vector<SequenceSpec> write_dataset_vivid(
     data::write_poses((dir / "poses_RGB.txt").string(), pr);
     io::detail::write_file_atomic((dir / "avg_velocity_thermal.txt").string(), speeds);
     io::detail::write_file_atomic((dir / "timestamps.txt").string(), stamps);
-    std::exception_ptr error;
-#pragma omp parallel for schedule(dynamic, 1)
-    for (int f = 0; f < s.frames; ++f) {
-      try {
-        const RenderedFrame fr = render_frame(sc, poses, s, rig, o.sensor, f);
-        const std::string id = data::vivid::frame_id(f);
-        write_thermal_png((th / (id + ".png")).string(), fr.thermal, o.sensor.camera, o.png());
-        io::write_png((rgb / (id + ".png")).string(), fr.rgb, o.png());
-        io::write_npy((depth / (id + ".npy")).string(), fr.depth.data(),
-                      {static_cast<std::int64_t>(fr.thermal.height),
-                       static_cast<std::int64_t>(fr.thermal.width)});
-      } catch (...) {
-#pragma omp critical(tsfm_synth_error)
-        if (!error) error = std::current_exception();
-      }
-    }
-    if (error) std::rethrow_exception(error);
+    parallel_for_items(s.frames, 1, [&](Index fi) {
+      const int f = static_cast<int>(fi);
+      const RenderedFrame fr = render_frame(sc, poses, s, rig, o.sensor, f);
+      const std::string id = data::vivid::frame_id(f);
+      write_thermal_png((th / (id + ".png")).string(), fr.thermal, o.sensor.camera, o.png());
+      io::write_png((rgb / (id + ".png")).string(), fr.rgb, o.png());
+      io::write_npy((depth / (id + ".npy")).string(), fr.depth.data(),
+                    {static_cast<std::int64_t>(fr.thermal.height),
+                     static_cast<std::int64_t>(fr.thermal.width)});
+    });
     if (progress)
       progress(s, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }

@@ -12,7 +12,6 @@
 #include <chrono>
 #include <cstdint>
 #include <cstdio>
-#include <exception>
 #include <filesystem>
 #include <functional>
 #include <nlohmann/json.hpp>
@@ -20,6 +19,7 @@
 #include <vector>
 
 #include "../core/error.hpp"
+#include "../core/parallel.hpp"
 #include "../core/rng.hpp"
 #include "../data/calib.hpp"
 #include "../data/layout.hpp"
@@ -290,24 +290,17 @@ inline void write_sequence(const std::string& dir, const SequenceSpec& s, const 
   for (const auto& P : poses) rows.push_back(P.topRows<3>());
   data::write_poses(dir + "/" + data::layout::kPoses, rows);
 
-  std::exception_ptr error;
-#pragma omp parallel for schedule(dynamic, 1)
-  for (int f = 0; f < s.frames; ++f) {
-    try {
-      const RenderedFrame fr = render_frame(sc, poses, s, rig, sensor, f);
-      const std::string stem = frame_stem(f);
-      write_thermal_png(dir + "/" + data::layout::kThermal + "/" + stem + ".png", fr.thermal,
-                        sensor.camera, png);
-      io::write_png(dir + "/" + data::layout::kRGB + "/" + stem + ".png", fr.rgb, png);
-      io::write_npy(dir + "/" + data::layout::kDepth + "/" + stem + ".npy", fr.depth.data(),
-                    {static_cast<std::int64_t>(fr.thermal.height),
-                     static_cast<std::int64_t>(fr.thermal.width)});
-    } catch (...) {
-#pragma omp critical(tsfm_synth_error)
-      if (!error) error = std::current_exception();
-    }
-  }
-  if (error) std::rethrow_exception(error);
+  parallel_for_items(s.frames, 1, [&](Index fi) {
+    const int f = static_cast<int>(fi);
+    const RenderedFrame fr = render_frame(sc, poses, s, rig, sensor, f);
+    const std::string stem = frame_stem(f);
+    write_thermal_png(dir + "/" + data::layout::kThermal + "/" + stem + ".png", fr.thermal,
+                      sensor.camera, png);
+    io::write_png(dir + "/" + data::layout::kRGB + "/" + stem + ".png", fr.rgb, png);
+    io::write_npy(dir + "/" + data::layout::kDepth + "/" + stem + ".npy", fr.depth.data(),
+                  {static_cast<std::int64_t>(fr.thermal.height),
+                   static_cast<std::int64_t>(fr.thermal.width)});
+  });
 }
 
 inline nlohmann::json describe(const SynthOptions& o, const std::vector<SequenceSpec>& specs,
@@ -342,16 +335,20 @@ inline nlohmann::json describe(const SynthOptions& o, const std::vector<Sequence
   return j;
 }
 
+// The size every layout's writer needs (`who` names the writer in the message).
+inline void check_dataset_size(const SynthOptions& o, const char* who) {
+  check(o.width >= 16 && o.height >= 16 && o.frames >= 3, who,
+        ": need at least 16 x 16 pixels and 3 frames, got ", o.width, " x ", o.height, " and ",
+        o.frames);
+}
+
 // Writes the whole dataset under root: sequences, split files (train_*, val_* and test_*, the
 // last two alike, each written when it has sequences) and synth.json (how it was made).
 // `progress`, if set, is called after each sequence with its wall time in seconds.
 inline std::vector<SequenceSpec> write_dataset(
     const std::string& root, const SynthOptions& o,
     const std::function<void(const SequenceSpec&, double)>& progress = {}) {
-  check(o.width >= 16 && o.height >= 16 && o.frames >= 3,
-        "write_dataset: need at least 16 x 16 "
-        "pixels and 3 frames, got ",
-        o.width, " x ", o.height, " and ", o.frames);
+  check_dataset_size(o, "write_dataset");
   std::filesystem::create_directories(root);
   const std::vector<SequenceSpec> specs = demo_sequences(o);
   const Rig rig = make_rig(o.width, o.height, o.seed);

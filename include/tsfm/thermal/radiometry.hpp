@@ -86,6 +86,26 @@ struct Camera {
   }
 };
 
+// The stretch of an agc8 frame, its own gain: the 1st and 99th percentiles (nearest rank) of its
+// n > 0 values, lo onto 0 and hi onto full scale; hi = lo + 1 where the frame is flat.
+struct AgcStretch {
+  double lo = 0, hi = 1;
+};
+template <class T>
+AgcStretch agc_stretch(const T* values, std::size_t n) {
+  std::vector<T> v(values, values + n);
+  const auto at = [&](double q) {
+    const auto k = static_cast<std::ptrdiff_t>(q * static_cast<double>(n - 1) + 0.5);
+    std::nth_element(v.begin(), v.begin() + k, v.end());
+    return static_cast<double>(v[static_cast<std::size_t>(k)]);
+  };
+  AgcStretch s;
+  s.lo = at(0.01);
+  s.hi = at(0.99);
+  if (s.hi <= s.lo) s.hi = s.lo + 1;
+  return s;
+}
+
 // "a65", "planck:R,B,F,O", "tlinear:S" or "agc8" (spelled as parse_camera reads it).
 inline std::string camera_spec(const Camera& c) {
   char b[160];
