@@ -140,6 +140,12 @@ inline std::vector<Flag> train_flags() {
     return std::string(loss::visible_grad_name(g));
   };
   const auto scene = [](const std::string& s) { return parse_scene(s); };
+  const auto loss_image = [](const std::string& s) {
+    return thermal::parse_loss_image(s, "--thermal-loss-image");
+  };
+  const auto loss_image_name = [](thermal::LossImage k) {
+    return std::string(thermal::loss_image_name(k));
+  };
   const auto scene_str = [](Scene s) { return std::string(scene_name(s)); };
   const auto recompute = [](const std::string& s) { return train::parse_recompute(s); };
   const auto recompute_str = [](train::Recompute r) {
@@ -159,6 +165,17 @@ inline std::vector<Flag> train_flags() {
              "Thermal camera: a65 (ViViD's and MS2's FLIR A65), planck:R,B,F,O, tlinear:0.01 or "
              "tlinear:0.1 (Boson, Lepton TLinear), agc8 (8-bit AGC, no radiometry); "
              "docs/cameras.md"),
+      choice("--thermal-loss-image", TSFM_FIELD(thermal_loss_image),
+             "The image the thermal loss sees: raw (N_CC), rearranged (a shared window and a "
+             "joint histogram rearrangement of the sample's frames) or clahe (that, then CLAHE), "
+             "as the successor method; docs/loss-images.md",
+             {"raw", "rearranged", "clahe"}, loss_image, loss_image_name),
+      option("--rearrange-bins", TSFM_FIELD(rearrange_bins),
+             "Bins of the joint histogram of rearranged and clahe")
+          .check(CLI::Range(2, 4096)),
+      option("--clahe-clip", TSFM_FIELD(clahe_clip),
+             "CLAHE's clip limit (OpenCV's; 0: none; -1: 3 indoors, 2 outdoors, as published)")
+          .check(CLI::Range(-1.0, 1000.0)),
       choice("--mode", TSFM_FIELD(loss.mode),
              "T (thermal), MS (multi-spectral) or RGB (the RGB baseline)", {"T", "MS", "RGB"}, mode,
              mode_name),

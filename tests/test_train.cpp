@@ -344,6 +344,44 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
   fs::remove_all(dir);
 }
 
+TEST_CASE("trainer: the successor's loss images train, and run.json holds them") {
+  namespace fs = std::filesystem;
+  const std::string dir = test::fresh_dir("train_loss_image");
+  train::TrainConfig c;
+  c.data = test::data_path("sample");
+  c.save_dir = dir;
+  c.height = 96, c.width = 128;
+  c.batch = 1;
+  c.epochs = 1, c.epoch_size = 1;
+  c.val_batches = 1;
+  c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  c.thermal_loss_image = thermal::LossImage::Clahe;
+  c.name = "clahe";
+  train::TrainEvents ev;
+  ev.on_batch = [](Index, data::Batch& b) {
+    REQUIRE(b.thermal_loss.size() == 3);
+    CHECK(b.thermal_loss[0].dim(1) == 1);  // one channel, not N_CC's three
+  };
+  CHECK(train::Trainer(c, ev).run() == 1);
+  const nlohmann::json saved = nlohmann::json::parse(test::slurp(dir + "/clahe/run.json"));
+  CHECK(saved["settings"]["thermal_loss_image"] == "clahe");
+  CHECK(saved["settings"]["clahe_clip"] == 3.0);  // indoors, as published
+  CHECK(saved["settings"]["rearrange_bins"] == 30);
+  const std::string summary = test::slurp(dir + "/clahe/progress_log_summary.csv");
+  CHECK(summary.find("nan") == std::string::npos);
+  train::TrainConfig other = c;
+  other.resume = true;
+  other.thermal_loss_image = thermal::LossImage::Rearranged;
+  CHECK_THROWS_WITH_AS(train::Trainer(other).run(),
+                       doctest::Contains("TrainConfig.thermal_loss_image clahe (now rearranged)"),
+                       train::ResumeRefused);
+  train::TrainConfig bad = c;
+  bad.name = "bins";
+  bad.rearrange_bins = 1;
+  CHECK_THROWS_WITH(train::Trainer{bad}, "TrainConfig.rearrange_bins: 2 to 4096 bins, got 1");
+  fs::remove_all(dir);
+}
+
 TEST_CASE("trainer: an error in validation leaves each net in the mode it had") {
   namespace fs = std::filesystem;
   const std::string root = test::fresh_dir("val_error");

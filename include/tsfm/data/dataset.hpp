@@ -21,6 +21,7 @@
 #include "../core/tensor.hpp"
 #include "../io/image.hpp"
 #include "../io/npy.hpp"
+#include "../thermal/loss_image.hpp"
 #include "../thermal/radiometry.hpp"
 #include "../thermal/representation.hpp"
 #include "augment.hpp"
@@ -44,6 +45,9 @@ struct DatasetOptions {
   thermal::Camera camera;  // what the thermal counts mean (--camera)
   thermal::Representation input = thermal::Representation::NarrowClip;
   thermal::Representation loss = thermal::Representation::ClipColour;
+  // The thermal loss image: Raw is `loss`'s representation; rearranged and clahe are made from
+  // the sample's frames together (thermal/loss_image.hpp).
+  thermal::LossImageOptions loss_image;
   bool normalise_input = true, normalise_loss = true;
   bool allow_8bit_thermal = false;            // 8-bit thermal without the agc8 camera: values / 255
   bool load_depth = true, load_poses = true;  // ground truth, where present
@@ -175,6 +179,11 @@ class Dataset {
     check(opt.height > 0 && opt.width > 0, "Dataset: training size must be positive, got ",
           opt.height, " x ", opt.width);
     check(opt.max_zoom >= 1, "Dataset: max_zoom must be at least 1, got ", opt.max_zoom);
+    opt.loss_image.check_valid("Dataset: loss_image");
+    check(opt.loss_image.kind != thermal::LossImage::Clahe ||
+              (opt.width >= opt.loss_image.clahe_tiles && opt.height >= opt.loss_image.clahe_tiles),
+          "Dataset: the clahe loss image needs at least ", opt.loss_image.clahe_tiles,
+          " pixels a side for its tiles, got ", opt.width, " x ", opt.height);
     const Index reach = static_cast<Index>(opt.sequence_length / 2) * opt.interval;
     for (std::size_t s = 0; s < seqs_.size(); ++s)
       for (Index t = reach; t < seqs_[s].size() - reach; ++t)
@@ -215,14 +224,19 @@ class Dataset {
     const int ic = thermal::representation_channels(opt_.input);
     check(ic == 1, "Dataset: the network input must be a one-channel representation, got ",
           thermal::representation_name(opt_.input));
+    const bool joint_loss = opt_.loss_image.kind != thermal::LossImage::Raw;
+    std::vector<std::vector<float>> raws;  // with a joint loss image: each view's raw counts
     for (Index f : info.frames) {
-      // Thermal: raw counts resampled once, then the two representations.
+      // Thermal: raw counts resampled once, then the input and the loss image.
       const io::ThermalImage th = read_thermal_frame(s, f, eight_bit_ok(opt_));
-      const std::vector<float> raw = resample_thermal(th, tm);
+      std::vector<float> raw = resample_thermal(th, tm);
       b.thermal.push_back(thermal_image(raw, th.bit_depth, H, W, opt_.input, *opt_.range,
                                         opt_.camera, opt_.normalise_input));
-      b.thermal_loss.push_back(thermal_image(raw, th.bit_depth, H, W, opt_.loss, *opt_.range,
-                                             opt_.camera, opt_.normalise_loss));
+      if (joint_loss)
+        raws.push_back(std::move(raw));
+      else
+        b.thermal_loss.push_back(thermal_image(raw, th.bit_depth, H, W, opt_.loss, *opt_.range,
+                                               opt_.camera, opt_.normalise_loss));
       b.rgb.push_back(rgb_image(read_rgb_frame(s, f), cm, opt_.normalise_loss));
 
       if (depth) {
@@ -243,6 +257,17 @@ class Dataset {
         Tensor<float> pt({1, 3, 4});
         for (int i = 0; i < 12; ++i) pt[i] = static_cast<float>(P(i / 4, i % 4));
         b.pose.push_back(std::move(pt));
+      }
+    }
+    if (joint_loss) {
+      std::vector<const float*> ptr;
+      for (const auto& r : raws) ptr.push_back(r.data());
+      const std::vector<std::vector<float>> li = thermal::loss_images(ptr, H, W, opt_.loss_image);
+      for (const auto& im : li) {
+        Tensor<float> t({1, 1, H, W});
+        std::copy(im.begin(), im.end(), t.data());
+        if (opt_.normalise_loss) thermal::normalise(t.data(), t.numel());
+        b.thermal_loss.push_back(std::move(t));
       }
     }
     const Eigen::Matrix3d KT = transform_intrinsics(s.K_T, tm.x, tm.y, g.flip, W);

@@ -39,6 +39,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -57,6 +58,7 @@
 #include "../nn/module.hpp"
 #include "../nn/weights.hpp"
 #include "../ops/conv.hpp"  // MatmulPrecision
+#include "../thermal/loss_image.hpp"
 #include "checkpoint.hpp"
 #include "run_files.hpp"
 #include "step.hpp"
@@ -71,6 +73,12 @@ struct TrainConfig {
   std::string save_dir = "checkpoints";
   Scene scene = Scene::Indoor;  // the splits, τ and the GT depth cap (loss: its own preset)
   std::string camera = "a65";   // what the thermal counts mean (thermal::parse_camera)
+  // The image the thermal loss sees (thermal/loss_image.hpp): raw (N_CC), rearranged or clahe;
+  // the rearrangement's bins, and CLAHE's clip limit (< 0: the published one for the scene, 3
+  // indoors and 2 outdoors)
+  thermal::LossImage thermal_loss_image = thermal::LossImage::Raw;
+  int rearrange_bins = 30;
+  double clahe_clip = -1;
   loss::LossConfig loss;
   int epochs = 150;
   Index epoch_size = 400;  // steps an epoch; 0: one pass over the training split
@@ -101,6 +109,22 @@ struct TrainConfig {
   MatmulPrecision precision = MatmulPrecision::Float32;
 
   std::string split(Split kind) const { return split_name(scene, kind); }
+  // CLAHE's clip limit: the given one, or the scene's published one.
+  double clahe_clip_setting() const {
+    return clahe_clip < 0 ? thermal::LossImageOptions::of(thermal_loss_image, scene).clahe_clip
+                          : clahe_clip;
+  }
+  // The loss image's options, CLAHE's clip resolved; an error names the field.
+  thermal::LossImageOptions loss_image_options() const {
+    thermal::LossImageOptions o = thermal::LossImageOptions::of(thermal_loss_image, scene);
+    o.bins = rearrange_bins;
+    o.clahe_clip = clahe_clip_setting();
+    check(o.bins >= 2 && o.bins <= 4096, "TrainConfig.rearrange_bins: 2 to 4096 bins, got ",
+          o.bins);
+    check(std::isfinite(o.clahe_clip), "TrainConfig.clahe_clip: must be finite, got ",
+          o.clahe_clip);
+    return o;
+  }
   std::string run_dir() const { return save_dir + "/" + name; }
   // The camera, parsed; an error names the field.
   thermal::Camera thermal_camera() const {
@@ -126,6 +150,9 @@ struct TrainConfig {
         {"loss.mode", loss::mode_name(l.mode)},
         {"scene", scene_name(scene)},
         {"camera", camera_setting()},
+        {"thermal_loss_image", thermal::loss_image_name(thermal_loss_image)},
+        {"rearrange_bins", rearrange_bins},
+        {"clahe_clip", clahe_clip_setting()},
         {"batch", batch},
         {"height", height},
         {"width", width},
@@ -352,6 +379,7 @@ class Trainer {
     d.split = cfg_.split(Split::Train);
     d.range = thermal::ThermalRange::of(cfg_.scene);
     d.camera = cfg_.thermal_camera();
+    d.loss_image = cfg_.loss_image_options();
     d.height = cfg_.height, d.width = cfg_.width;
     d.sequence_length = cfg_.sequence_length, d.interval = cfg_.interval;
     d.augment = cfg_.augment;
