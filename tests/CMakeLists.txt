@@ -12,7 +12,7 @@ set(data_io_tests test_safetensors.cpp test_image_npy.cpp test_thermal.cpp test_
     test_synth.cpp test_limits.cpp test_pickle.cpp test_prepare.cpp test_camera.cpp
     test_loss_image.cpp)
 set(train_eval_tests test_adam_checkpoint.cpp test_train.cpp test_eval.cpp test_infer.cpp
-    test_faults.cpp)
+    test_faults.cpp test_plot.cpp)
 
 # Each layer's files compile as few translation units (CMake's unity build), so the headers are
 # parsed and the templates instantiated once a batch, not once a file. -DTSFM_UNITY_TESTS=OFF

@@ -232,9 +232,10 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
   c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
   c.name = "whole";
   CHECK(train::Trainer(c).run() == 4);
-  for (const char* f : {"checkpoint.safetensors", "dispnet_checkpoint.safetensors",
-                        "exp_pose_checkpoint.safetensors", "dispnet_model_best.safetensors",
-                        "exp_pose_model_best.safetensors", "best.json", "validation.json"})
+  for (const char* f :
+       {"checkpoint.safetensors", "dispnet_checkpoint.safetensors",
+        "exp_pose_checkpoint.safetensors", "dispnet_model_best.safetensors",
+        "exp_pose_model_best.safetensors", "best.json", "validation.json", "curves.png"})
     CHECK_MESSAGE(fs::exists(dir + "/whole/" + f), f);
   // Headers match rows.
   for (const char* f : {"progress_log_full.csv", "progress_log_summary.csv"}) {
@@ -267,7 +268,7 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
   CHECK(train::Trainer(c).run() == 2);
   for (const char* f : {"dispnet_checkpoint.safetensors", "exp_pose_checkpoint.safetensors",
                         "checkpoint.safetensors", "progress_log_full.csv",
-                        "progress_log_summary.csv", "validation.json"}) {
+                        "progress_log_summary.csv", "validation.json", "curves.png"}) {
     CAPTURE(f);
     CHECK(test::slurp(dir + "/whole/" + f) == test::slurp(dir + "/resumed/" + f));
   }

@@ -24,6 +24,7 @@
 #include "../data/calib.hpp"
 #include "../io/detail/file.hpp"
 #include "../io/image.hpp"
+#include "plot.hpp"
 
 namespace tsfm::eval {
 
@@ -71,8 +72,6 @@ inline void write_trajectory_tum(const std::string& path, const std::vector<Eige
 }
 
 // ---- the top-down plot -------------------------------------------------------------------------
-
-using Rgb8 = std::array<std::uint8_t, 3>;
 
 struct PlotOptions {
   int width = 640, height = 640;
@@ -126,31 +125,6 @@ inline PlotFrame plot_frame(const std::vector<Eigen::Matrix4d>& c2w, const PlotO
   f.step = grid_step(std::max((opt.width - 1) / f.s, (opt.height - 1) / f.s));
   return f;
 }
-
-namespace detail {
-struct Canvas {
-  io::Image8 img;
-  void set(int x, int y, const Rgb8& c) {
-    if (x < 0 || y < 0 || x >= img.width || y >= img.height) return;
-    std::uint8_t* p = &img.data[(static_cast<std::size_t>(y) * img.width + x) * 3];
-    p[0] = c[0], p[1] = c[1], p[2] = c[2];
-  }
-  void disc(double x, double y, double r, const Rgb8& c) {
-    for (int v = static_cast<int>(std::floor(y - r)); v <= static_cast<int>(std::ceil(y + r)); ++v)
-      for (int u = static_cast<int>(std::floor(x - r)); u <= static_cast<int>(std::ceil(x + r));
-           ++u)
-        if ((u - x) * (u - x) + (v - y) * (v - y) <= r * r) set(u, v, c);
-  }
-  // A segment r pixels thick, stamped every quarter pixel.
-  void line(double x0, double y0, double x1, double y1, double r, const Rgb8& c) {
-    const int n = std::max(1, static_cast<int>(std::ceil(4 * std::hypot(x1 - x0, y1 - y0))));
-    for (int k = 0; k <= n; ++k) {
-      const double a = static_cast<double>(k) / n;
-      disc(x0 + a * (x1 - x0), y0 + a * (y1 - y0), r, c);
-    }
-  }
-};
-}  // namespace detail
 
 // The top-down picture of camera-to-world poses (at least one).
 inline io::Image8 plot_trajectory(const std::vector<Eigen::Matrix4d>& c2w,

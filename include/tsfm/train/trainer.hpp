@@ -17,6 +17,8 @@
 //                                 up to the resumed epoch), best.json: the best and its epoch
 //   progress_log_full.csv         a row per step
 //   progress_log_summary.csv      a row per epoch
+//   curves.png                    the loss terms per step and the validation per epoch
+//                                 (curves.hpp), after each epoch
 //   run.json                      the settings the run's numbers depend on, by TrainConfig field
 //                                 (TrainConfig::settings), and its thread count; a resume with
 //                                 other settings is refused (ResumeRefused)
@@ -60,6 +62,7 @@
 #include "../ops/conv.hpp"  // MatmulPrecision
 #include "../thermal/loss_image.hpp"
 #include "checkpoint.hpp"
+#include "curves.hpp"
 #include "run_files.hpp"
 #include "step.hpp"
 
@@ -755,6 +758,7 @@ class Trainer {
     }
     summary->row(row);
     save_checkpoint(dir + "/" + kCheckpoint, model_, *opt_, st, dir + "/" + kPreviousCheckpoint);
+    write_curves(dir);
     if (ev_.on_epoch) ev_.on_epoch(st.epoch, text + (best ? " (best)" : ""));
   }
 
