@@ -8,6 +8,9 @@
 // (core/scene.hpp: 10 m and 10-40 °C indoor, 80 m and 0-30 °C outdoor); without it they follow
 // the split's name (scene_of_split). The disp file's conv1 decides the input: 3 channels is the
 // RGB baseline, 1 is thermal.
+// --pretrained-disp (with --pretrained-pose, once each a model or never) may be given several
+// times: one model trained with several seeds. Each is evaluated; --row then prints each figure's
+// mean ± standard deviation over them, --json each result and their spread.
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <filesystem>
@@ -30,7 +33,8 @@ std::string cap_of(tsfm::Scene s) {
 
 int main(int argc, char** argv) {
   CLI::App app{"Depth and pose errors of trained networks on a test split (ViViD layout)"};
-  std::string root, scene, disp_file, pose_file, name;
+  std::string root, scene, name;
+  std::vector<std::string> disp_files, pose_files;
   std::vector<std::string> splits;
   tsfm::eval::EvalOptions opt;
   double cap = 0;
@@ -52,8 +56,15 @@ int main(int argc, char** argv) {
                  "Thermal camera: a65, planck:R,B,F,O, tlinear:0.01, tlinear:0.1 or agc8 "
                  "(docs/cameras.md)")
       ->capture_default_str();
-  app.add_option("--pretrained-disp", disp_file, "DispResNet weights (safetensors)")->required();
-  app.add_option("--pretrained-pose", pose_file, "PoseResNet weights (safetensors)");
+  app.add_option("--pretrained-disp", disp_files,
+                 "DispResNet weights (safetensors); again for more models of one kind (seeds)")
+      ->required()
+      ->expected(1)
+      ->take_all();
+  app.add_option("--pretrained-pose", pose_files,
+                 "PoseResNet weights (safetensors), once a --pretrained-disp or never")
+      ->expected(1)
+      ->take_all();
   app.add_option("--height", opt.data.height, "Network input height")
       ->capture_default_str()
       ->check(CLI::Range(32, 4096));
@@ -92,35 +103,68 @@ int main(int argc, char** argv) {
     if (splits.empty())
       splits.push_back(tsfm::split_name(
           scene.empty() ? tsfm::Scene::Indoor : tsfm::parse_scene(scene), tsfm::Split::Test));
-    if (name.empty()) name = std::filesystem::path(disp_file).stem().string();
+    if (name.empty()) name = std::filesystem::path(disp_files[0]).stem().string();
+    tsfm::check(pose_files.empty() || pose_files.size() == disp_files.size(),
+                "--pretrained-pose: ", pose_files.size(), " given for ", disp_files.size(),
+                " --pretrained-disp; give one a model, or none");
     try {
       opt.data.camera = tsfm::thermal::parse_camera(camera);
     } catch (const tsfm::Error& e) { throw tsfm::Error(std::string("--camera: ") + e.what()); }
     if (const char* w = tsfm::thermal::camera_warning(opt.data.camera))
       std::fprintf(stderr, "tsfm-eval: warning: %s\n", w);
 
-    tsfm::nn::DispResNet<float> disp = tsfm::nn::open_disp_net<float>(disp_file);
-    opt.rgb_input = disp.encoder.in_channels == 3;
-    tsfm::nn::PoseResNet<float> pose;
-    if (!pose_file.empty()) {
-      pose = tsfm::nn::open_pose_net<float>(pose_file);
-      tsfm::check(pose.image_channels == disp.encoder.in_channels, pose_file,
-                  ": the PoseResNet takes ", pose.image_channels, "-channel images, but ",
-                  disp_file, " takes ", disp.encoder.in_channels);
+    struct Model {
+      tsfm::nn::DispResNet<float> disp;
+      tsfm::nn::PoseResNet<float> pose;
+      bool has_pose = false;
+    };
+    std::vector<Model> models(disp_files.size());
+    for (std::size_t k = 0; k < models.size(); ++k) {
+      Model& m = models[k];
+      m.disp = tsfm::nn::open_disp_net<float>(disp_files[k]);
+      tsfm::check(m.disp.encoder.in_channels == models[0].disp.encoder.in_channels, disp_files[k],
+                  ": takes ", m.disp.encoder.in_channels, "-channel images, but ", disp_files[0],
+                  " takes ", models[0].disp.encoder.in_channels, " (one kind of model a call)");
+      if (!pose_files.empty()) {
+        m.pose = tsfm::nn::open_pose_net<float>(pose_files[k]);
+        m.has_pose = true;
+        tsfm::check(m.pose.image_channels == m.disp.encoder.in_channels, pose_files[k],
+                    ": the PoseResNet takes ", m.pose.image_channels, "-channel images, but ",
+                    disp_files[k], " takes ", m.disp.encoder.in_channels);
+      }
     }
+    opt.rgb_input = models[0].disp.encoder.in_channels == 3;
+    const bool several = models.size() > 1;
     nlohmann::json all = nlohmann::json::array();
     for (const std::string& split : splits) {
       opt.data.split = split;
       const tsfm::Scene sc = scene.empty() ? tsfm::scene_of_split(split) : tsfm::parse_scene(scene);
       opt.data.range = tsfm::thermal::ThermalRange::of(sc);
       opt.depth_cap = cap > 0 ? cap : tsfm::scene_defaults(sc).depth_cap;
-      const tsfm::eval::EvalResult r =
-          tsfm::eval::evaluate(disp, pose_file.empty() ? nullptr : &pose, root, opt);
-      const std::string label = splits.size() > 1 ? name + " (" + split + ")" : name;
+      std::vector<tsfm::eval::EvalResult> results;
+      for (Model& m : models)
+        results.push_back(
+            tsfm::eval::evaluate(m.disp, m.has_pose ? &m.pose : nullptr, root, opt));
+      const tsfm::eval::EvalResult& r = results[0];
+      std::string label = splits.size() > 1 ? name + " (" + split + ")" : name;
+      if (several) label += " (" + std::to_string(models.size()) + " models)";
       if (json) {
-        nlohmann::json j = tsfm::eval::to_json(r);
+        nlohmann::json j;
+        if (several) {
+          j["models"] = nlohmann::json::array();
+          for (const auto& x : results) j["models"].push_back(tsfm::eval::to_json(x));
+          j["spread"] = tsfm::eval::to_json(tsfm::eval::spread(results));
+        } else {
+          j = tsfm::eval::to_json(r);
+        }
         if (splits.size() > 1) j["split"] = split;
         all.push_back(j);
+      } else if (row && several) {
+        const tsfm::eval::Spread s = tsfm::eval::spread(results);
+        std::printf("%s\n", tsfm::eval::spread_row(label, s).c_str());
+        if (row_constant)
+          std::printf("%s\n",
+                      tsfm::eval::spread_row("constant depth (median-scaled)", s, true).c_str());
       } else if (row) {
         const auto line = [&](const std::string& what, const tsfm::eval::DepthMetrics& m,
                               bool with_pose) {
@@ -138,10 +182,21 @@ int main(int argc, char** argv) {
         if (row_constant) line("constant depth (median-scaled)", r.constant, false);
       } else {
         std::printf("%stsfm-eval: %s on %s/%s, %s input at %d x %d, %d thread%s\n\n",
-                    &split == &splits.front() ? "" : "\n", name.c_str(), root.c_str(),
+                    &split == &splits.front() ? "" : "\n", label.c_str(), root.c_str(),
                     split.c_str(), opt.rgb_input ? "RGB" : "thermal", opt.data.height,
                     opt.data.width, tsfm::max_threads(), tsfm::max_threads() == 1 ? "" : "s");
-        std::printf("%s", tsfm::eval::format_table(r, label).c_str());
+        for (std::size_t k = 0; k < results.size(); ++k)
+          std::printf("%s%s", k ? "\n" : "",
+                      tsfm::eval::format_table(results[k], several ? disp_files[k] : label)
+                          .c_str());
+        if (several) {
+          const tsfm::eval::Spread s = tsfm::eval::spread(results);
+          std::printf("\n**%s**: mean ± standard deviation over the models\n\n"
+                      "| method | AbsRel | SqRel | RMS | RMSlog | δ<1.25 | δ<1.25² | δ<1.25³ | ATE | "
+                      "RE |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n%s\n%s\n",
+                      label.c_str(), tsfm::eval::spread_row(name, s).c_str(),
+                      tsfm::eval::spread_row("constant depth (median-scaled)", s, true).c_str());
+        }
       }
     }
     if (json)

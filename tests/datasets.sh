@@ -32,6 +32,25 @@ finite() {
   --pretrained-pose "$work/runs/vivid/exp_pose_model_best.safetensors" > "$work/vivid_eval.json"
 finite abs_rel "$work/vivid_eval.json"
 finite ate "$work/vivid_eval.json"
+# Two models of one kind, as several seeds give: each figure's mean ± sd over them. After one
+# epoch the best weights are the last ones, so the spread is 0.
+v=$work/runs/vivid
+rows=$("$bin/tsfm-eval" "$work/vivid" --height 64 --width 64 --threads 1 --row --name two \
+  --pretrained-disp "$v/dispnet_model_best.safetensors" --pretrained-pose "$v/exp_pose_model_best.safetensors" \
+  --pretrained-disp "$v/dispnet_checkpoint.safetensors" --pretrained-pose "$v/exp_pose_checkpoint.safetensors")
+echo "$rows"
+case "$rows" in
+  "| two (2 models) | "*" ± 0.000 | "*" ± 0.0000 |") ;;
+  *) echo "expected one row of mean ± sd with a spread of 0"; exit 1 ;;
+esac
+if "$bin/tsfm-eval" "$work/vivid" --height 64 --width 64 --threads 1 --row \
+     --pretrained-disp "$v/dispnet_model_best.safetensors" \
+     --pretrained-disp "$v/dispnet_checkpoint.safetensors" \
+     --pretrained-pose "$v/exp_pose_checkpoint.safetensors" 2> "$work/eval_err.log"; then
+  echo "one --pretrained-pose for two models was accepted"; exit 1
+fi
+grep -q -- "--pretrained-pose: 1 given for 2 --pretrained-disp; give one a model, or none" \
+  "$work/eval_err.log" || { cat "$work/eval_err.log"; exit 1; }
 
 # Streaming, as a robot runs it: three raw 64 x 64 16-bit frames on stdin, their depth (float32,
 # 64 x 64) on stdout, the rate on stderr.

@@ -21,6 +21,7 @@
 #pragma once
 #include <Eigen/Core>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <nlohmann/json.hpp>
@@ -387,6 +388,89 @@ inline std::string format_table(const EvalResult& r, const std::string& method) 
   for (const SequenceResult& s : r.sequences)
     if (s.has_pose) t += row(s.name, s.pose);
   return t + row("mean", r.pose);
+}
+
+// The mean and the sample standard deviation (n - 1) of values; sd 0 for one value.
+struct MeanSd {
+  double mean = 0, sd = 0;
+};
+
+inline MeanSd mean_sd(const std::vector<double>& v) {
+  check(!v.empty(), "mean_sd: no values");
+  MeanSd m;
+  for (double x : v) m.mean += x / static_cast<double>(v.size());
+  if (v.size() > 1) {
+    double ss = 0;
+    for (double x : v) ss += (x - m.mean) * (x - m.mean);
+    m.sd = std::sqrt(ss / static_cast<double>(v.size() - 1));
+  }
+  return m;
+}
+
+// The spread of several models' results on one split (a model trained with several seeds):
+// each figure's mean and standard deviation over the models.
+struct Spread {
+  std::size_t models = 0;
+  std::array<MeanSd, 7> depth, constant;  // AbsRel, SqRel, RMS, RMSlog, δ1, δ2, δ3
+  bool has_pose = false;
+  MeanSd ate, re;
+};
+
+inline Spread spread(const std::vector<EvalResult>& rs) {
+  check(!rs.empty(), "spread: no results");
+  Spread s;
+  s.models = rs.size();
+  s.has_pose = std::all_of(rs.begin(), rs.end(), [](const EvalResult& r) { return r.has_pose; });
+  const auto figures = [](const DepthMetrics& m) {
+    return std::array<double, 7>{m.abs_rel, m.sq_rel, m.rms, m.rms_log, m.a1, m.a2, m.a3};
+  };
+  for (std::size_t k = 0; k < 7; ++k) {
+    std::vector<double> d, c;
+    for (const EvalResult& r : rs) d.push_back(figures(r.depth)[k]), c.push_back(figures(r.constant)[k]);
+    s.depth[k] = mean_sd(d);
+    s.constant[k] = mean_sd(c);
+  }
+  if (s.has_pose) {
+    std::vector<double> a, r;
+    for (const EvalResult& x : rs) a.push_back(x.pose.ate), r.push_back(x.pose.re);
+    s.ate = mean_sd(a);
+    s.re = mean_sd(r);
+  }
+  return s;
+}
+
+// "0.147 ± 0.004".
+inline std::string mean_sd_cell(const MeanSd& m, int digits) {
+  return detail::fixed(m.mean, digits) + " ± " + detail::fixed(m.sd, digits);
+}
+
+// A Markdown row of a spread: the label, the 7 depth figures, ATE and RE, each mean ± sd (the
+// constant depth's figures with `constant`, no pose then).
+inline std::string spread_row(const std::string& label, const Spread& s, bool constant = false) {
+  std::string t = "| " + label;
+  for (const MeanSd& m : constant ? s.constant : s.depth) t += " | " + mean_sd_cell(m, 3);
+  if (s.has_pose && !constant)
+    t += " | " + mean_sd_cell(s.ate, 4) + " | " + mean_sd_cell(s.re, 4) + " |";
+  else
+    t += " | – | – |";
+  return t;
+}
+
+inline nlohmann::json to_json(const Spread& s) {
+  static const char* names[7] = {"abs_rel", "sq_rel", "rms", "rms_log", "a1", "a2", "a3"};
+  nlohmann::json mean, sd, cmean, csd;
+  for (std::size_t k = 0; k < 7; ++k) {
+    mean[names[k]] = s.depth[k].mean, sd[names[k]] = s.depth[k].sd;
+    cmean[names[k]] = s.constant[k].mean, csd[names[k]] = s.constant[k].sd;
+  }
+  nlohmann::json j = {{"models", s.models},
+                      {"depth", {{"mean", mean}, {"sd", sd}}},
+                      {"constant", {{"mean", cmean}, {"sd", csd}}},
+                      {"has_pose", s.has_pose}};
+  if (s.has_pose)
+    j["pose"] = {{"ate", {{"mean", s.ate.mean}, {"sd", s.ate.sd}}},
+                 {"re", {{"mean", s.re.mean}, {"sd", s.re.sd}}}};
+  return j;
 }
 
 inline nlohmann::json to_json(const EvalResult& r) {
