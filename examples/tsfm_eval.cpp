@@ -143,8 +143,7 @@ int main(int argc, char** argv) {
       opt.depth_cap = cap > 0 ? cap : tsfm::scene_defaults(sc).depth_cap;
       std::vector<tsfm::eval::EvalResult> results;
       for (Model& m : models)
-        results.push_back(
-            tsfm::eval::evaluate(m.disp, m.has_pose ? &m.pose : nullptr, root, opt));
+        results.push_back(tsfm::eval::evaluate(m.disp, m.has_pose ? &m.pose : nullptr, root, opt));
       const tsfm::eval::EvalResult& r = results[0];
       std::string label = splits.size() > 1 ? name + " (" + split + ")" : name;
       if (several) label += " (" + std::to_string(models.size()) + " models)";
@@ -186,16 +185,17 @@ int main(int argc, char** argv) {
                     split.c_str(), opt.rgb_input ? "RGB" : "thermal", opt.data.height,
                     opt.data.width, tsfm::max_threads(), tsfm::max_threads() == 1 ? "" : "s");
         for (std::size_t k = 0; k < results.size(); ++k)
-          std::printf("%s%s", k ? "\n" : "",
-                      tsfm::eval::format_table(results[k], several ? disp_files[k] : label)
-                          .c_str());
+          std::printf(
+              "%s%s", k ? "\n" : "",
+              tsfm::eval::format_table(results[k], several ? disp_files[k] : label).c_str());
         if (several) {
           const tsfm::eval::Spread s = tsfm::eval::spread(results);
-          std::printf("\n**%s**: mean ± standard deviation over the models\n\n"
-                      "| method | AbsRel | SqRel | RMS | RMSlog | δ<1.25 | δ<1.25² | δ<1.25³ | ATE | "
-                      "RE |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n%s\n%s\n",
-                      label.c_str(), tsfm::eval::spread_row(name, s).c_str(),
-                      tsfm::eval::spread_row("constant depth (median-scaled)", s, true).c_str());
+          std::printf(
+              "\n**%s**: mean ± standard deviation over the models\n\n"
+              "| method | AbsRel | SqRel | RMS | RMSlog | δ<1.25 | δ<1.25² | δ<1.25³ | ATE | "
+              "RE |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n%s\n%s\n",
+              label.c_str(), tsfm::eval::spread_row(name, s).c_str(),
+              tsfm::eval::spread_row("constant depth (median-scaled)", s, true).c_str());
         }
       }
     }

@@ -51,6 +51,23 @@ if "$bin/tsfm-eval" "$work/vivid" --height 64 --width 64 --threads 1 --row \
 fi
 grep -q -- "--pretrained-pose: 1 given for 2 --pretrained-disp; give one a model, or none" \
   "$work/eval_err.log" || { cat "$work/eval_err.log"; exit 1; }
+# The pictures: the runs' curves (a label twice: two seeds) and one frame with each model's depth.
+# A PNG's width and height are the big-endian words at bytes 16 and 20.
+png_size() { od -An -tu1 -j16 -N8 "$1" | awk '{ print $1*16777216+$2*65536+$3*256+$4 "x" $5*16777216+$6*65536+$7*256+$8 }'; }
+"$bin/tsfm-plot" curves "$work/curves.png" "T=$v" "T=$v" "MS=$v"
+# (trained without --with-gt: one chart, the validation loss)
+[ "$(png_size "$work/curves.png")" = "560x340" ] || { echo "curves.png: $(png_size "$work/curves.png")"; exit 1; }
+seq=$(head -n 1 "$work/vivid/test_indoor.txt")
+"$bin/tsfm-plot" frame "$work/frame.png" "$work/vivid" --sequence "$seq" --frame 1 --height 64 \
+  --width 64 --zoom 1 --threads 1 --model "T=$v/dispnet_model_best.safetensors"
+# RGB, thermal, ground truth and one model: 4 panels of 64, 8 px apart and around.
+[ "$(png_size "$work/frame.png")" = "296x106" ] || { echo "frame.png: $(png_size "$work/frame.png")"; exit 1; }
+if "$bin/tsfm-plot" frame "$work/bad.png" "$work/vivid" --sequence "$seq" --model "nolabel" \
+     --height 64 --width 64 2> "$work/plot_err.log"; then
+  echo "a --model without LABEL= was accepted"; exit 1
+fi
+grep -q -- "--model: 'nolabel' is not LABEL=PATH" "$work/plot_err.log" || { cat "$work/plot_err.log"; exit 1; }
+[ ! -e "$work/bad.png" ] || { echo "a refused plot wrote its file"; exit 1; }
 
 # Streaming, as a robot runs it: three raw 64 x 64 16-bit frames on stdin, their depth (float32,
 # 64 x 64) on stdout, the rate on stderr.

@@ -4,7 +4,10 @@
 
 #include <bitset>
 #include <cmath>
+#include <filesystem>
+#include <fstream>
 #include <string>
+#include <tsfm/eval/figures.hpp>
 #include <tsfm/eval/plot.hpp>
 #include <tsfm/train/curves.hpp>
 #include <vector>
@@ -145,6 +148,69 @@ TEST_CASE("learning_charts: the logs' terms per step and validation per epoch") 
   // Empty logs (a run killed in its first epoch) draw empty panels, not an error.
   CHECK(train::learning_charts("", "").size() == 6);
   CHECK(eval::plot_charts(train::learning_charts("", "")).width == 1120);
+}
+
+TEST_CASE("frame_figure: RGB, thermal input, ground truth and each model's depth, labelled") {
+  nn::DispResNet<float> thermal_net(1, 3), rgb_net(3, 4);
+  eval::FrameFigureOptions o;
+  o.data.height = 64, o.data.width = 96;
+  o.zoom = 2;
+  const std::string root = test::data_path("sample");
+  const io::Image8 im = eval::frame_figure(root, "indoor_dark_slow_00", 1,
+                                           {{"T", &thermal_net}, {"RGB net", &rgb_net}}, o);
+  // Five panels of 192 x 128, 8 px apart and around, under labels 16 + 10 px high.
+  CHECK(im.width == 5 * 192 + 6 * 8);
+  CHECK(im.height == 128 + 26 + 16);
+  // The ground-truth panel (the third) is drawn through magma: not all one grey.
+  const int x0 = 8 + 2 * (192 + 8), y0 = 8 + 26;
+  std::size_t grey = 0, total = 0;
+  for (int y = y0; y < y0 + 128; ++y)
+    for (int x = x0; x < x0 + 192; ++x) {
+      const Rgb8 c = at(im, x, y);
+      grey += c[0] == c[1] && c[1] == c[2];
+      ++total;
+    }
+  CHECK(grey < total / 2);
+  // The label's text is light on the dark background.
+  bool label = false;
+  for (int y = 8; y < 8 + 16; ++y)
+    for (int x = x0; x < x0 + 100; ++x) label = label || at(im, x, y) == Rgb8{235, 235, 235};
+  CHECK(label);
+  CHECK_THROWS_WITH(eval::frame_figure(root, "indoor_dark_slow_00", 100000, {}, o),
+                    doctest::Contains("there is no frame 100000"));
+  o.data.height = 60;
+  CHECK_THROWS_WITH(eval::frame_figure(root, "indoor_dark_slow_00", 1, {}, o),
+                    doctest::Contains("multiple of 32, got 60"));
+}
+
+TEST_CASE("comparison_charts: each model's seeds faint, their mean bold, the constant grey") {
+  namespace fs = std::filesystem;
+  const std::string dir = test::fresh_dir("plot_runs");
+  const std::string header =
+      "epoch,step,train_loss,abs_rel,sq_rel,rms,rms_log,a1,a2,a3,ate,re,const_abs_rel,"
+      "skipped_steps,is_best\n";
+  const auto run = [&](const std::string& name, double a1, double a2) {
+    fs::create_directories(dir + "/" + name);
+    std::ofstream(dir + "/" + name + "/progress_log_summary.csv")
+        << header << "1,2,0.5," << a1 << ",0,0,0,0,0,0,0.07,0.01,0.4,0,1\n"
+        << "2,4,0.4," << a2 << ",0,0,0,0,0,0,0.05,0.01,0.4,0,1\n";
+    return dir + "/" + name;
+  };
+  const std::vector<train::RunGroup> groups{{"T", {run("t0", 0.3, 0.2), run("t1", 0.4, 0.3)}},
+                                            {"MS", {run("ms0", 0.35, 0.25)}}};
+  const std::vector<eval::Chart> ch = train::comparison_charts(groups);
+  REQUIRE(ch.size() == 2);
+  // T: two faint seeds, then the bold mean; MS: its one run; then the constant.
+  REQUIRE(ch[0].series.size() == 5);
+  CHECK(ch[0].series[2].label == "T (2 seeds)");
+  CHECK(ch[0].series[2].y[0] == doctest::Approx(0.35));
+  CHECK(ch[0].series[2].y[1] == doctest::Approx(0.25));
+  CHECK(ch[0].series[3].label == "MS");
+  CHECK(ch[0].series[4].label == "constant");
+  CHECK(ch[1].title == "validation 5-frame ATE (m)");
+  CHECK_THROWS_WITH(train::comparison_charts({{"x", {dir + "/none"}}}),
+                    doctest::Contains("none/progress_log_summary.csv"));
+  fs::remove_all(dir);
 }
 
 }  // namespace test_plot

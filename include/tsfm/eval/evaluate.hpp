@@ -426,7 +426,8 @@ inline Spread spread(const std::vector<EvalResult>& rs) {
   };
   for (std::size_t k = 0; k < 7; ++k) {
     std::vector<double> d, c;
-    for (const EvalResult& r : rs) d.push_back(figures(r.depth)[k]), c.push_back(figures(r.constant)[k]);
+    for (const EvalResult& r : rs)
+      d.push_back(figures(r.depth)[k]), c.push_back(figures(r.constant)[k]);
     s.depth[k] = mean_sd(d);
     s.constant[k] = mean_sd(c);
   }

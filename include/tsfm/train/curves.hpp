@@ -6,6 +6,7 @@
 #pragma once
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <cstdlib>
 #include <string>
 #include <vector>
@@ -129,6 +130,73 @@ inline std::vector<eval::Chart> learning_charts(const std::string& full_csv,
     charts.push_back(detail::epoch_chart(summary, "validation loss", {"val_loss"}, {"loss"}));
     charts.push_back(detail::epoch_chart(summary, "validation photometric terms",
                                          {"val_rec_T", "val_rec_V"}, {"rec_T", "rec_V"}));
+  }
+  return charts;
+}
+
+// Several models' runs (a model: its seeds' run folders) for comparison_charts.
+struct RunGroup {
+  std::string label;
+  std::vector<std::string> dirs;
+};
+
+// The validation curves of several models side by side, per epoch: AbsRel (beside the constant
+// depth's) and the 5-frame ATE with ground truth, else the validation loss. A model with several
+// runs shows each faint and their mean bold (over the epochs all its runs reached).
+inline std::vector<eval::Chart> comparison_charts(const std::vector<RunGroup>& groups) {
+  check(!groups.empty(), "comparison_charts: no runs");
+  std::vector<std::vector<CsvColumns>> logs;
+  bool gt = true;
+  for (const RunGroup& g : groups) {
+    check(!g.dirs.empty(), "comparison_charts: '", g.label, "' has no run folder");
+    logs.emplace_back();
+    for (const std::string& d : g.dirs) {
+      const std::string path = d + "/progress_log_summary.csv";
+      logs.back().push_back(
+          parse_csv_columns(io::detail::read_text(path, std::uint64_t(1) << 30, "training log")));
+      check(logs.back().back().column("epoch") != nullptr, path,
+            ": not a training log (no 'epoch' column)");
+      gt = gt && logs.back().back().column("abs_rel") != nullptr;
+    }
+  }
+  const auto chart = [&](const std::string& title, const std::string& column) {
+    eval::Chart c;
+    c.title = title;
+    c.x_label = "epoch";
+    for (std::size_t k = 0; k < groups.size(); ++k) {
+      const eval::Rgb8 colour = eval::series_colour(static_cast<int>(k));
+      std::size_t rows = SIZE_MAX;
+      for (const CsvColumns& t : logs[k]) rows = std::min(rows, t.column("epoch")->size());
+      std::vector<double> x(rows), mean(rows, 0.0);
+      for (const CsvColumns& t : logs[k]) {
+        const std::vector<double>* y = t.column(column);
+        if (!y) continue;
+        if (logs[k].size() > 1)
+          c.series.push_back({"", *t.column("epoch"), *y, eval::faint(colour), 0.6, false});
+        for (std::size_t r = 0; r < rows; ++r)
+          mean[r] += (*y)[r] / static_cast<double>(logs[k].size());
+      }
+      for (std::size_t r = 0; r < rows; ++r) x[r] = (*logs[k][0].column("epoch"))[r];
+      std::string label = groups[k].label;
+      if (logs[k].size() > 1) label += " (" + std::to_string(logs[k].size()) + " seeds)";
+      c.series.push_back({label, x, mean, colour, 1.2, true});
+    }
+    return c;
+  };
+  std::vector<eval::Chart> charts;
+  if (gt) {
+    eval::Chart a = chart("validation AbsRel", "abs_rel");
+    const CsvColumns& first = logs[0][0];
+    a.series.push_back({"constant",
+                        *first.column("epoch"),
+                        *first.column("const_abs_rel"),
+                        {150, 150, 150},
+                        1.0,
+                        false});
+    charts.push_back(std::move(a));
+    charts.push_back(chart("validation 5-frame ATE (m)", "ate"));
+  } else {
+    charts.push_back(chart("validation loss", "val_loss"));
   }
   return charts;
 }
