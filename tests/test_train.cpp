@@ -232,9 +232,10 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
   c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
   c.name = "whole";
   CHECK(train::Trainer(c).run() == 4);
-  for (const char* f : {"checkpoint.safetensors", "dispnet_checkpoint.safetensors",
-                        "exp_pose_checkpoint.safetensors", "dispnet_model_best.safetensors",
-                        "exp_pose_model_best.safetensors", "best.json", "validation.json"})
+  for (const char* f :
+       {"checkpoint.safetensors", "dispnet_checkpoint.safetensors",
+        "exp_pose_checkpoint.safetensors", "dispnet_model_best.safetensors",
+        "exp_pose_model_best.safetensors", "best.json", "validation.json", "curves.png"})
     CHECK_MESSAGE(fs::exists(dir + "/whole/" + f), f);
   // Headers match rows.
   for (const char* f : {"progress_log_full.csv", "progress_log_summary.csv"}) {
@@ -267,7 +268,7 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
   CHECK(train::Trainer(c).run() == 2);
   for (const char* f : {"dispnet_checkpoint.safetensors", "exp_pose_checkpoint.safetensors",
                         "checkpoint.safetensors", "progress_log_full.csv",
-                        "progress_log_summary.csv", "validation.json"}) {
+                        "progress_log_summary.csv", "validation.json", "curves.png"}) {
     CAPTURE(f);
     CHECK(test::slurp(dir + "/whole/" + f) == test::slurp(dir + "/resumed/" + f));
   }
@@ -341,6 +342,44 @@ TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats
     c.epochs = 3;  // more epochs: allowed
     CHECK(train::Trainer(c).run() == 2);
   }
+  fs::remove_all(dir);
+}
+
+TEST_CASE("trainer: the successor's loss images train, and run.json holds them") {
+  namespace fs = std::filesystem;
+  const std::string dir = test::fresh_dir("train_loss_image");
+  train::TrainConfig c;
+  c.data = test::data_path("sample");
+  c.save_dir = dir;
+  c.height = 96, c.width = 128;
+  c.batch = 1;
+  c.epochs = 1, c.epoch_size = 1;
+  c.val_batches = 1;
+  c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  c.thermal_loss_image = thermal::LossImage::Clahe;
+  c.name = "clahe";
+  train::TrainEvents ev;
+  ev.on_batch = [](Index, data::Batch& b) {
+    REQUIRE(b.thermal_loss.size() == 3);
+    CHECK(b.thermal_loss[0].dim(1) == 1);  // one channel, not N_CC's three
+  };
+  CHECK(train::Trainer(c, ev).run() == 1);
+  const nlohmann::json saved = nlohmann::json::parse(test::slurp(dir + "/clahe/run.json"));
+  CHECK(saved["settings"]["thermal_loss_image"] == "clahe");
+  CHECK(saved["settings"]["clahe_clip"] == 3.0);  // indoors, as published
+  CHECK(saved["settings"]["rearrange_bins"] == 30);
+  const std::string summary = test::slurp(dir + "/clahe/progress_log_summary.csv");
+  CHECK(summary.find("nan") == std::string::npos);
+  train::TrainConfig other = c;
+  other.resume = true;
+  other.thermal_loss_image = thermal::LossImage::Rearranged;
+  CHECK_THROWS_WITH_AS(train::Trainer(other).run(),
+                       doctest::Contains("TrainConfig.thermal_loss_image clahe (now rearranged)"),
+                       train::ResumeRefused);
+  train::TrainConfig bad = c;
+  bad.name = "bins";
+  bad.rearrange_bins = 1;
+  CHECK_THROWS_WITH(train::Trainer{bad}, "TrainConfig.rearrange_bins: 2 to 4096 bins, got 1");
   fs::remove_all(dir);
 }
 
