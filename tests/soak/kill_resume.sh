@@ -23,7 +23,7 @@ echo "the uninterrupted run took ${whole_ms} ms; killing another $n times"
 cut="$work/cut"
 files=(dispnet_checkpoint.safetensors exp_pose_checkpoint.safetensors checkpoint.safetensors
        checkpoint.prev.safetensors dispnet_model_best.safetensors exp_pose_model_best.safetensors
-       best.json progress_log_full.csv progress_log_summary.csv validation.json run.json)
+       best.json progress_log_full.csv progress_log_summary.csv validation.json run.json curves.png)
 status=0 chains=0 chain_first=1
 # Compares the chain that has just ended (kills chain_first..kills) with the uninterrupted run.
 compare_chain() {
