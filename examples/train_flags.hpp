@@ -184,6 +184,11 @@ inline std::vector<Flag> train_flags() {
           .check(CLI::Range(Index(0), max_epoch_size)),
       option("-b,--batch-size", TSFM_FIELD(batch), "Batch size").check(CLI::Range(1, 1024)),
       option("--lr", TSFM_FIELD(adam.lr), "Adam learning rate"),
+      flag("--learn-unit", TSFM_FIELD(learn_unit), true,
+           "MS: learn the metres a network unit is in the visible terms (from --depth-unit), so "
+           "that they learn the unit instead of pulling the depth's scale"),
+      option("--unit-lr", TSFM_FIELD(unit_lr), "Adam's learning rate of the learned unit's log")
+          .check(CLI::PositiveNumber),
       option("--pose-scale", TSFM_FIELD(pose_scale),
              "Output scale of the pose network while training (the paper: 0.01); saved weights "
              "are always at 0.01")

@@ -116,6 +116,32 @@ TEST_CASE("elu matches the PyTorch fixture") {
   check_fixture<float>("elu", {"x"}, {"x"}, {"out"}, f, 1e-6);
 }
 
+TEST_CASE("scale_by: a learned scalar scale, of all elements or of a leading part of each row") {
+  Rng rng(41);
+  const Tensor<double> x = Tensor<double>::normal({2, 1, 4, 5}, rng);
+  const Tensor<double> s({1}, std::vector<double>{1.7});
+  TSFM_CHECK_GRADCHECK(
+      gradcheck([&](const Vs& v) { return Vs{scale_by(v[0], v[1])}; }, {x, s}, {true, true}));
+  const Tensor<double> p = Tensor<double>::normal({3, 6}, rng);
+  TSFM_CHECK_GRADCHECK(
+      gradcheck([&](const Vs& v) { return Vs{scale_by(v[0], v[1], 6, 3)}; }, {p, s}, {true, true}));
+  const V y = scale_by(V(p), V(s), 6, 3);
+  CHECK(y.value()[2] == doctest::Approx(1.7 * p[2]));  // a translation
+  CHECK(y.value()[3] == p[3]);                         // a rotation, passed through
+  // Against PyTorch.
+  const auto all = [](const auto& v) { return std::vector{scale_by(v[0], v[1])}; };
+  check_fixture<double>("scale_by", {"x", "s"}, {"x", "s"}, {"out"}, all, 1e-12);
+  check_fixture<float>("scale_by", {"x", "s"}, {"x", "s"}, {"out"}, all, 1e-6);
+  const auto part = [](const auto& v) { return std::vector{scale_by(v[0], v[1], 6, 3)}; };
+  check_fixture<double>("scale_by_translation", {"x", "s"}, {"x", "s"}, {"out"}, part, 1e-12);
+  check_fixture<float>("scale_by_translation", {"x", "s"}, {"x", "s"}, {"out"}, part, 1e-6);
+  // Bad shapes name the op.
+  CHECK_THROWS_WITH(scale_by(V(p), V(p)),
+                    "scale_by: the scale must hold one value, got shape (3, 6)");
+  CHECK_THROWS_WITH(scale_by(V(p), V(s), 4, 3),
+                    "scale_by: period 4 and count 3 do not divide 18 elements");
+}
+
 TEST_CASE("float elu's expm1 is within 2 ulp of the double one, and keeps -1, 0 and NaN") {
   // Every 2^-k down to 2^-140 (subnormals included), and a sweep of [-100, 0].
   auto ulps = [](float v) {

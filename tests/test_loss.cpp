@@ -384,6 +384,40 @@ TEST_CASE("multispectral_loss: depth_unit k is the same loss as depths and trans
   CHECK_THROWS_WITH(bad.validate(), "loss: depth_unit must be positive, got 0");
 }
 
+TEST_CASE("multispectral_loss: a learned unit at k is depth_unit k, with its gradient") {
+  LossRig rig(1);
+  Predictions<double> p;
+  {
+    NoGradGuard ng;
+    p = rig.predict(1);
+  }
+  const double k = 7.5;
+  LossConfig cfg = LossConfig::preset(Scene::Indoor, LossMode::MS);
+  cfg.depth_unit = k;
+  const LossTerms<double> fixed = multispectral_loss(p, rig.in, cfg);
+  cfg.depth_unit = 1;  // the learned unit takes its place
+  Var<double> log_unit(Tensor<double>({1}, std::vector<double>{std::log(k)}), true);
+  p.log_unit = log_unit;
+  const LossTerms<double> learned = multispectral_loss(p, rig.in, cfg);
+  CHECK(learned.rec_V == doctest::Approx(fixed.rec_V).epsilon(1e-9));
+  CHECK(learned.gc_V == doctest::Approx(fixed.gc_V).epsilon(1e-9));
+  CHECK(learned.rec_T == fixed.rec_T);
+  // Its gradient: only the visible terms reach it.
+  GradcheckOptions g;
+  g.step = 1e-6;
+  g.rtol = 1e-4;
+  g.atol = 1e-8;
+  auto f = [&] { return std::vector<Var<double>>{multispectral_loss(p, rig.in, cfg).total}; };
+  TSFM_CHECK_GRADCHECK(gradcheck_leaves(f, {&log_unit}, g));
+  log_unit.zero_grad();
+  multispectral_loss(p, rig.in, cfg).total.backward();
+  CHECK(std::abs(log_unit.grad()[0]) > 1e-9);
+  LossConfig thermal = LossConfig::preset(Scene::Indoor, LossMode::T);
+  log_unit.zero_grad();
+  multispectral_loss(p, rig.in, thermal).total.backward();
+  CHECK(log_unit.grad()[0] == 0);
+}
+
 TEST_CASE("multispectral_loss: the terms, weights and modes") {
   LossRig rig(1);
   NoGradGuard ng;

@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <fstream>
 #include <sstream>
+#include <tsfm/io/safetensors.hpp>
 #include <tsfm/nn/net_files.hpp>
 #include <tsfm/synth/world.hpp>
 #include <tsfm/train/trainer.hpp>
@@ -380,6 +381,58 @@ TEST_CASE("trainer: the successor's loss images train, and run.json holds them")
   bad.name = "bins";
   bad.rearrange_bins = 1;
   CHECK_THROWS_WITH(train::Trainer{bad}, "TrainConfig.rearrange_bins: 2 to 4096 bins, got 1");
+  fs::remove_all(dir);
+}
+
+TEST_CASE("trainer: a learned unit trains, is logged, checkpointed and resumed exactly") {
+  namespace fs = std::filesystem;
+  const std::string dir = test::fresh_dir("train_unit");
+  train::TrainConfig c;
+  c.data = test::data_path("sample");
+  c.save_dir = dir;
+  c.height = 96, c.width = 128;
+  c.batch = 1;
+  c.epochs = 2, c.epoch_size = 1;
+  c.val_batches = 1;
+  c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  c.loss.depth_unit = 20;  // where the learned unit starts
+  c.learn_unit = true;
+  c.unit_lr = 0.05;
+  c.name = "whole";
+  CHECK(train::Trainer(c).run() == 2);
+  // The log's last column: the unit after each step, moved from 20 m by at most 0.05 in its log.
+  std::istringstream log(test::slurp(dir + "/whole/progress_log_full.csv"));
+  std::string header, row;
+  std::getline(log, header);
+  CHECK(header.size() > 5);
+  CHECK(header.substr(header.size() - 5) == ",unit");
+  std::getline(log, row);
+  const double unit = std::stod(row.substr(row.rfind(',') + 1));
+  CHECK(unit != 20);
+  CHECK(std::abs(std::log(unit / 20)) <= 0.05 * 1.001);
+  const io::SafeTensors ck = io::SafeTensors::read(dir + "/whole/checkpoint.safetensors");
+  CHECK(ck.has("unit.log_scale"));
+  CHECK(ck.has("adam.exp_avg.unit.log_scale"));
+  const nlohmann::json saved = nlohmann::json::parse(test::slurp(dir + "/whole/run.json"));
+  CHECK(saved["settings"]["learn_unit"] == true);
+  // One epoch, then a resume: the same files as the whole run, byte for byte.
+  c.name = "resumed";
+  c.max_steps = 1;
+  CHECK(train::Trainer(c).run() == 1);
+  c.max_steps = 0;
+  c.resume = true;
+  CHECK(train::Trainer(c).run() == 1);
+  for (const char* f : {"checkpoint.safetensors", "progress_log_full.csv", "validation.json"}) {
+    CAPTURE(f);
+    CHECK(test::slurp(dir + "/whole/" + f) == test::slurp(dir + "/resumed/" + f));
+  }
+  // Only MS has a unit to learn.
+  train::TrainConfig t = c;
+  t.name = "thermal", t.resume = false;
+  t.loss.mode = loss::LossMode::T;
+  CHECK_THROWS_WITH(train::Trainer{t},
+                    "TrainConfig.learn_unit: the unit is that of the visible terms of --mode MS, "
+                    "not T");
   fs::remove_all(dir);
 }
 

@@ -20,6 +20,7 @@
 #include "../core/scene.hpp"
 #include "../geometry/forward_warp.hpp"
 #include "../geometry/pose.hpp"
+#include "../ops/elementwise.hpp"
 #include "../ops/upsample.hpp"
 #include "pairwise.hpp"
 #include "smoothness.hpp"
@@ -112,6 +113,11 @@ template <class T>
 struct Predictions {
   std::vector<std::vector<Var<T>>> disp;  // [view][scale] (N, 1, H / 2^s, W / 2^s)
   std::vector<Var<T>> pose, pose_inv;     // [ref view - 1] (N, 6): t → r and r → t
+  // MS with a learned unit: ln of the metres a network unit of depth and translation is, one
+  // value; the visible terms read depths and translations times exp(log_unit) (in place of the
+  // fixed LossConfig::depth_unit), so they learn the unit instead of pulling the depth's scale.
+  // Undefined: depth_unit.
+  Var<T> log_unit;
 };
 
 template <class T>
@@ -194,9 +200,12 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
       std::vector<Var<T>> depth_v, pose_v, pose_vi;
       std::vector<Tensor<T>> masks;
       // Depth and translation d units are d·depth_unit metres: the same warp as the baseline in
-      // units, b / depth_unit (every projection and D_diff is blind to a common scale).
+      // units, b / depth_unit (every projection and D_diff is blind to a common scale). A learned
+      // unit scales the depths and translations instead, the baseline in metres.
+      const bool learned = pred.log_unit.defined();
+      const Var<T> unit = learned ? exp(pred.log_unit) : Var<T>();
       Tensor<T> E = in.T_T2RGB;
-      if (cfg.depth_unit != 1)
+      if (!learned && cfg.depth_unit != 1)
         for (Index n = 0; n < E.numel() / 16; ++n)
           for (int i = 0; i < 3; ++i) E[n * 16 + i * 4 + 3] /= T(cfg.depth_unit);
       // With visible_grad Pose (Depth) the depths (poses) enter as constants: the visible terms
@@ -205,14 +214,19 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
       const bool depth_grad = cfg.visible_grad != VisibleGrad::Pose;
       const bool pose_grad = cfg.visible_grad != VisibleGrad::Depth;
       for (std::size_t v = 0; v < views; ++v) {
-        ForwardWarpResult<T> f =
-            forward_depth_warp(taught(depth[v], depth_grad), E, in.K_RGB, in.K_T, cfg.forward_warp);
+        Var<T> d = taught(depth[v], depth_grad);
+        if (learned) d = scale_by(d, unit);
+        ForwardWarpResult<T> f = forward_depth_warp(d, E, in.K_RGB, in.K_T, cfg.forward_warp);
         depth_v.push_back(f.depth_v);
         masks.push_back(std::move(f.valid));
       }
+      // The translations [:, :3] of the (N, 6) pose vectors in metres, the rotations as they are.
+      const auto in_metres = [&](const Var<T>& p) { return learned ? scale_by(p, unit, 6, 3) : p; };
       for (std::size_t r = 0; r + 1 < views; ++r) {
-        pose_v.push_back(conjugate_pose(pose_vec2mat(taught(pred.pose[r], pose_grad)), E));
-        pose_vi.push_back(conjugate_pose(pose_vec2mat(taught(pred.pose_inv[r], pose_grad)), E));
+        pose_v.push_back(
+            conjugate_pose(pose_vec2mat(in_metres(taught(pred.pose[r], pose_grad))), E));
+        pose_vi.push_back(
+            conjugate_pose(pose_vec2mat(in_metres(taught(pred.pose_inv[r], pose_grad))), E));
       }
       std::vector<const Tensor<T>*> extra(views, nullptr);
       if (cfg.forward_warp.mask_holes)

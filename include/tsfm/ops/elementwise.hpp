@@ -201,6 +201,40 @@ Var<T> rdiv_scalar(T s, const Var<T>& x) {
       "rdiv_scalar", x, [s](T v) { return s / v; }, [s](T v, T, T g) { return -g * s / (v * v); });
 }
 
+// x times a learned scalar s (a Var of one value), on the elements whose flat index modulo
+// `period` is below `count`, the others passed through; period 0 scales them all. Translations
+// of (N, 6) pose vectors are period 6, count 3. ds = Σ g·x over the scaled elements, summed in
+// order in double (one value: no reduction across threads to make it depend on their count).
+template <class T>
+Var<T> scale_by(const Var<T>& x, const Var<T>& s, Index period = 0, Index count = 0) {
+  check(s.value().numel() == 1, "scale_by: the scale must hold one value, got shape ",
+        s.shape().str());
+  const Index n = x.value().numel();
+  check(period == 0 || (period > 0 && count >= 0 && count <= period && n % period == 0),
+        "scale_by: period ", period, " and count ", count, " do not divide ", n, " elements");
+  const auto scaled = [period, count](Index i) { return period == 0 || i % period < count; };
+  const T k = s.value()[0];
+  Tensor<T> out = Tensor<T>::uninitialized(x.shape());  // written in full
+  const T* px = x.value().data();
+  T* py = out.data();
+  for (Index i = 0; i < n; ++i) py[i] = scaled(i) ? px[i] * k : px[i];
+  return detail::record<T>("scale_by", std::move(out), {x, s}, [scaled](Node<T>& self) {
+    Tensor<T>* dX = detail::input_grad(self, 0);
+    Tensor<T>* dS = detail::input_grad(self, 1);
+    const T* px = detail::input_value(self, 0).data();
+    const T k = detail::input_value(self, 1)[0];
+    const T* g = self.grad.data();
+    const Index n = self.value.numel();
+    double ds = 0;
+    for (Index i = 0; i < n; ++i) {
+      const bool on = scaled(i);
+      if (dX) (*dX)[i] += on ? g[i] * k : g[i];
+      if (on) ds += double(g[i]) * double(px[i]);
+    }
+    if (dS) (*dS)[0] += T(ds);
+  });
+}
+
 template <class T>
 Var<T> operator+(const Var<T>& a, const Var<T>& b) {
   return add(a, b);

@@ -55,6 +55,9 @@ struct TrainModel {
   nn::DispResNet<float> disp;
   nn::PoseResNet<float> pose;
   Recompute recompute = kDefaultRecompute;
+  // MS with a learned unit (TrainConfig::learn_unit): ln of the metres a network unit is, a
+  // parameter of its own ("unit.log_scale"), visited only when learned.
+  Var<float> log_unit;
 
   TrainModel() = default;
   TrainModel(Index image_channels, std::uint64_t seed)
@@ -65,6 +68,12 @@ struct TrainModel {
   void visit(const std::string& p, F&& f) {
     disp.visit(p + "disp.", f);
     pose.visit(p + "pose.", f);
+    if (log_unit.defined())
+      f(p + "unit.log_scale", nn::StateRef<float>{&log_unit.mutable_value(), &log_unit});
+  }
+  // Starts learning the unit at `metres` a network unit.
+  void learn_unit(double metres) {
+    log_unit = Var<float>(Tensor<float>({1}, std::vector<float>{float(std::log(metres))}), true);
   }
 };
 
@@ -106,6 +115,7 @@ inline loss::Predictions<float> predict(TrainModel& m, const data::Batch& b, los
     p.pose.push_back(pose_of(tgt, ref));
     p.pose_inv.push_back(pose_of(ref, tgt));
   }
+  if (mode == loss::LossMode::MS) p.log_unit = m.log_unit;
   return p;
 }
 

@@ -88,6 +88,10 @@ struct TrainConfig {
   Index batch = 4;
   AdamOptions adam;
   double pose_lr_scale = 1;  // the pose network's lr is this times adam.lr (paper: 1)
+  // MS: learn the unit of the visible terms (loss::Predictions::log_unit), starting at
+  // loss.depth_unit metres, with Adam at learning rate unit_lr on its logarithm
+  bool learn_unit = false;
+  double unit_lr = 0.01;
   double pose_scale = nn::PoseResNet<float>::kReferenceScale;  // its output scale (paper: 0.01)
   std::uint64_t seed = 0;
   int sequence_length = 3, interval = 1;
@@ -166,6 +170,8 @@ struct TrainConfig {
         {"adam.beta2", adam.beta2},
         {"adam.weight_decay", adam.weight_decay},
         {"pose_lr_scale", pose_lr_scale},
+        {"learn_unit", learn_unit},
+        {"unit_lr", unit_lr},
         {"pose_scale", pose_scale},
         {"sequence_length", sequence_length},
         {"interval", interval},
@@ -327,6 +333,10 @@ class CsvLog {
 
 inline const char* kFullHeader =
     "step,epoch,iter,loss,rec_T,gc_T,rec_V,gc_V,smooth,valid_T,valid_V,lambda_V,skipped";
+// With a learned unit, its value in metres after each step as a last column.
+inline std::string full_header(bool learn_unit) {
+  return std::string(kFullHeader) + (learn_unit ? ",unit" : "");
+}
 inline std::string summary_header(bool with_gt) {
   return with_gt ? "epoch,step,train_loss,abs_rel,sq_rel,rms,rms_log,a1,a2,a3,ate,re,"
                    "const_abs_rel,skipped_steps,is_best"
@@ -357,6 +367,11 @@ class Trainer {
           "TrainConfig.adam.lr must be positive, got ", cfg_.adam.lr);
     check(std::isfinite(cfg_.pose_lr_scale) && cfg_.pose_lr_scale > 0,
           "TrainConfig.pose_lr_scale must be positive, got ", cfg_.pose_lr_scale);
+    check(!cfg_.learn_unit || cfg_.loss.mode == loss::LossMode::MS,
+          "TrainConfig.learn_unit: the unit is that of the visible terms of --mode MS, not ",
+          loss::mode_name(cfg_.loss.mode));
+    check(std::isfinite(cfg_.unit_lr) && cfg_.unit_lr > 0,
+          "TrainConfig.unit_lr must be positive, got ", cfg_.unit_lr);
     check(std::isfinite(cfg_.pose_scale) && cfg_.pose_scale > 0,
           "TrainConfig.pose_scale must be positive, got ", cfg_.pose_scale);
     check(cfg_.init_depth <= 0 || cfg_.pretrained_disp.empty(),
@@ -375,8 +390,10 @@ class Trainer {
     if (cfg_.init_depth > 0) model_.disp.set_initial_depth(cfg_.init_depth);
     if (!cfg_.pretrained_pose.empty()) nn::load_state<float>(model_.pose, cfg_.pretrained_pose);
     model_.pose.set_output_scale(cfg_.pose_scale);  // the same function, reparametrised
+    if (cfg_.learn_unit) model_.learn_unit(cfg_.loss.depth_unit);
     opt_ = std::make_unique<Adam<float>>(named_parameters<float>(model_), cfg_.adam);
     if (cfg_.pose_lr_scale != 1) opt_->scale_lr("pose.", cfg_.pose_lr_scale);
+    if (cfg_.learn_unit) opt_->scale_lr("unit.", cfg_.unit_lr / cfg_.adam.lr);
 
     data::DatasetOptions d;
     d.split = cfg_.split(Split::Train);
@@ -445,7 +462,8 @@ class Trainer {
     }
     std::optional<detail::CsvLog> full, summary;
     if (writer) {
-      full.emplace(dir + "/progress_log_full.csv", detail::kFullHeader, cfg_.resume, st.step, 0);
+      full.emplace(dir + "/progress_log_full.csv", detail::full_header(cfg_.learn_unit),
+                   cfg_.resume, st.step, 0);
       summary.emplace(dir + "/progress_log_summary.csv", detail::summary_header(cfg_.with_gt),
                       cfg_.resume, st.epoch, 0);
     }
@@ -471,12 +489,16 @@ class Trainer {
         ++skipped_epoch;
         say("step " + std::to_string(st.step) + " skipped: " + r.problem);
       }
-      if (full)
-        full->row({std::to_string(st.step), std::to_string(st.epoch), std::to_string(iter + 1),
-                   detail::fmt(r.loss), detail::fmt(r.rec_T), detail::fmt(r.gc_T),
-                   detail::fmt(r.rec_V), detail::fmt(r.gc_V), detail::fmt(r.smooth),
-                   detail::fmt(r.valid_T), detail::fmt(r.valid_V), detail::fmt(lambda),
-                   r.applied ? "0" : "1"});
+      if (full) {
+        std::vector<std::string> cells{
+            std::to_string(st.step), std::to_string(st.epoch), std::to_string(iter + 1),
+            detail::fmt(r.loss),     detail::fmt(r.rec_T),     detail::fmt(r.gc_T),
+            detail::fmt(r.rec_V),    detail::fmt(r.gc_V),      detail::fmt(r.smooth),
+            detail::fmt(r.valid_T),  detail::fmt(r.valid_V),   detail::fmt(lambda),
+            r.applied ? "0" : "1"};
+        if (cfg_.learn_unit) cells.push_back(detail::fmt(unit_metres()));
+        full->row(cells);
+      }
       if (ev_.on_step && writer)
         ev_.on_step(st.step, st.epoch, iter + 1, cfg_.epoch_size, r,
                     std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
@@ -541,6 +563,12 @@ class Trainer {
     for (Index j = 0; j < n; ++j)
       for (int k = 0; k < 3; ++k) s[k] += per[static_cast<std::size_t>(3 * j + k)] / double(n);
     return s;
+  }
+
+  // The visible terms' unit in metres: learned, or loss.depth_unit.
+  double unit_metres() const {
+    return model_.log_unit.defined() ? std::exp(double(model_.log_unit.value()[0]))
+                                     : cfg_.loss.depth_unit;
   }
 
   eval::EvalResult validate_with_gt() {
@@ -735,6 +763,7 @@ class Trainer {
       for (double x : v) row.push_back(detail::fmt(x));
       text = "validation loss " + detail::fmt(v[0]);
     }
+    if (cfg_.learn_unit) text += " unit " + detail::fmt(unit_metres()) + " m";
     if (group_) check_same_weights(st);
     if (!summary) return;  // not the writer
     const bool best = std::isfinite(figure) && figure < best_;
