@@ -96,8 +96,10 @@ if [ -f "$cut/checkpoint.safetensors" ] || [ -f "$cut/checkpoint.prev.safetensor
 fi
 "$train" "${args[@]}" > "$work/part.log" 2>&1 || { echo "the last part failed:"; cat "$work/part.log"; exit 1; }
 grep -q "falling back to the previous generation" "$work/part.log" && fallbacks=$((fallbacks + 1))
+runs=runs
+[ "$finished" -eq 1 ] && runs=run
 echo "$kills kills ($in_write during a checkpoint write), $fallbacks resumes from the previous" \
-  "generation, $finished runs that ended first"
+  "generation, $finished $runs that ended first"
 if [ "$n" -ge 3 ] && [ $in_write -eq 0 ]; then
   echo "no kill landed during a checkpoint write"
   exit 1
