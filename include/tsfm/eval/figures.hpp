@@ -36,22 +36,6 @@ struct FrameFigureOptions {
 };
 
 namespace detail {
-// Disparity (H·W values) through magma between vmin and vmax; where `valid` is given and 0, black.
-inline io::Image8 magma_between(const std::vector<float>& disp, float vmin, float vmax, int H,
-                                int W, const std::vector<char>* valid = nullptr) {
-  const thermal::ColorTable& magma = thermal::color_table(thermal::Colormap::Magma);
-  io::Image8 img{W, H, 3, std::vector<std::uint8_t>(disp.size() * 3, 0)};
-  for (std::size_t i = 0; i < disp.size(); ++i) {
-    if (valid && !(*valid)[i]) continue;
-    const float x = vmax > vmin ? (disp[i] - vmin) / (vmax - vmin) : 0.0f;
-    const int k = thermal::colormap_index(x);
-    for (int c = 0; c < 3; ++c)
-      img.data[3 * i + c] =
-          k < 0 ? 0 : static_cast<std::uint8_t>(magma[static_cast<std::size_t>(k)][c] * 255);
-  }
-  return img;
-}
-
 // img scaled up by an integer factor, nearest.
 inline io::Image8 zoomed(const io::Image8& img, int z) {
   io::Image8 out{img.width * z, img.height * z, 3,
@@ -119,7 +103,7 @@ inline io::Image8 frame_figure(const std::string& root, const std::string& seque
         data::read_thermal_frame(s, frame, data::eight_bit_ok(o.data)), H, W, range, o.data.camera);
     panels.emplace_back("thermal input", grey_image(th.data(), H, W));
   }
-  panels.emplace_back("ground truth", detail::magma_between(gt_disp, vmin, vmax, H, W, &valid));
+  panels.emplace_back("ground truth", magma_between(gt_disp.data(), H, W, vmin, vmax, &valid));
   const NoGradGuard no_grad;
   for (const FigureModel& m : models) {
     check(m.disp != nullptr, "frame_figure: model '", m.label, "' has no network");
@@ -134,7 +118,7 @@ inline io::Image8 frame_figure(const std::string& root, const std::string& seque
     const float scale = gt_median / percentile(pred_valid, 50);
     std::vector<float> shown(gt.size());
     for (std::size_t i = 0; i < gt.size(); ++i) shown[i] = disp.data()[i] / scale;
-    panels.emplace_back(m.label, detail::magma_between(shown, vmin, vmax, H, W));
+    panels.emplace_back(m.label, magma_between(shown.data(), H, W, vmin, vmax));
   }
   // Side by side, each label above its panel, on dark grey.
   const int z = o.zoom, gap = 8, ts = 2, label_h = detail::kGlyphHeight * ts + 10;

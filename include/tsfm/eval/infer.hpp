@@ -188,16 +188,15 @@ inline float percentile(std::vector<float>& v, double q) {
   return static_cast<float>(a + (pos - static_cast<double>(lo)) * (b - a));
 }
 
-// disp (H·W values) through magma as Monodepth2 draws it: Normalize(vmin = min, vmax = 95th
-// percentile), values above vmax take the last colour, bytes = floor(255 · colour).
-inline io::Image8 magma_disparity(const float* disp, int H, int W) {
+// disp (H·W values) through magma normalised between vmin and vmax: values above vmax take the
+// last colour, bytes = floor(255 · colour); where `valid` is given and 0, black.
+inline io::Image8 magma_between(const float* disp, int H, int W, float vmin, float vmax,
+                                const std::vector<char>* valid = nullptr) {
   const std::size_t n = static_cast<std::size_t>(H) * W;
-  std::vector<float> v(disp, disp + n);
-  const float vmin = *std::min_element(v.begin(), v.end());
-  const float vmax = percentile(v, 95);
   const thermal::ColorTable& magma = thermal::color_table(thermal::Colormap::Magma);
-  io::Image8 img{W, H, 3, std::vector<std::uint8_t>(n * 3)};
+  io::Image8 img{W, H, 3, std::vector<std::uint8_t>(n * 3, 0)};
   for (std::size_t i = 0; i < n; ++i) {
+    if (valid && !(*valid)[i]) continue;
     const float x = vmax > vmin ? (disp[i] - vmin) / (vmax - vmin) : 0.0f;
     const int k = thermal::colormap_index(x);
     for (int c = 0; c < 3; ++c)
@@ -205,6 +204,15 @@ inline io::Image8 magma_disparity(const float* disp, int H, int W) {
           k < 0 ? 0 : static_cast<std::uint8_t>(magma[static_cast<std::size_t>(k)][c] * 255);
   }
   return img;
+}
+
+// disp (H·W values) through magma as Monodepth2 draws it: Normalize(vmin = min, vmax = 95th
+// percentile).
+inline io::Image8 magma_disparity(const float* disp, int H, int W) {
+  std::vector<float> v(disp, disp + static_cast<std::size_t>(H) * W);
+  const float vmin = *std::min_element(v.begin(), v.end());
+  const float vmax = percentile(v, 95);
+  return magma_between(disp, H, W, vmin, vmax);
 }
 
 // depth (H·W values) as 16-bit: round(depth · 1000) clamped to 65535, 0 where not positive finite.
