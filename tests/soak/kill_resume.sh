@@ -59,13 +59,14 @@ while [ $kills -lt "$n" ]; do
   kind=random
   if [ $(( (kills + 1) % 3 )) -eq 0 ]; then
     kind="before a checkpoint write was seen"
-    for _ in $(seq 1 3000); do
+    # Waits as long as the part runs, however slow the build (sanitizers) or the machine: the
+    # part ends by itself, so this ends too.
+    while kill -0 $pid 2>/dev/null; do
       # This process's own temporary (a killed one's is removed when the next one starts).
       if compgen -G "$cut/checkpoint.safetensors.tmp.$pid.*" > /dev/null; then
         kind="during a checkpoint write"
         break
       fi
-      kill -0 $pid 2>/dev/null || break
       sleep 0.005
     done
   else
