@@ -25,6 +25,15 @@ set(data_io_batch 3)
 set(train_eval_batch 2)
 
 # doctest's main, compiled once for every test binary.
+# Under the sanitizers (scripts/test --sanitize) every process runs several times slower: the
+# timeouts of the long tests stretch with it.
+set(TSFM_TIMEOUT_SCALE 1)
+if(TSFM_SANITIZE)
+  set(TSFM_TIMEOUT_SCALE 4)
+endif()
+math(EXPR TSFM_TIMEOUT_600 "600 * ${TSFM_TIMEOUT_SCALE}")
+math(EXPR TSFM_TIMEOUT_1200 "1200 * ${TSFM_TIMEOUT_SCALE}")
+
 add_library(tsfm_test_main OBJECT test_main.cpp)
 target_link_libraries(tsfm_test_main PRIVATE doctest::doctest)
 
@@ -76,14 +85,14 @@ if(TSFM_MPI)
   set(TSFM_MPI_ENV OMP_NUM_THREADS=1 OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
       OMPI_MCA_rmaps_base_oversubscribe=1 OMPI_MCA_plm=isolated)
   add_test(NAME mpi_data_parallel COMMAND ${TSFM_MPIRUN} $<TARGET_FILE:tsfm_test_mpi>)
-  set_tests_properties(mpi_data_parallel PROPERTIES LABELS mpi PROCESSORS 2 TIMEOUT 600
+  set_tests_properties(mpi_data_parallel PROPERTIES LABELS mpi PROCESSORS 2 TIMEOUT ${TSFM_TIMEOUT_600}
                        ENVIRONMENT "${TSFM_MPI_ENV}")
   if(TSFM_BUILD_EXAMPLES)
     string(REPLACE ";" " " mpirun_line "${TSFM_MPIRUN}")
     add_test(NAME mpi_killed_rank
       COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/mpi_kill.sh "${mpirun_line}" $<TARGET_FILE:tsfm-train>
               ${PROJECT_SOURCE_DIR}/data/sample ${CMAKE_CURRENT_BINARY_DIR}/mpi_kill)
-    set_tests_properties(mpi_killed_rank PROPERTIES LABELS mpi PROCESSORS 2 TIMEOUT 600
+    set_tests_properties(mpi_killed_rank PROPERTIES LABELS mpi PROCESSORS 2 TIMEOUT ${TSFM_TIMEOUT_600}
                          ENVIRONMENT "${TSFM_MPI_ENV}")
   endif()
 endif()
@@ -113,7 +122,7 @@ if(TSFM_BUILD_EXAMPLES)
     COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/soak/kill_resume.sh ${TSFM_SOAK_KILLS}
             $<TARGET_FILE:tsfm-train> ${PROJECT_SOURCE_DIR}/data/sample
             ${CMAKE_CURRENT_BINARY_DIR}/kill_soak)
-  set_tests_properties(kill_soak PROPERTIES LABELS train_eval PROCESSORS 2 COST 95 TIMEOUT 1200)
+  set_tests_properties(kill_soak PROPERTIES LABELS train_eval PROCESSORS 2 COST 95 TIMEOUT ${TSFM_TIMEOUT_1200})
   # The real datasets' layouts: synthesised as distributed, prepared, trained on and evaluated.
   add_test(NAME datasets_prepare_train_eval
     COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/datasets.sh $<TARGET_FILE_DIR:tsfm-train>
