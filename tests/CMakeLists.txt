@@ -84,6 +84,11 @@ if(TSFM_MPI)
   set(TSFM_MPIRUN ${MPIEXEC_EXECUTABLE} ${MPIEXEC_NUMPROC_FLAG} 2 --oversubscribe)
   set(TSFM_MPI_ENV OMP_NUM_THREADS=1 OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
       OMPI_MCA_rmaps_base_oversubscribe=1 OMPI_MCA_plm=isolated)
+  # OpenMPI's components stay loaded until exit, so that LeakSanitizer can name the library that
+  # allocated what they keep (tests/lsan.supp), instead of an unloaded, unknown module.
+  if(TSFM_SANITIZE)
+    list(APPEND TSFM_MPI_ENV OMPI_MCA_mca_base_component_disable_dlclose=1)
+  endif()
   add_test(NAME mpi_data_parallel COMMAND ${TSFM_MPIRUN} $<TARGET_FILE:tsfm_test_mpi>)
   set_tests_properties(mpi_data_parallel PROPERTIES LABELS mpi PROCESSORS 2 TIMEOUT ${TSFM_TIMEOUT_600}
                        ENVIRONMENT "${TSFM_MPI_ENV}")
