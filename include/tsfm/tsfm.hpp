@@ -24,6 +24,7 @@
 #include "eval/infer.hpp"
 #include "eval/pose_metrics.hpp"
 #include "eval/trajectory.hpp"
+#include "geometry/derotate.hpp"
 #include "geometry/flow_reversal.hpp"
 #include "geometry/forward_warp.hpp"
 #include "geometry/inverse_warp.hpp"

@@ -5,6 +5,8 @@
 // - pose_vec2mat: (N, 6) -> (N, 3, 4), differentiable.
 // - conjugate_pose: P ↦ T·P·T⁻¹ (top 3 × 4) for a fixed rigid transform T (no gradient to T),
 //   e.g. the thermal pose carried into the visible camera, P_V = T_{T→V}·P_T·T_{V→T}.
+// - premultiply_rotation: P ↦ R·P for fixed rotations R (no gradient to R), e.g. a derotated
+//   pair's residual motion composed with the rotation it was derotated by (geometry/derotate.hpp).
 // - Plain Eigen helpers (no tape): euler_to_rotation, se3_compose, se3_inverse, se3_at.
 // Poses are a few numbers per image: loops are serial, arithmetic in double.
 #pragma once
@@ -203,6 +205,51 @@ Var<T> conjugate_pose(const Var<T>& P, const Tensor<T>& T_t2v) {
   conjugate_pose_forward(out, P.value(), T_t2v);
   return detail::record<T>("conjugate_pose", std::move(out), {P}, [T_t2v](Node<T>& self) {
     conjugate_pose_backward(*detail::input_grad(self, 0), self.grad, T_t2v);
+  });
+}
+
+// ---- premultiply_rotation ----------------------------------------------------------------------
+
+// out[n] = R[n]·P[n]: (3 × 3)·(3 × 4), i.e. [R·Rp | R·tp], the motion P followed by the rotation R.
+template <class T>
+void premultiply_rotation_forward(Tensor<T>& out, const Tensor<T>& P, const Tensor<T>& R) {
+  for (Index n = 0; n < P.dim(0); ++n)
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 4; ++j) {
+        double acc = 0;
+        for (int k = 0; k < 3; ++k)
+          acc += double(R[n * 9 + i * 3 + k]) * double(P[n * 12 + k * 4 + j]);
+        out[n * 12 + i * 4 + j] = T(acc);
+      }
+}
+
+// out = R·P  =>  dP += Rᵀ·dOut.
+template <class T>
+void premultiply_rotation_backward(Tensor<T>& dP, const Tensor<T>& dOut, const Tensor<T>& R) {
+  for (Index n = 0; n < dP.dim(0); ++n)
+    for (int k = 0; k < 3; ++k)
+      for (int j = 0; j < 4; ++j) {
+        double acc = 0;
+        for (int i = 0; i < 3; ++i)
+          acc += double(R[n * 9 + i * 3 + k]) * double(dOut[n * 12 + i * 4 + j]);
+        dP[n * 12 + k * 4 + j] += T(acc);
+      }
+}
+
+// P (N, 3, 4), R (N, 3, 3) finite, no gradient -> (N, 3, 4) R·P
+template <class T>
+Var<T> premultiply_rotation(const Var<T>& P, const Tensor<T>& R) {
+  const Shape& s = P.shape();
+  check(s.rank() == 3 && s[1] == 3 && s[2] == 4, "premultiply_rotation: P must be (N, 3, 4), got ",
+        s.str());
+  check(R.rank() == 3 && R.dim(0) == s[0] && R.dim(1) == 3 && R.dim(2) == 3,
+        "premultiply_rotation: R must be (", s[0], ", 3, 3) for P ", s.str(), ", got ",
+        R.shape().str());
+  check(R.vec().allFinite(), "premultiply_rotation: R has a non-finite entry");
+  Tensor<T> out(s);
+  premultiply_rotation_forward(out, P.value(), R);
+  return detail::record<T>("premultiply_rotation", std::move(out), {P}, [R](Node<T>& self) {
+    premultiply_rotation_backward(*detail::input_grad(self, 0), self.grad, R);
   });
 }
 

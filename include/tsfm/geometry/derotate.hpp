@@ -1,0 +1,309 @@
+// Derotation of an image pair: the rotation between two views estimated by direct alignment, and
+// the reference resampled by it, so that what is left between the pair is the translation's
+// parallax. A pose network sees the rotation's flow (several pixels a frame for a handheld
+// camera) far more easily than the translation's (under a pixel), and from scratch it does not
+// learn the translation at all while the rotation is in the pair (docs/experiments.md, "Poses
+// under rotation"); on the derotated pair it does.
+//
+// Conventions: pixel (x, y) is at the centre of column x, row y; K maps camera rays to pixels.
+// A rotation-only motion maps a target pixel p to K·R·K⁻¹·p in the reference, whatever the depth.
+// - align_rotation(tgt, ref, K): the R that best maps tgt onto ref so, by Gauss–Newton on
+//   Σ (ref(K·R·K⁻¹·p) − tgt(p))² over an image pyramid, R updated as R·Exp(δ); pixels that map
+//   outside the reference are left out. Returns the identity where the alignment fails (too few
+//   pixels in view, a singular system, an angle over AlignOptions::max_angle).
+//   align_rotation_naive is the same with central differences of the warped image in place of
+//   the analytic Jacobian (the check of the fast one).
+// - rotate_image(img, K, R): out(p) = img(K·R·K⁻¹·p), bilinear, clamped at the border: the
+//   reference as a camera that had not rotated would see it. Then the motion target → reference
+//   is R·P for the motion P target → resampled reference (premultiply_rotation).
+// Arithmetic in double; pairs in parallel over N, each pair serial: the same numbers at any
+// thread count. No gradient: the rotations and images are inputs to the networks and the loss.
+#pragma once
+#include <Eigen/Cholesky>
+#include <Eigen/Core>
+#include <Eigen/LU>
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "../core/error.hpp"
+#include "../core/parallel.hpp"
+#include "../core/tensor.hpp"
+
+namespace tsfm {
+
+struct AlignOptions {
+  int iterations = 10;        // Gauss–Newton steps at most, per pyramid level
+  int coarsest_side = 32;     // pyramid levels are added while the smaller side stays at least this
+  double max_angle = 0.5;     // radians; a larger estimate is taken as a failure (the identity)
+  double min_in_view = 0.25;  // of a level's pixels, for a step to be taken
+};
+
+namespace detail {
+
+struct AlignLevel {
+  Index h = 0, w = 0;
+  Eigen::Matrix3d K;
+  std::vector<double> tgt, ref, gx, gy;  // (h, w) each; gx, gy: the reference's gradient
+};
+
+// Bilinear sample of img (h, w) at (u, v) inside [0, w - 1] × [0, h - 1].
+inline double bilinear(const std::vector<double>& img, Index h, Index w, double u, double v) {
+  const Index x0 = std::min(Index(u), w - 2), y0 = std::min(Index(v), h - 2);
+  const double a = u - double(x0), b = v - double(y0);
+  const double* r0 = img.data() + y0 * w + x0;
+  const double* r1 = r0 + w;
+  return (1 - b) * ((1 - a) * r0[0] + a * r0[1]) + b * ((1 - a) * r1[0] + a * r1[1]);
+}
+
+// Level l + 1 of a pyramid: 2 × 2 means, and K for pixel centres, c' = (c + 0.5) / 2 - 0.5.
+inline AlignLevel half_level(const AlignLevel& a) {
+  AlignLevel b;
+  b.h = a.h / 2, b.w = a.w / 2;
+  b.K = a.K;
+  b.K.row(0) *= 0.5, b.K.row(1) *= 0.5;
+  b.K(0, 2) = (a.K(0, 2) + 0.5) * 0.5 - 0.5, b.K(1, 2) = (a.K(1, 2) + 0.5) * 0.5 - 0.5;
+  b.K(2, 2) = 1;
+  const auto half = [&](const std::vector<double>& s) {
+    std::vector<double> d(std::size_t(b.h * b.w));
+    for (Index y = 0; y < b.h; ++y)
+      for (Index x = 0; x < b.w; ++x) {
+        const double* p = s.data() + 2 * y * a.w + 2 * x;
+        d[std::size_t(y * b.w + x)] = 0.25 * (p[0] + p[1] + p[a.w] + p[a.w + 1]);
+      }
+    return d;
+  };
+  b.tgt = half(a.tgt), b.ref = half(a.ref);
+  return b;
+}
+
+// Central differences of the reference (one-sided at the border).
+inline void gradients(AlignLevel& l) {
+  l.gx.assign(l.ref.size(), 0), l.gy.assign(l.ref.size(), 0);
+  for (Index y = 0; y < l.h; ++y)
+    for (Index x = 0; x < l.w; ++x) {
+      const Index x0 = std::max<Index>(x - 1, 0), x1 = std::min(x + 1, l.w - 1);
+      const Index y0 = std::max<Index>(y - 1, 0), y1 = std::min(y + 1, l.h - 1);
+      const std::size_t i = std::size_t(y * l.w + x);
+      l.gx[i] =
+          (l.ref[std::size_t(y * l.w + x1)] - l.ref[std::size_t(y * l.w + x0)]) / double(x1 - x0);
+      l.gy[i] =
+          (l.ref[std::size_t(y1 * l.w + x)] - l.ref[std::size_t(y0 * l.w + x)]) / double(y1 - y0);
+    }
+}
+
+inline std::vector<AlignLevel> align_pyramid(const float* tgt, const float* ref, Index H, Index W,
+                                             const Eigen::Matrix3d& K, int coarsest_side) {
+  std::vector<AlignLevel> levels(1);
+  levels[0].h = H, levels[0].w = W, levels[0].K = K;
+  levels[0].tgt.assign(tgt, tgt + H * W), levels[0].ref.assign(ref, ref + H * W);
+  while (levels.size() < 6 && std::min(levels.back().h, levels.back().w) / 2 >= coarsest_side)
+    levels.push_back(half_level(levels.back()));
+  for (AlignLevel& l : levels) gradients(l);
+  return levels;
+}
+
+// Exp of the skew matrix of w (Rodrigues).
+inline Eigen::Matrix3d so3_exp(const Eigen::Vector3d& w) {
+  const double t = w.norm();
+  Eigen::Matrix3d S;
+  S << 0, -w(2), w(1), w(2), 0, -w(0), -w(1), w(0), 0;
+  if (t < 1e-12) return Eigen::Matrix3d::Identity() + S;
+  return Eigen::Matrix3d::Identity() + std::sin(t) / t * S + (1 - std::cos(t)) / (t * t) * S * S;
+}
+
+inline double rotation_angle(const Eigen::Matrix3d& R) {
+  return std::acos(std::clamp((R.trace() - 1) / 2, -1.0, 1.0));
+}
+
+// One pyramid's Gauss–Newton with a Jacobian per pixel from `jacobian(level, R, x, y, J, e)`
+// (false: the pixel is out of view).
+template <class Jac>
+Eigen::Matrix3d align_levels(std::vector<AlignLevel>& levels, const AlignOptions& o,
+                             Jac&& jacobian) {
+  Eigen::Matrix3d R = Eigen::Matrix3d::Identity();
+  for (auto l = levels.rbegin(); l != levels.rend(); ++l) {
+    for (int it = 0; it < o.iterations; ++it) {
+      Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
+      Eigen::Vector3d g = Eigen::Vector3d::Zero();
+      Index in_view = 0;
+      Eigen::Vector3d J;
+      double e = 0;
+      for (Index y = 0; y < l->h; ++y)
+        for (Index x = 0; x < l->w; ++x) {
+          if (!jacobian(*l, R, x, y, J, e)) continue;
+          A.noalias() += J * J.transpose();
+          g += J * e;
+          ++in_view;
+        }
+      if (double(in_view) < o.min_in_view * double(l->h * l->w)) break;
+      const Eigen::LDLT<Eigen::Matrix3d> ldlt(A);
+      if (ldlt.info() != Eigen::Success || !(ldlt.rcond() > 1e-12)) break;
+      const Eigen::Vector3d d = -ldlt.solve(g);
+      if (!d.allFinite()) break;
+      R = R * so3_exp(d);
+      if (d.norm() < 1e-7) break;
+    }
+  }
+  if (!R.allFinite() || rotation_angle(R) > o.max_angle) return Eigen::Matrix3d::Identity();
+  return R;
+}
+
+// Where target pixel (x, y) of level l lands in the reference under R: w = K·R·K⁻¹·(x, y, 1).
+inline bool warp_pixel(const AlignLevel& l, const Eigen::Matrix3d& KRKi, double x, double y,
+                       double& u, double& v) {
+  const Eigen::Vector3d w = KRKi * Eigen::Vector3d(x, y, 1);
+  if (!(w(2) > 1e-9)) return false;
+  u = w(0) / w(2), v = w(1) / w(2);
+  return u >= 0 && v >= 0 && u <= double(l.w - 1) && v <= double(l.h - 1);
+}
+
+}  // namespace detail
+
+// tgt, ref (H, W) one channel; K (3 × 3) -> R with ref(K·R·K⁻¹·p) ≈ tgt(p)
+inline Eigen::Matrix3d align_rotation(const float* tgt, const float* ref, Index H, Index W,
+                                      const Eigen::Matrix3d& K, const AlignOptions& o = {}) {
+  check(H >= 2 && W >= 2, "align_rotation: images must be at least 2 x 2, got ", H, " x ", W);
+  std::vector<detail::AlignLevel> levels =
+      detail::align_pyramid(tgt, ref, H, W, K, o.coarsest_side);
+  Eigen::Matrix3d KR, Ki;
+  const detail::AlignLevel* cached = nullptr;
+  Eigen::Matrix3d cachedR = Eigen::Matrix3d::Zero();
+  // e(δ) = ref(π(K·R·Exp(δ)·d)) − tgt(p), d = K⁻¹·p. At δ = 0, with q = R·d and w = K·q:
+  // ∂q/∂δ = −R·[d]×, ∂(u, v)/∂w = [1/w₂, 0, −w₀/w₂²; 0, 1/w₂, −w₁/w₂²], and
+  // J = [gx, gy](u, v) · ∂(u, v)/∂w · K · (−R·[d]×).
+  const auto jacobian = [&](const detail::AlignLevel& l, const Eigen::Matrix3d& R, Index x, Index y,
+                            Eigen::Vector3d& J, double& e) {
+    if (cached != &l || cachedR != R) {
+      Ki = l.K.inverse(), KR = l.K * R, cached = &l, cachedR = R;
+    }
+    const Eigen::Vector3d d = Ki * Eigen::Vector3d(double(x), double(y), 1);
+    const Eigen::Vector3d w = KR * d;
+    if (!(w(2) > 1e-9)) return false;
+    const double u = w(0) / w(2), v = w(1) / w(2);
+    if (!(u >= 0 && v >= 0 && u <= double(l.w - 1) && v <= double(l.h - 1))) return false;
+    const double gx = detail::bilinear(l.gx, l.h, l.w, u, v);
+    const double gy = detail::bilinear(l.gy, l.h, l.w, u, v);
+    const Eigen::RowVector3d dw(gx / w(2), gy / w(2), -(gx * w(0) + gy * w(1)) / (w(2) * w(2)));
+    Eigen::Matrix3d Dx;  // [d]×
+    Dx << 0, -d(2), d(1), d(2), 0, -d(0), -d(1), d(0), 0;
+    J = -(dw * KR * Dx).transpose();
+    e = detail::bilinear(l.ref, l.h, l.w, u, v) - l.tgt[std::size_t(y * l.w + x)];
+    return true;
+  };
+  return detail::align_levels(levels, o, jacobian);
+}
+
+// The same by central differences of the warped reference (step 1e-4 rad): the plain version.
+inline Eigen::Matrix3d align_rotation_naive(const float* tgt, const float* ref, Index H, Index W,
+                                            const Eigen::Matrix3d& K, const AlignOptions& o = {}) {
+  check(H >= 2 && W >= 2, "align_rotation: images must be at least 2 x 2, got ", H, " x ", W);
+  std::vector<detail::AlignLevel> levels =
+      detail::align_pyramid(tgt, ref, H, W, K, o.coarsest_side);
+  const double h = 1e-4;
+  const auto jacobian = [&](const detail::AlignLevel& l, const Eigen::Matrix3d& R, Index x, Index y,
+                            Eigen::Vector3d& J, double& e) {
+    const Eigen::Matrix3d Ki = l.K.inverse();
+    double u, v;
+    if (!detail::warp_pixel(l, l.K * R * Ki, double(x), double(y), u, v)) return false;
+    for (int c = 0; c < 3; ++c) {
+      double val[2];
+      for (int s = 0; s < 2; ++s) {
+        Eigen::Vector3d dv = Eigen::Vector3d::Zero();
+        dv(c) = s ? -h : h;
+        double us, vs;
+        if (!detail::warp_pixel(l, l.K * R * detail::so3_exp(dv) * Ki, double(x), double(y), us,
+                                vs))
+          return false;
+        val[s] = detail::bilinear(l.ref, l.h, l.w, us, vs);
+      }
+      J(c) = (val[0] - val[1]) / (2 * h);
+    }
+    e = detail::bilinear(l.ref, l.h, l.w, u, v) - l.tgt[std::size_t(y * l.w + x)];
+    return true;
+  };
+  return detail::align_levels(levels, o, jacobian);
+}
+
+// tgt, ref (N, C, H, W), K (N, 3, 3) -> (N, 3, 3): each pair's rotation (align_rotation of the
+// channels' means).
+template <class T>
+Tensor<T> align_rotations(const Tensor<T>& tgt, const Tensor<T>& ref, const Tensor<T>& K,
+                          const AlignOptions& o = {}) {
+  check(tgt.rank() == 4 && tgt.shape() == ref.shape(), "align_rotations: tgt ", tgt.shape().str(),
+        " and ref ", ref.shape().str(), " must be the same (N, C, H, W)");
+  const Index N = tgt.dim(0), C = tgt.dim(1), H = tgt.dim(2), W = tgt.dim(3);
+  check(K.rank() == 3 && K.dim(0) == N && K.dim(1) == 3 && K.dim(2) == 3,
+        "align_rotations: K must be (", N, ", 3, 3), got ", K.shape().str());
+  Tensor<T> R({N, 3, 3});
+  parallel_for(
+      N,
+      [&](Index n) {
+        std::vector<float> a(std::size_t(H * W), 0.f), b(std::size_t(H * W), 0.f);
+        for (Index c = 0; c < C; ++c)
+          for (Index i = 0; i < H * W; ++i) {
+            a[std::size_t(i)] += float(tgt[(n * C + c) * H * W + i]) / float(C);
+            b[std::size_t(i)] += float(ref[(n * C + c) * H * W + i]) / float(C);
+          }
+        Eigen::Matrix3d Kn;
+        for (int i = 0; i < 9; ++i) Kn(i / 3, i % 3) = double(K[n * 9 + i]);
+        const Eigen::Matrix3d Rn = align_rotation(a.data(), b.data(), H, W, Kn, o);
+        for (int i = 0; i < 9; ++i) R[n * 9 + i] = T(Rn(i / 3, i % 3));
+      },
+      N * H * W * 100);
+  return R;
+}
+
+// img (N, C, H, W), K (N, 3, 3), R (N, 3, 3) -> (N, C, H, W): out(p) = img(K·R·K⁻¹·p), bilinear,
+// positions clamped to the image.
+template <class T>
+Tensor<T> rotate_images(const Tensor<T>& img, const Tensor<T>& K, const Tensor<T>& R) {
+  check(img.rank() == 4, "rotate_images: img must be (N, C, H, W), got ", img.shape().str());
+  const Index N = img.dim(0), C = img.dim(1), H = img.dim(2), W = img.dim(3);
+  check(H >= 2 && W >= 2, "rotate_images: images must be at least 2 x 2, got ", H, " x ", W);
+  check(K.rank() == 3 && K.dim(0) == N && K.dim(1) == 3 && K.dim(2) == 3,
+        "rotate_images: K must be (", N, ", 3, 3), got ", K.shape().str());
+  check(R.rank() == 3 && R.dim(0) == N && R.dim(1) == 3 && R.dim(2) == 3,
+        "rotate_images: R must be (", N, ", 3, 3), got ", R.shape().str());
+  Tensor<T> out(img.shape());
+  parallel_for(
+      N,
+      [&](Index n) {
+        Eigen::Matrix3d Kn, Rn;
+        for (int i = 0; i < 9; ++i)
+          Kn(i / 3, i % 3) = double(K[n * 9 + i]), Rn(i / 3, i % 3) = double(R[n * 9 + i]);
+        const Eigen::Matrix3d M = Kn * Rn * Kn.inverse();
+        for (Index y = 0; y < H; ++y)
+          for (Index x = 0; x < W; ++x) {
+            const Eigen::Vector3d w = M * Eigen::Vector3d(double(x), double(y), 1);
+            // Behind the camera (a rotation over 90 degrees) samples the nearest corner: clamped.
+            const double z = w(2) > 1e-9 ? w(2) : 1e-9;
+            const double u = std::clamp(w(0) / z, 0.0, double(W - 1));
+            const double v = std::clamp(w(1) / z, 0.0, double(H - 1));
+            const Index x0 = std::min(Index(u), W - 2), y0 = std::min(Index(v), H - 2);
+            const double a = u - double(x0), b = v - double(y0);
+            for (Index c = 0; c < C; ++c) {
+              const T* p = img.data() + ((n * C + c) * H + y0) * W + x0;
+              out[((n * C + c) * H + y) * W + x] =
+                  T((1 - b) * ((1 - a) * double(p[0]) + a * double(p[1])) +
+                    b * ((1 - a) * double(p[W]) + a * double(p[W + 1])));
+            }
+          }
+      },
+      N * C * H * W * 20);
+  return out;
+}
+
+// R (N, 3, 3) -> Rᵀ per item: the rotation of the pair the other way round.
+template <class T>
+Tensor<T> transpose_rotations(const Tensor<T>& R) {
+  check(R.rank() == 3 && R.dim(1) == 3 && R.dim(2) == 3,
+        "transpose_rotations: R must be (N, 3, 3), got ", R.shape().str());
+  Tensor<T> out(R.shape());
+  for (Index n = 0; n < R.dim(0); ++n)
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) out[n * 9 + i * 3 + j] = R[n * 9 + j * 3 + i];
+  return out;
+}
+
+}  // namespace tsfm
