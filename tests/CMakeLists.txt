@@ -85,10 +85,13 @@ if(TSFM_MPI)
   set(TSFM_MPIRUN ${MPIEXEC_EXECUTABLE} ${MPIEXEC_NUMPROC_FLAG} 2 --oversubscribe)
   set(TSFM_MPI_ENV OMP_NUM_THREADS=1 OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
       OMPI_MCA_rmaps_base_oversubscribe=1 OMPI_MCA_plm=isolated)
-  # OpenMPI's components stay loaded until exit, so that LeakSanitizer can name the library that
-  # allocated what they keep (tests/lsan.supp), instead of an unloaded, unknown module.
+  # Under the sanitizers the MPI tests run without LeakSanitizer (AddressSanitizer and UBSan stay
+  # on): OpenMPI 4.1 unloads its components (mca_*.so) in MPI_Finalize, so what they keep is
+  # reported from unknown modules that no suppression can name, and it has no setting that keeps
+  # them loaded. Leaks of the project's own code are checked by every other test.
   if(TSFM_SANITIZE)
-    list(APPEND TSFM_MPI_ENV OMPI_MCA_mca_base_component_disable_dlclose=1)
+    list(APPEND TSFM_MPI_ENV
+         ASAN_OPTIONS=abort_on_error=1:detect_leaks=0:strict_string_checks=1)
   endif()
   add_test(NAME mpi_data_parallel COMMAND ${TSFM_MPIRUN} $<TARGET_FILE:tsfm_test_mpi>)
   set_tests_properties(mpi_data_parallel PROPERTIES LABELS mpi PROCESSORS 2 TIMEOUT ${TSFM_TIMEOUT_600}
