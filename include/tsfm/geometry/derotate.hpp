@@ -47,12 +47,13 @@ struct AlignLevel {
   std::vector<double> tgt, ref, gx, gy;  // (h, w) each; gx, gy: the reference's gradient
 };
 
-// Bilinear sample of img (h, w) at (u, v) inside [0, w - 1] × [0, h - 1].
-inline double bilinear(const std::vector<double>& img, Index h, Index w, double u, double v) {
+// Bilinear sample of img (h, w) at (u, v) inside [0, w - 1] × [0, h - 1], in double.
+template <class P>
+double bilinear(const P* img, Index h, Index w, double u, double v) {
   const Index x0 = std::min(Index(u), w - 2), y0 = std::min(Index(v), h - 2);
   const double a = u - double(x0), b = v - double(y0);
-  const double* r0 = img.data() + y0 * w + x0;
-  const double* r1 = r0 + w;
+  const P* r0 = img + y0 * w + x0;
+  const P* r1 = r0 + w;
   return (1 - b) * ((1 - a) * r0[0] + a * r0[1]) + b * ((1 - a) * r1[0] + a * r1[1]);
 }
 
@@ -116,11 +117,11 @@ inline double rotation_angle(const Eigen::Matrix3d& R) {
   return std::acos(std::clamp((R.trace() - 1) / 2, -1.0, 1.0));
 }
 
-// One pyramid's Gauss–Newton with a Jacobian per pixel from `jacobian(level, R, x, y, J, e)`
-// (false: the pixel is out of view).
-template <class Jac>
+// One pyramid's Gauss–Newton. prepare(level, R), once an iteration, gives the per-pixel
+// jacobian(x, y, J, e) (false: the pixel is out of view).
+template <class Prepare>
 Eigen::Matrix3d align_levels(std::vector<AlignLevel>& levels, const AlignOptions& o,
-                             Jac&& jacobian) {
+                             Prepare&& prepare) {
   Eigen::Matrix3d R = Eigen::Matrix3d::Identity();
   for (auto l = levels.rbegin(); l != levels.rend(); ++l) {
     for (int it = 0; it < o.iterations; ++it) {
@@ -129,9 +130,10 @@ Eigen::Matrix3d align_levels(std::vector<AlignLevel>& levels, const AlignOptions
       Index in_view = 0;
       Eigen::Vector3d J;
       double e = 0;
+      const auto jacobian = prepare(*l, R);
       for (Index y = 0; y < l->h; ++y)
         for (Index x = 0; x < l->w; ++x) {
-          if (!jacobian(*l, R, x, y, J, e)) continue;
+          if (!jacobian(x, y, J, e)) continue;
           A.noalias() += J * J.transpose();
           g += J * e;
           ++in_view;
@@ -166,32 +168,28 @@ inline Eigen::Matrix3d align_rotation(const float* tgt, const float* ref, Index 
   check(H >= 2 && W >= 2, "align_rotation: images must be at least 2 x 2, got ", H, " x ", W);
   std::vector<detail::AlignLevel> levels =
       detail::align_pyramid(tgt, ref, H, W, K, o.coarsest_side);
-  Eigen::Matrix3d KR, Ki;
-  const detail::AlignLevel* cached = nullptr;
-  Eigen::Matrix3d cachedR = Eigen::Matrix3d::Zero();
   // e(δ) = ref(π(K·R·Exp(δ)·d)) − tgt(p), d = K⁻¹·p. At δ = 0, with q = R·d and w = K·q:
   // ∂q/∂δ = −R·[d]×, ∂(u, v)/∂w = [1/w₂, 0, −w₀/w₂²; 0, 1/w₂, −w₁/w₂²], and
   // J = [gx, gy](u, v) · ∂(u, v)/∂w · K · (−R·[d]×).
-  const auto jacobian = [&](const detail::AlignLevel& l, const Eigen::Matrix3d& R, Index x, Index y,
-                            Eigen::Vector3d& J, double& e) {
-    if (cached != &l || cachedR != R) {
-      Ki = l.K.inverse(), KR = l.K * R, cached = &l, cachedR = R;
-    }
-    const Eigen::Vector3d d = Ki * Eigen::Vector3d(double(x), double(y), 1);
-    const Eigen::Vector3d w = KR * d;
-    if (!(w(2) > 1e-9)) return false;
-    const double u = w(0) / w(2), v = w(1) / w(2);
-    if (!(u >= 0 && v >= 0 && u <= double(l.w - 1) && v <= double(l.h - 1))) return false;
-    const double gx = detail::bilinear(l.gx, l.h, l.w, u, v);
-    const double gy = detail::bilinear(l.gy, l.h, l.w, u, v);
-    const Eigen::RowVector3d dw(gx / w(2), gy / w(2), -(gx * w(0) + gy * w(1)) / (w(2) * w(2)));
-    Eigen::Matrix3d Dx;  // [d]×
-    Dx << 0, -d(2), d(1), d(2), 0, -d(0), -d(1), d(0), 0;
-    J = -(dw * KR * Dx).transpose();
-    e = detail::bilinear(l.ref, l.h, l.w, u, v) - l.tgt[std::size_t(y * l.w + x)];
-    return true;
+  const auto prepare = [](const detail::AlignLevel& l, const Eigen::Matrix3d& R) {
+    const Eigen::Matrix3d Ki = l.K.inverse(), KR = l.K * R;
+    return [&l, Ki, KR](Index x, Index y, Eigen::Vector3d& J, double& e) {
+      const Eigen::Vector3d d = Ki * Eigen::Vector3d(double(x), double(y), 1);
+      const Eigen::Vector3d w = KR * d;
+      if (!(w(2) > 1e-9)) return false;
+      const double u = w(0) / w(2), v = w(1) / w(2);
+      if (!(u >= 0 && v >= 0 && u <= double(l.w - 1) && v <= double(l.h - 1))) return false;
+      const double gx = detail::bilinear(l.gx.data(), l.h, l.w, u, v);
+      const double gy = detail::bilinear(l.gy.data(), l.h, l.w, u, v);
+      const Eigen::RowVector3d dw(gx / w(2), gy / w(2), -(gx * w(0) + gy * w(1)) / (w(2) * w(2)));
+      Eigen::Matrix3d Dx;  // [d]×
+      Dx << 0, -d(2), d(1), d(2), 0, -d(0), -d(1), d(0), 0;
+      J = -(dw * KR * Dx).transpose();
+      e = detail::bilinear(l.ref.data(), l.h, l.w, u, v) - l.tgt[std::size_t(y * l.w + x)];
+      return true;
+    };
   };
-  return detail::align_levels(levels, o, jacobian);
+  return detail::align_levels(levels, o, prepare);
 }
 
 // The same by central differences of the warped reference (step 1e-4 rad): the plain version.
@@ -201,28 +199,29 @@ inline Eigen::Matrix3d align_rotation_naive(const float* tgt, const float* ref, 
   std::vector<detail::AlignLevel> levels =
       detail::align_pyramid(tgt, ref, H, W, K, o.coarsest_side);
   const double h = 1e-4;
-  const auto jacobian = [&](const detail::AlignLevel& l, const Eigen::Matrix3d& R, Index x, Index y,
-                            Eigen::Vector3d& J, double& e) {
-    const Eigen::Matrix3d Ki = l.K.inverse();
-    double u, v;
-    if (!detail::warp_pixel(l, l.K * R * Ki, double(x), double(y), u, v)) return false;
-    for (int c = 0; c < 3; ++c) {
-      double val[2];
-      for (int s = 0; s < 2; ++s) {
-        Eigen::Vector3d dv = Eigen::Vector3d::Zero();
-        dv(c) = s ? -h : h;
-        double us, vs;
-        if (!detail::warp_pixel(l, l.K * R * detail::so3_exp(dv) * Ki, double(x), double(y), us,
-                                vs))
-          return false;
-        val[s] = detail::bilinear(l.ref, l.h, l.w, us, vs);
+  const auto prepare = [h](const detail::AlignLevel& l, const Eigen::Matrix3d& R) {
+    return [&l, R, h](Index x, Index y, Eigen::Vector3d& J, double& e) {
+      const Eigen::Matrix3d Ki = l.K.inverse();
+      double u, v;
+      if (!detail::warp_pixel(l, l.K * R * Ki, double(x), double(y), u, v)) return false;
+      for (int c = 0; c < 3; ++c) {
+        double val[2];
+        for (int s = 0; s < 2; ++s) {
+          Eigen::Vector3d dv = Eigen::Vector3d::Zero();
+          dv(c) = s ? -h : h;
+          double us, vs;
+          if (!detail::warp_pixel(l, l.K * R * detail::so3_exp(dv) * Ki, double(x), double(y), us,
+                                  vs))
+            return false;
+          val[s] = detail::bilinear(l.ref.data(), l.h, l.w, us, vs);
+        }
+        J(c) = (val[0] - val[1]) / (2 * h);
       }
-      J(c) = (val[0] - val[1]) / (2 * h);
-    }
-    e = detail::bilinear(l.ref, l.h, l.w, u, v) - l.tgt[std::size_t(y * l.w + x)];
-    return true;
+      e = detail::bilinear(l.ref.data(), l.h, l.w, u, v) - l.tgt[std::size_t(y * l.w + x)];
+      return true;
+    };
   };
-  return detail::align_levels(levels, o, jacobian);
+  return detail::align_levels(levels, o, prepare);
 }
 
 // tgt, ref (N, C, H, W), K (N, 3, 3) -> (N, 3, 3): each pair's rotation (align_rotation of the
@@ -280,14 +279,9 @@ Tensor<T> rotate_images(const Tensor<T>& img, const Tensor<T>& K, const Tensor<T
             const double z = w(2) > 1e-9 ? w(2) : 1e-9;
             const double u = std::clamp(w(0) / z, 0.0, double(W - 1));
             const double v = std::clamp(w(1) / z, 0.0, double(H - 1));
-            const Index x0 = std::min(Index(u), W - 2), y0 = std::min(Index(v), H - 2);
-            const double a = u - double(x0), b = v - double(y0);
-            for (Index c = 0; c < C; ++c) {
-              const T* p = img.data() + ((n * C + c) * H + y0) * W + x0;
+            for (Index c = 0; c < C; ++c)
               out[((n * C + c) * H + y) * W + x] =
-                  T((1 - b) * ((1 - a) * double(p[0]) + a * double(p[1])) +
-                    b * ((1 - a) * double(p[W]) + a * double(p[W + 1])));
-            }
+                  T(detail::bilinear(img.data() + (n * C + c) * H * W, H, W, u, v));
           }
       },
       N * C * H * W * 20);
