@@ -187,6 +187,9 @@ inline std::vector<Flag> train_flags() {
       flag("--learn-unit", TSFM_FIELD(learn_unit), true,
            "MS: learn the metres a network unit is in the visible terms (from --depth-unit), so "
            "that they learn the unit instead of pulling the depth's scale"),
+      flag("--derotate", TSFM_FIELD(derotate), true,
+           "The pose net sees each pair with its rotation removed (found by direct alignment) "
+           "and predicts the motion left; for handheld cameras that turn"),
       option("--unit-lr", TSFM_FIELD(unit_lr), "Adam's learning rate of the learned unit's log")
           .check(CLI::PositiveNumber),
       option("--pose-scale", TSFM_FIELD(pose_scale),

@@ -126,8 +126,14 @@ int main(int argc, char** argv) {
                   ": takes ", m.disp.encoder.in_channels, "-channel images, but ", disp_files[0],
                   " takes ", models[0].disp.encoder.in_channels, " (one kind of model a call)");
       if (!pose_files.empty()) {
-        m.pose = tsfm::nn::open_pose_net<float>(pose_files[k]);
+        bool derotated = false;
+        m.pose = tsfm::nn::open_pose_net<float>(pose_files[k], &derotated);
         m.has_pose = true;
+        if (k == 0) opt.derotate = derotated;
+        tsfm::check(derotated == opt.derotate, pose_files[k], ": a pose net trained ",
+                    derotated ? "on derotated pairs" : "on whole pairs", ", but ", pose_files[0],
+                    " was trained ", opt.derotate ? "on derotated pairs" : "on whole pairs",
+                    " (one kind of model a call)");
         tsfm::check(m.pose.image_channels == m.disp.encoder.in_channels, pose_files[k],
                     ": the PoseResNet takes ", m.pose.image_channels, "-channel images, but ",
                     disp_files[k], " takes ", m.disp.encoder.in_channels);

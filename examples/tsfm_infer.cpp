@@ -152,8 +152,11 @@ int run(int argc, char** argv) {
               "has 1 input channel)");
   std::optional<tsfm::nn::PoseResNet<float>> pose;
   if (!pose_path.empty()) {
-    pose =
-        with_flag("--pretrained-pose", [&] { return tsfm::nn::open_pose_net<float>(pose_path); });
+    pose = with_flag("--pretrained-pose",
+                     [&] { return tsfm::nn::open_pose_net<float>(pose_path, &o.derotate); });
+    tsfm::check(!o.derotate || !intrinsics.empty(), "--pretrained-pose: ", pose_path,
+                ": the pose network takes derotated pairs (trained with --derotate), which needs "
+                "the camera's intrinsics: give --intrinsics");
     tsfm::check(pose->image_channels == 1, "--pretrained-pose: ", pose_path, ": the network takes ",
                 pose->image_channels,
                 "-channel (RGB) images; tsfm-infer takes thermal input (1 channel per image)");

@@ -436,6 +436,108 @@ TEST_CASE("trainer: a learned unit trains, is logged, checkpointed and resumed e
   fs::remove_all(dir);
 }
 
+TEST_CASE("loss: derotated poses are composed with their rotations; the identity changes nothing") {
+  const data::Batch b = sample_batch("val_indoor.txt", true);
+  const loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  const loss::LossInputs<float> in = train::loss_inputs(b);
+  const loss::Predictions<float> whole = truth(b, false);
+  const double at_truth = double(loss::multispectral_loss(whole, in, cfg).total.value()[0]);
+  // Identity rotations: the same loss, bit for bit (R·P with R = I is P exactly).
+  Tensor<float> I({b.size(), 3, 3});
+  for (Index n = 0; n < b.size(); ++n)
+    for (int i = 0; i < 3; ++i) I[n * 9 + i * 4] = 1;
+  loss::Predictions<float> id = whole;
+  id.pose_rot.assign(whole.pose.size(), I);
+  id.pose_inv_rot.assign(whole.pose.size(), I);
+  CHECK(double(loss::multispectral_loss(id, in, cfg).total.value()[0]) == at_truth);
+  // The true motions split into a rotation R and the residual R⁻¹·P: the loss of the truth again,
+  // to float rounding; the residual alone (no R) costs more.
+  loss::Predictions<float> split = whole, residual_only = whole;
+  for (std::size_t r = 0; r < whole.pose.size(); ++r)
+    for (int dir = 0; dir < 2; ++dir) {
+      const Tensor<float>& full = (dir ? whole.pose_inv : whole.pose)[r].value();
+      Tensor<float> R({b.size(), 3, 3}), res({b.size(), 6});
+      for (Index n = 0; n < b.size(); ++n) {
+        data::Vec6 v;
+        for (int i = 0; i < 6; ++i) v(i) = full[n * 6 + i];
+        const Eigen::Matrix4d P = data::pose_mat(v);
+        Eigen::Matrix4d Rn = Eigen::Matrix4d::Identity();
+        Rn.topLeftCorner<3, 3>() = P.topLeftCorner<3, 3>();
+        const data::Vec6 q = data::pose_vec(Rn.transpose() * P);
+        for (int i = 0; i < 9; ++i) R[n * 9 + i] = float(Rn(i / 3, i % 3));
+        for (int i = 0; i < 6; ++i) res[n * 6 + i] = float(q(i));
+      }
+      (dir ? split.pose_inv : split.pose)[r] = Var<float>(res);
+      (dir ? residual_only.pose_inv : residual_only.pose)[r] = Var<float>(res);
+      (dir ? split.pose_inv_rot : split.pose_rot).push_back(R);
+    }
+  const double composed = double(loss::multispectral_loss(split, in, cfg).total.value()[0]);
+  CHECK(composed == doctest::Approx(at_truth).epsilon(1e-4));
+  CHECK(double(loss::multispectral_loss(residual_only, in, cfg).total.value()[0]) > at_truth);
+  loss::Predictions<float> bad = whole;
+  bad.pose_rot.assign(1, I);
+  CHECK_THROWS_WITH(loss::multispectral_loss(bad, in, cfg),
+                    doctest::Contains("derotated poses need a rotation for each pose"));
+}
+
+TEST_CASE("trainer: derotated pairs train; the pose files say so and the tools follow them") {
+  namespace fs = std::filesystem;
+  const std::string dir = test::fresh_dir("train_derotate");
+  train::TrainConfig c;
+  c.data = test::data_path("sample");
+  c.save_dir = dir;
+  c.height = 96, c.width = 128;
+  c.batch = 1;
+  c.epochs = 1, c.epoch_size = 2;
+  c.with_gt = true;
+  c.val_frame_step = 10;
+  c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  c.derotate = true;
+  c.name = "derotated";
+  CHECK(train::Trainer(c).run() == 2);
+  const nlohmann::json saved = nlohmann::json::parse(test::slurp(dir + "/derotated/run.json"));
+  CHECK(saved["settings"]["derotate"] == true);
+  const std::string summary = test::slurp(dir + "/derotated/progress_log_summary.csv");
+  CHECK(summary.find("nan") == std::string::npos);
+  const std::string pose_file = dir + "/derotated/exp_pose_checkpoint.safetensors";
+  bool derotated = false;
+  nn::open_pose_net<float>(pose_file, &derotated);
+  CHECK(derotated);
+  CHECK_FALSE(nn::derotated_pose_file(
+      io::SafeTensors::read(dir + "/derotated/dispnet_checkpoint.safetensors")));
+  // Its validation figures are the evaluation's with the file's setting.
+  nn::DispResNet<float> disp =
+      nn::open_disp_net<float>(dir + "/derotated/dispnet_checkpoint.safetensors");
+  nn::PoseResNet<float> pose = nn::open_pose_net<float>(pose_file);
+  eval::EvalOptions eo;
+  eo.data.split = c.split(Split::Val);
+  eo.data.height = c.height, eo.data.width = c.width;
+  eo.frame_step = c.val_frame_step;
+  eo.derotate = true;
+  const eval::EvalResult r = eval::evaluate(disp, &pose, c.data, eo);
+  CHECK(r.has_pose);
+  CHECK(std::isfinite(r.pose.ate));
+  eo.derotate = false;
+  const eval::EvalResult whole = eval::evaluate(disp, &pose, c.data, eo);
+  CHECK(whole.pose.ate != r.pose.ate);  // the path differs
+  CHECK(whole.depth.abs_rel == r.depth.abs_rel);
+  // A resume must keep the setting; pretrained weights must match it.
+  train::TrainConfig other = c;
+  other.resume = true;
+  other.derotate = false;
+  CHECK_THROWS_WITH_AS(train::Trainer(other).run(),
+                       doctest::Contains("TrainConfig.derotate true (now false)"),
+                       train::ResumeRefused);
+  train::TrainConfig fresh = c;
+  fresh.name = "from_derotated";
+  fresh.derotate = false;
+  fresh.pretrained_pose = pose_file;
+  CHECK_THROWS_WITH(train::Trainer{fresh},
+                    doctest::Contains("a pose net trained on derotated pairs, but "
+                                      "TrainConfig.derotate is off; give --derotate"));
+  fs::remove_all(dir);
+}
+
 TEST_CASE("trainer: an error in validation leaves each net in the mode it had") {
   namespace fs = std::filesystem;
   const std::string root = test::fresh_dir("val_error");

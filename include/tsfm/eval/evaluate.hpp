@@ -38,6 +38,7 @@
 #include "../data/frame.hpp"
 #include "../data/layout.hpp"
 #include "../data/pose.hpp"
+#include "../geometry/derotate.hpp"
 #include "../io/image.hpp"
 #include "../io/npy.hpp"
 #include "../nn/disp_resnet.hpp"
@@ -61,7 +62,22 @@ struct EvalOptions {
   bool rgb_input = false;  // the RGB baseline's networks take the RGB image
   Index batch = 4;         // frames per network call
   bool depth = true;       // false: pose only (the disp net is not run)
+  bool derotate = false;   // the pose net takes derotated pairs (geometry/derotate.hpp)
 };
+
+// K of the network input: the sequence's intrinsics (thermal, or RGB for RGB input) scaled to
+// the input size as the Dataset scales them, repeated (n, 3, 3).
+inline Tensor<float> input_intrinsics(const data::Sequence& s, const EvalOptions& opt, Index n) {
+  const int W = opt.data.width, H = opt.data.height;
+  const data::FrameMap m = opt.rgb_input ? data::frame_map(s.rgb_width, s.rgb_height, W, H)
+                                         : data::frame_map(s.thermal_width, s.thermal_height, W, H);
+  const Eigen::Matrix3d K =
+      data::transform_intrinsics(opt.rgb_input ? s.K_RGB : s.K_T, m.x, m.y, false, W);
+  Tensor<float> out({n, 3, 3});
+  for (Index b = 0; b < n; ++b)
+    for (int i = 0; i < 9; ++i) out[b * 9 + i] = float(K(i / 3, i % 3));
+  return out;
+}
 
 struct SequenceResult {
   std::string name;
@@ -174,13 +190,26 @@ inline void evaluate_pose(nn::PoseResNet<float>& pose, const data::Sequence& s,
       ref.push_back(frame_input(s, f, opt.data, range, opt.rgb_input));
       if (f < e) tgt.push_back(ref.back());
     }
-    const Tensor<float> p = pose(Var<float>(stack(tgt)), Var<float>(stack(ref))).value();  // (B, 6)
+    const Tensor<float> t = stack(tgt);
+    Tensor<float> r = stack(ref), R;
+    if (opt.derotate) {  // the net's motion is the residual; the pair's is R·residual
+      const Tensor<float> K = input_intrinsics(s, opt, t.dim(0));
+      R = align_rotations(t, r, K);
+      r = rotate_images(r, K, R);
+    }
+    const Tensor<float> p = pose(Var<float>(t), Var<float>(r)).value();  // (B, 6)
     for (Index b = 0; b < p.dim(0); ++b) {
       data::Vec6 v;
       for (int k = 0; k < 6; ++k) v(k) = p[b * 6 + k];
       check(v.allFinite(), "evaluate: ", s.name, " frames ", s.frames[a + b], " -> ",
             s.frames[a + b + 1], ": the pose network's output is not finite");
-      motions.push_back(data::pose_mat(v));  // = pose_vec2mat, in double
+      Eigen::Matrix4d m = data::pose_mat(v);  // = pose_vec2mat, in double
+      if (opt.derotate) {
+        Eigen::Matrix4d Rb = Eigen::Matrix4d::Identity();
+        for (int i = 0; i < 9; ++i) Rb(i / 3, i % 3) = double(R[b * 9 + i]);
+        m = Rb * m;
+      }
+      motions.push_back(m);
     }
     prev = ref.back();
   }

@@ -46,6 +46,7 @@
 #include "../data/calib.hpp"
 #include "../data/frame.hpp"
 #include "../data/yaml_intrinsics.hpp"
+#include "../geometry/derotate.hpp"
 #include "../geometry/pose.hpp"
 #include "../io/detail/file.hpp"
 #include "../io/image.hpp"
@@ -317,6 +318,7 @@ struct InferOptions {
   int every = 1;           // use frames 0, every, 2·every, ...
   int batch = 4;           // frames per network call
   std::string intrinsics;  // 3 x 3 K of the input frames; empty: no cam.txt, no point cloud
+  bool derotate = false;   // the pose net takes derotated pairs (needs intrinsics)
   int sheet_frames = 8;    // frames on the contact sheet (evenly spaced)
   PlotOptions plot;
 };
@@ -344,9 +346,10 @@ inline Tensor<float> slice_n(const Tensor<float>& x, Index lo, Index hi) {
 
 // The motions frame i-1 -> frame i for a batch x (m, 1, H, W) of consecutive frames, starting at
 // frame `first` of the batch; frame -1 is prev (1, 1, H, W), the previous batch's last.
+// With derotate, K (3 × 3, at the network size) derotates each pair and the motion is R·residual.
 inline void append_motions(const nn::FoldedPoseResNet<float>& pose, const Tensor<float>& prev,
-                           const Tensor<float>& x, Index first,
-                           std::vector<Eigen::Matrix4d>& relative) {
+                           const Tensor<float>& x, Index first, bool derotate,
+                           const Eigen::Matrix3d& K, std::vector<Eigen::Matrix4d>& relative) {
   const Index m = x.n(), p = m - first, hw = x.h() * x.w();
   if (p <= 0) return;
   Tensor<float> tgt({p, 1, x.h(), x.w()});
@@ -354,9 +357,26 @@ inline void append_motions(const nn::FoldedPoseResNet<float>& pose, const Tensor
     const float* src = j == 0 ? prev.data() : x.data() + (j - 1) * hw;
     std::copy(src, src + hw, tgt.data() + (j - first) * hw);
   }
-  const Var<float> vec = pose(Var<float>(tgt), Var<float>(slice_n(x, first, m)));  // (p, 6)
-  const Tensor<float> mats = pose_vec2mat(vec).value();                            // (p, 3, 4)
-  for (Index j = 0; j < p; ++j) relative.push_back(se3_at(mats, j).cast<double>());
+  Tensor<float> ref = slice_n(x, first, m);
+  Tensor<float> R;
+  if (derotate) {
+    Tensor<float> Ks({p, 3, 3});
+    for (Index j = 0; j < p; ++j)
+      for (int i = 0; i < 9; ++i) Ks[j * 9 + i] = float(K(i / 3, i % 3));
+    R = align_rotations(tgt, ref, Ks);
+    ref = rotate_images(ref, Ks, R);
+  }
+  const Var<float> vec = pose(Var<float>(tgt), Var<float>(ref));  // (p, 6)
+  const Tensor<float> mats = pose_vec2mat(vec).value();           // (p, 3, 4)
+  for (Index j = 0; j < p; ++j) {
+    Eigen::Matrix4d m4 = se3_at(mats, j).cast<double>();
+    if (derotate) {
+      Eigen::Matrix4d Rj = Eigen::Matrix4d::Identity();
+      for (int i = 0; i < 9; ++i) Rj(i / 3, i % 3) = double(R[j * 9 + i]);
+      m4 = Rj * m4;
+    }
+    relative.push_back(m4);
+  }
 }
 
 }  // namespace detail
@@ -391,6 +411,9 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
 
   Eigen::Matrix3d K = Eigen::Matrix3d::Identity();
   const bool have_K = !opt.intrinsics.empty();
+  check(!pose || !opt.derotate || have_K,
+        "the pose network takes derotated pairs (it was trained with --derotate), which needs "
+        "the camera's intrinsics: give --intrinsics");
   if (have_K)
     K = scale_intrinsics(read_input_intrinsics(opt.intrinsics, folder.width, folder.height),
                          folder.width, folder.height, W, H);
@@ -463,7 +486,7 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
                           K);
     }
     if (fpose) {
-      detail::append_motions(*fpose, prev, x, b0 == 0 ? 1 : 0, relative);
+      detail::append_motions(*fpose, prev, x, b0 == 0 ? 1 : 0, opt.derotate, K, relative);
       prev = detail::slice_n(x, m - 1, m);
     }
     if (progress) progress(b1, n);

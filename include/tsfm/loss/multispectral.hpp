@@ -113,6 +113,9 @@ template <class T>
 struct Predictions {
   std::vector<std::vector<Var<T>>> disp;  // [view][scale] (N, 1, H / 2^s, W / 2^s)
   std::vector<Var<T>> pose, pose_inv;     // [ref view - 1] (N, 6): t → r and r → t
+  // Derotated pairs (geometry/derotate.hpp), or empty: [ref view - 1] (N, 3, 3) fixed rotations
+  // R with the motion R·pose_vec2mat(pose) (and Rᵀ·pose_vec2mat(pose_inv) the other way).
+  std::vector<Tensor<T>> pose_rot, pose_inv_rot;
   // MS with a learned unit: ln of the metres a network unit of depth and translation is, one
   // value; the visible terms read depths and translations times exp(log_unit) (in place of the
   // fixed LossConfig::depth_unit), so they learn the unit instead of pulling the depth's scale.
@@ -174,6 +177,23 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
   check(!visible || in.rgb.size() == views, "multispectral_loss: ", views, " views but ",
         in.rgb.size(), " RGB images");
 
+  check((pred.pose_rot.empty() && pred.pose_inv_rot.empty()) ||
+            (pred.pose_rot.size() == views - 1 && pred.pose_inv_rot.size() == views - 1),
+        "multispectral_loss: derotated poses need a rotation for each pose, got ",
+        pred.pose_rot.size(), " / ", pred.pose_inv_rot.size(), " for ", views - 1, " references");
+  // The motion of a derotated pair: its residual, then the rotation it was derotated by.
+  const auto motion_mat = [](const Var<T>& vec, const std::vector<Tensor<T>>& rot, std::size_t r) {
+    return rot.empty() ? pose_vec2mat(vec) : premultiply_rotation(pose_vec2mat(vec), rot[r]);
+  };
+  const auto motion = [&](const Var<T>& vec, const std::vector<Tensor<T>>& rot, std::size_t r) {
+    return rot.empty() ? vec : motion_mat(vec, rot, r);  // the warps take vectors as they are
+  };
+  std::vector<Var<T>> poses, poses_inv;
+  for (std::size_t r = 0; r + 1 < views; ++r) {
+    poses.push_back(motion(pred.pose[r], pred.pose_rot, r));
+    poses_inv.push_back(motion(pred.pose_inv[r], pred.pose_inv_rot, r));
+  }
+
   std::vector<Var<T>> thr, rgb;
   for (const auto& t : in.thermal) thr.emplace_back(t);
   for (const auto& t : in.rgb) rgb.emplace_back(t);
@@ -191,11 +211,11 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
     for (std::size_t v = 0; v < views; ++v)
       depth.push_back(detail::depth_at_full(pred.disp[v][s], s));
     if (thermal)
-      detail::photo_geometry(rec_T, gc_T, valid_T, pairs_T, thr, depth, pred.pose, pred.pose_inv,
-                             in.K_T, pt, no_extra);
+      detail::photo_geometry(rec_T, gc_T, valid_T, pairs_T, thr, depth, poses, poses_inv, in.K_T,
+                             pt, no_extra);
     if (visible && cfg.mode == LossMode::RGB)
-      detail::photo_geometry(rec_V, gc_V, valid_V, pairs_V, rgb, depth, pred.pose, pred.pose_inv,
-                             in.K_RGB, pv, no_extra);
+      detail::photo_geometry(rec_V, gc_V, valid_V, pairs_V, rgb, depth, poses, poses_inv, in.K_RGB,
+                             pv, no_extra);
     else if (visible) {
       std::vector<Var<T>> depth_v, pose_v, pose_vi;
       std::vector<Tensor<T>> masks;
@@ -222,11 +242,12 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
       }
       // The translations [:, :3] of the (N, 6) pose vectors in metres, the rotations as they are.
       const auto in_metres = [&](const Var<T>& p) { return learned ? scale_by(p, unit, 6, 3) : p; };
+      // R·[R₂ | s·t₂] = [R·R₂ | s·R·t₂]: the unit scales the residual's translation as the whole's.
       for (std::size_t r = 0; r + 1 < views; ++r) {
-        pose_v.push_back(
-            conjugate_pose(pose_vec2mat(in_metres(taught(pred.pose[r], pose_grad))), E));
-        pose_vi.push_back(
-            conjugate_pose(pose_vec2mat(in_metres(taught(pred.pose_inv[r], pose_grad))), E));
+        pose_v.push_back(conjugate_pose(
+            motion_mat(in_metres(taught(pred.pose[r], pose_grad)), pred.pose_rot, r), E));
+        pose_vi.push_back(conjugate_pose(
+            motion_mat(in_metres(taught(pred.pose_inv[r], pose_grad)), pred.pose_inv_rot, r), E));
       }
       std::vector<const Tensor<T>*> extra(views, nullptr);
       if (cfg.forward_warp.mask_holes)

@@ -36,12 +36,14 @@ DispResNet<T> open_disp_net(const std::string& path) {
   return net;
 }
 
-// In eval mode; image channels from the file (conv1 takes two images).
+// In eval mode; image channels from the file (conv1 takes two images). derotated, if given:
+// whether the file says the net takes derotated pairs (kDerotatedPoseKey).
 template <class T>
-PoseResNet<T> open_pose_net(const std::string& path) {
+PoseResNet<T> open_pose_net(const std::string& path, bool* derotated = nullptr) {
   const io::SafeTensors st = io::SafeTensors::read(path);
   PoseResNet<T> net(detail::conv1_channels(st, path, "PoseResNet", {2, 6}) / 2);
   load_state<T>(net, st, path);
+  if (derotated) *derotated = derotated_pose_file(st);
   net.mode = Mode::Eval;
   return net;
 }

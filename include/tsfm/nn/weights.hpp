@@ -10,6 +10,7 @@
 //   input image and divided by their number (reference-notes §2).
 #pragma once
 #include <algorithm>
+#include <map>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -127,9 +128,21 @@ std::vector<io::WriteEntry> state_entries(PoseResNet<T>& net, const std::string&
   return es;
 }
 
+// A pose net's file saying that the net predicts the residual motion of a derotated pair
+// (geometry/derotate.hpp; tsfm-train --derotate): its value "1". The tools that run the net read it.
+inline constexpr const char* kDerotatedPoseKey = "tsfm.derotate";
+inline bool derotated_pose_file(const io::SafeTensors& st) {
+  const auto it = st.metadata().find(kDerotatedPoseKey);
+  return it != st.metadata().end() && it->second == "1";
+}
+
+// metadata: more entries for the header's __metadata__ beside {"format": "pt"}.
 template <class T, class Net>
-void save_state(Net& net, const std::string& path) {
-  io::write_safetensors(path, state_entries<T>(net), {{"format", "pt"}});
+void save_state(Net& net, const std::string& path,
+                const std::map<std::string, std::string>& metadata = {}) {
+  std::map<std::string, std::string> m = metadata;
+  m["format"] = "pt";
+  io::write_safetensors(path, state_entries<T>(net), m);
 }
 
 // encoder: a ResNet18Encoder whose input is n images of image_channels each (1 or 3); st: the

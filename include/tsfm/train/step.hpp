@@ -3,6 +3,9 @@
 // prefixes "disp." and "pose." (for checkpoints; each network alone saves with PyTorch's names).
 // Predictions follow the reference: the disparity net runs once per view (its batch-norm
 // statistics are per view, as there), the pose net twice per reference, t → r and r → t.
+// Derotated (TrainModel::derotate, geometry/derotate.hpp), each pair's rotation R is first found
+// by direct alignment of the network inputs; the pose net then sees t and r resampled by R
+// (r and t by Rᵀ) and predicts the residual motion, which the loss composes with R.
 // With recomputation on, a network's activations are not kept through the loss: each call runs
 // again during backward (core/recompute.hpp), trading a second forward for peak memory. The
 // numbers are the same either way.
@@ -25,6 +28,7 @@
 #include "../core/profile.hpp"
 #include "../core/recompute.hpp"
 #include "../data/dataset.hpp"
+#include "../geometry/derotate.hpp"
 #include "../loss/multispectral.hpp"
 #include "../nn/disp_resnet.hpp"
 #include "../nn/pose_resnet.hpp"
@@ -55,6 +59,7 @@ struct TrainModel {
   nn::DispResNet<float> disp;
   nn::PoseResNet<float> pose;
   Recompute recompute = kDefaultRecompute;
+  bool derotate = false;  // TrainConfig::derotate
   // MS with a learned unit (TrainConfig::learn_unit): ln of the metres a network unit is, a
   // parameter of its own ("unit.log_scale"), visited only when learned.
   Var<float> log_unit;
@@ -110,10 +115,19 @@ inline loss::Predictions<float> predict(TrainModel& m, const data::Batch& b, los
                                            : recompute<float>("pose_net", {a, b}, pose))[0];
   };
   const Var<float> tgt(x[0]);
+  const Tensor<float>& K = mode == loss::LossMode::RGB ? b.K_RGB : b.K_T;
   for (std::size_t r = 1; r < x.size(); ++r) {
     const Var<float> ref(x[r]);
-    p.pose.push_back(pose_of(tgt, ref));
-    p.pose_inv.push_back(pose_of(ref, tgt));
+    if (!m.derotate) {
+      p.pose.push_back(pose_of(tgt, ref));
+      p.pose_inv.push_back(pose_of(ref, tgt));
+      continue;
+    }
+    Tensor<float> R = align_rotations(x[0], x[r], K), Ri = transpose_rotations(R);
+    p.pose.push_back(pose_of(tgt, Var<float>(rotate_images(x[r], K, R))));
+    p.pose_inv.push_back(pose_of(ref, Var<float>(rotate_images(x[0], K, Ri))));
+    p.pose_rot.push_back(std::move(R));
+    p.pose_inv_rot.push_back(std::move(Ri));
   }
   if (mode == loss::LossMode::MS) p.log_unit = m.log_unit;
   return p;

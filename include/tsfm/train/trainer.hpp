@@ -93,6 +93,9 @@ struct TrainConfig {
   bool learn_unit = false;
   double unit_lr = 0.01;
   double pose_scale = nn::PoseResNet<float>::kReferenceScale;  // its output scale (paper: 0.01)
+  // The pose net sees each pair derotated (geometry/derotate.hpp) and predicts the residual
+  // motion; its weight files say so (nn::kDerotatedPoseKey)
+  bool derotate = false;
   std::uint64_t seed = 0;
   int sequence_length = 3, interval = 1;
   int height = 256, width = 320;
@@ -173,6 +176,7 @@ struct TrainConfig {
         {"learn_unit", learn_unit},
         {"unit_lr", unit_lr},
         {"pose_scale", pose_scale},
+        {"derotate", derotate},
         {"sequence_length", sequence_length},
         {"interval", interval},
         {"augment", augment},
@@ -382,13 +386,21 @@ class Trainer {
     const Index ch = cfg_.loss.mode == loss::LossMode::RGB ? 3 : 1;
     model_ = TrainModel(ch, cfg_.seed);
     model_.recompute = cfg_.recompute;
+    model_.derotate = cfg_.derotate;
     if (!cfg_.pretrained_encoder.empty()) {
       nn::init_encoder_from_imagenet(model_.disp.encoder, cfg_.pretrained_encoder, ch);
       nn::init_encoder_from_imagenet(model_.pose.encoder, cfg_.pretrained_encoder, ch);
     }
     if (!cfg_.pretrained_disp.empty()) nn::load_state<float>(model_.disp, cfg_.pretrained_disp);
     if (cfg_.init_depth > 0) model_.disp.set_initial_depth(cfg_.init_depth);
-    if (!cfg_.pretrained_pose.empty()) nn::load_state<float>(model_.pose, cfg_.pretrained_pose);
+    if (!cfg_.pretrained_pose.empty()) {
+      const io::SafeTensors st = io::SafeTensors::read(cfg_.pretrained_pose);
+      const bool derotated = nn::derotated_pose_file(st);
+      check(derotated == cfg_.derotate, cfg_.pretrained_pose, ": a pose net trained ",
+            derotated ? "on derotated pairs" : "on whole pairs", ", but TrainConfig.derotate is ",
+            cfg_.derotate ? "on" : "off", "; give ", derotated ? "--derotate" : "no --derotate");
+      nn::load_state<float>(model_.pose, st, cfg_.pretrained_pose);
+    }
     model_.pose.set_output_scale(cfg_.pose_scale);  // the same function, reparametrised
     if (cfg_.learn_unit) model_.learn_unit(cfg_.loss.depth_unit);
     opt_ = std::make_unique<Adam<float>>(named_parameters<float>(model_), cfg_.adam);
@@ -577,6 +589,7 @@ class Trainer {
     eo.depth_cap = scene_defaults(cfg_.scene).depth_cap;
     eo.frame_step = cfg_.val_frame_step;
     eo.rgb_input = cfg_.loss.mode == loss::LossMode::RGB;
+    eo.derotate = cfg_.derotate;
     return eval::evaluate(model_.disp, &model_.pose, cfg_.data, eo, group_);
   }
 
@@ -773,12 +786,14 @@ class Trainer {
     row.push_back(best ? "1" : "0");
     // Weights first, the resume checkpoint last: a kill between them resumes from the previous
     // epoch, which rewrites these files identically.
+    std::map<std::string, std::string> pose_meta;
+    if (cfg_.derotate) pose_meta[nn::kDerotatedPoseKey] = "1";
     nn::save_state<float>(model_.disp, dir + "/dispnet_checkpoint.safetensors");
-    nn::save_state<float>(model_.pose, dir + "/exp_pose_checkpoint.safetensors");
+    nn::save_state<float>(model_.pose, dir + "/exp_pose_checkpoint.safetensors", pose_meta);
     if (best) {
       best_ = figure;
       nn::save_state<float>(model_.disp, dir + "/dispnet_model_best.safetensors");
-      nn::save_state<float>(model_.pose, dir + "/exp_pose_model_best.safetensors");
+      nn::save_state<float>(model_.pose, dir + "/exp_pose_model_best.safetensors", pose_meta);
       const nlohmann::json j{{"value", figure},
                              {"metric", cfg_.with_gt ? "abs_rel" : "val_loss"},
                              {"epoch", st.epoch},
