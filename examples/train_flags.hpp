@@ -285,6 +285,9 @@ inline std::vector<Flag> train_flags() {
              "MS: metres a unit of predicted depth stands for (the paper: 1); the extrinsic's "
              "baseline is divided by it")
           .check(CLI::PositiveNumber),
+      flag("--detach-visible-scale", TSFM_FIELD(loss.detach_visible_scale), true,
+           "MS: the visible terms pass no gradient along the scale that depths and translations "
+           "share (with --learn-unit the unit takes it)"),
       option("--init-depth", TSFM_FIELD(init_depth),
              "Start the depth network at this depth in m (disparity bias; 0: the paper's init, "
              "about 0.2 m)")

@@ -418,6 +418,71 @@ TEST_CASE("multispectral_loss: a learned unit at k is depth_unit k, with its gra
   CHECK(log_unit.grad()[0] == 0);
 }
 
+TEST_CASE(
+    "multispectral_loss: a detached visible scale keeps every value and no gradient along "
+    "(D, t) -> (kD, kt)") {
+  LossRig rig(1);
+  Predictions<double> p;
+  {
+    NoGradGuard ng;
+    p = rig.predict(1);
+  }
+  // Leaves, so that the gradients reach the predictions themselves.
+  for (auto& d : p.disp) d[0] = Var<double>(d[0].value(), true);
+  for (auto& v : p.pose) v = Var<double>(v.value(), true);
+  for (auto& v : p.pose_inv) v = Var<double>(v.value(), true);
+  // d/dk of the loss at k = 1 with every depth and translation times k (disparities over k), and
+  // the sum of the magnitudes of its parts, which a zero must be small against.
+  const auto along_scale = [&](const LossConfig& cfg, double* size) {
+    for (auto& d : p.disp) d[0].zero_grad();
+    for (auto& v : p.pose) v.zero_grad();
+    for (auto& v : p.pose_inv) v.zero_grad();
+    multispectral_loss(p, rig.in, cfg).total.backward();
+    double sum = 0;
+    *size = 0;
+    for (const auto& d : p.disp)
+      for (Index i = 0; i < d[0].value().numel(); ++i) {
+        sum -= d[0].grad()[i] * d[0].value()[i];
+        *size += std::abs(d[0].grad()[i] * d[0].value()[i]);
+      }
+    for (const auto* poses : {&p.pose, &p.pose_inv})
+      for (const auto& v : *poses)
+        for (Index n = 0; n < v.value().dim(0); ++n)
+          for (int i = 0; i < 3; ++i) {
+            sum += v.grad()[n * 6 + i] * v.value()[n * 6 + i];
+            *size += std::abs(v.grad()[n * 6 + i] * v.value()[n * 6 + i]);
+          }
+    return sum;
+  };
+  for (const bool learned : {false, true}) {
+    for (const double lambda_T : {0.0, 0.25}) {
+      CAPTURE(learned);
+      CAPTURE(lambda_T);
+      LossConfig cfg = LossConfig::preset(Scene::Indoor, LossMode::MS);
+      cfg.lambda_T = lambda_T;
+      p.log_unit = learned
+                       ? Var<double>(Tensor<double>({1}, std::vector<double>{std::log(7.5)}), true)
+                       : Var<double>();
+      if (!learned) cfg.depth_unit = 7.5;
+      const LossTerms<double> plain = multispectral_loss(p, rig.in, cfg);
+      double size_plain = 0, size_detached = 0;
+      const double pull = along_scale(cfg, &size_plain);
+      cfg.detach_visible_scale = true;
+      const LossTerms<double> detached = multispectral_loss(p, rig.in, cfg);
+      CHECK(detached.total.value()[0] == plain.total.value()[0]);  // bit for bit
+      CHECK(detached.rec_V == plain.rec_V);
+      CHECK(detached.gc_V == plain.gc_V);
+      const double rest = along_scale(cfg, &size_detached);
+      // The metric baseline pulls the common scale, unless it is detached.
+      CHECK(std::abs(pull) > 1e-5 * size_plain);
+      CHECK(std::abs(rest) < 1e-10 * size_detached);
+      if (learned) {  // the unit takes the pull instead: its gradient is the scale's derivative
+        CHECK(std::abs(p.log_unit.grad()[0]) > 1e-6);
+      }
+    }
+  }
+}
+
 TEST_CASE("multispectral_loss: the terms, weights and modes") {
   LossRig rig(1);
   NoGradGuard ng;

@@ -75,6 +75,12 @@ struct LossConfig {
   // are blind to scale, the visible ones are not: the extrinsic's baseline is metric. A unit near
   // (scene depth) / (the depth net's initial 0.2) spares the networks a scale they must first reach.
   double depth_unit = 1;
+  // MS: the visible terms cannot move the scale that depths and translations share (beyond the
+  // paper). They read both times c / m, with m the mean target depth of the batch and c its value
+  // held constant: the same numbers, but no gradient along (D, t) -> (kD, kt). The thermal terms
+  // are blind to that scale, so it stays where the networks start, and the metric baseline cannot
+  // pull it while the poses are still near zero. With a learned unit, the unit takes that pull.
+  bool detach_visible_scale = false;
 
   // The scene type's [γT, γV, λT, λV] (core/scene.hpp); the RGB baseline's λ are [0, 1].
   static LossConfig preset(Scene scene, LossMode mode) {
@@ -233,15 +239,25 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
       const auto taught = [](const Var<T>& x, bool grad) { return grad ? x : Var<T>(x.value()); };
       const bool depth_grad = cfg.visible_grad != VisibleGrad::Pose;
       const bool pose_grad = cfg.visible_grad != VisibleGrad::Depth;
+      // What multiplies the depths and translations: the learned unit, and c / m (exactly 1 in
+      // value) for a detached scale; undefined: nothing.
+      Var<T> k = unit;
+      if (cfg.detach_visible_scale) {
+        const Var<T> m = mean(taught(depth[0], depth_grad));
+        const Var<T> c_over_m = rdiv_scalar(m.value()[0], m);
+        k = k.defined() ? k * c_over_m : c_over_m;
+      }
       for (std::size_t v = 0; v < views; ++v) {
         Var<T> d = taught(depth[v], depth_grad);
-        if (learned) d = scale_by(d, unit);
+        if (k.defined()) d = scale_by(d, k);
         ForwardWarpResult<T> f = forward_depth_warp(d, E, in.K_RGB, in.K_T, cfg.forward_warp);
         depth_v.push_back(f.depth_v);
         masks.push_back(std::move(f.valid));
       }
       // The translations [:, :3] of the (N, 6) pose vectors in metres, the rotations as they are.
-      const auto in_metres = [&](const Var<T>& p) { return learned ? scale_by(p, unit, 6, 3) : p; };
+      const auto in_metres = [&](const Var<T>& p) {
+        return k.defined() ? scale_by(p, k, 6, 3) : p;
+      };
       // R·[R₂ | s·t₂] = [R·R₂ | s·R·t₂]: the unit scales the residual's translation as the whole's.
       for (std::size_t r = 0; r + 1 < views; ++r) {
         pose_v.push_back(conjugate_pose(

@@ -201,6 +201,7 @@ struct TrainConfig {
         {"loss.forward_warp.detach_flow", w.detach_flow},
         {"loss.visible_grad", loss::visible_grad_name(l.visible_grad)},
         {"loss.depth_unit", l.depth_unit},
+        {"loss.detach_visible_scale", l.detach_visible_scale},
         {"depth_warmup", depth_warmup},
         {"visible_warmup", visible_warmup},
         {"visible_ramp", visible_ramp},
