@@ -7,6 +7,7 @@
 // on it must have a row here (check_table).
 #pragma once
 #include <CLI/CLI.hpp>
+#include <algorithm>
 #include <cctype>
 #include <functional>
 #include <string>
@@ -17,9 +18,19 @@
 
 namespace tsfm::tool {
 
+// The tool's defaults, where they differ from the library's (train::TrainConfig{}, the paper's
+// setting): visible terms without the metric baseline, so that --mode MS needs no unit tuned to
+// the world (docs/experiments.md), and λV 0.1 for MS (apply_preset). --paper undoes both.
+inline train::TrainConfig tool_defaults() {
+  train::TrainConfig c;
+  c.loss.visible_baseline = false;
+  return c;
+}
+
 // What the command line sets: the training config and the tool's own settings.
 struct Command {
-  train::TrainConfig train;
+  train::TrainConfig train = tool_defaults();
+  bool paper = false;  // the library's defaults (the paper's setting) for every flag not given
   int threads = 0;
   bool quiet = false;
   Index profile = 0;  // > 0: time this many steps, print where the time goes, and exit
@@ -179,6 +190,9 @@ inline std::vector<Flag> train_flags() {
       choice("--mode", TSFM_FIELD(loss.mode),
              "T (thermal), MS (multi-spectral) or RGB (the RGB baseline)", {"T", "MS", "RGB"}, mode,
              mode_name),
+      flag("--paper", TSFM_TOOL(paper), true,
+           "The paper's exact setting for every flag not given: the scene's λ preset, the "
+           "metric baseline at a unit of 1 m (--visible-baseline 1 and the preset's λV)"),
       option("--epochs", TSFM_FIELD(epochs), "Epochs").check(CLI::Range(1, 100000)),
       option("--epoch-size", TSFM_FIELD(epoch_size), "Steps an epoch (0: one pass over the data)")
           .check(CLI::Range(Index(0), max_epoch_size)),
@@ -187,9 +201,11 @@ inline std::vector<Flag> train_flags() {
       flag("--learn-unit", TSFM_FIELD(learn_unit), true,
            "MS: learn the metres a network unit is in the visible terms (from --depth-unit), so "
            "that they learn the unit instead of pulling the depth's scale"),
-      flag("--derotate", TSFM_FIELD(derotate), true,
-           "The pose net sees each pair with its rotation removed (found by direct alignment) "
-           "and predicts the motion left; for handheld cameras that turn"),
+      option<int>("--derotate", TSFM_FIELD(derotate),
+                  "The pose net sees each pair with its rotation removed (found by direct "
+                  "alignment) and predicts the motion left (0/1): for cameras that turn more "
+                  "than they move; it hurts where they mostly move forward (docs/experiments.md)")
+          .check(CLI::Range(0, 1)),
       option("--unit-lr", TSFM_FIELD(unit_lr), "Adam's learning rate of the learned unit's log")
           .check(CLI::PositiveNumber),
       option("--pose-scale", TSFM_FIELD(pose_scale),
@@ -285,6 +301,11 @@ inline std::vector<Flag> train_flags() {
              "MS: metres a unit of predicted depth stands for (the paper: 1); the extrinsic's "
              "baseline is divided by it")
           .check(CLI::PositiveNumber),
+      option<int>("--visible-baseline", TSFM_FIELD(loss.visible_baseline),
+                  "MS: the visible terms use the extrinsic's metric translation (1: the paper, "
+                  "then --depth-unit matters) or its rotation alone (0), blind to scale as the "
+                  "thermal terms are")
+          .check(CLI::Range(0, 1)),
       flag("--detach-visible-scale", TSFM_FIELD(loss.detach_visible_scale), true,
            "MS: the visible terms pass no gradient along the scale that depths and translations "
            "share (with --learn-unit the unit takes it)"),
@@ -371,11 +392,31 @@ inline std::vector<CLI::Option*> declare(CLI::App& app, Command& cmd,
   return opts;
 }
 
-// After parsing: each preset row not given takes the preset of the scene type and mode given.
+// After parsing, with --paper: each row not given whose tool default differs from the library's
+// takes the library's.
+inline void apply_paper(Command& cmd, const std::vector<Flag>& table,
+                        const std::vector<CLI::Option*>& opts) {
+  if (!cmd.paper) return;
+  Command paper = cmd;
+  paper.train = train::TrainConfig{};
+  const nlohmann::ordered_json lib = paper.train.settings(), tool = tool_defaults().settings();
+  for (std::size_t i = 0; i < table.size(); ++i)
+    if (!table[i].field.empty() && opts[i]->count() == 0 &&
+        lib.value(table[i].field, nlohmann::ordered_json()) !=
+            tool.value(table[i].field, nlohmann::ordered_json()))
+      table[i].copy(cmd, paper);
+}
+
+// After parsing: each preset row not given takes the preset of the scene type and mode given (the
+// paper's, but for λV of MS without --paper).
 inline void apply_preset(Command& cmd, const std::vector<Flag>& table,
                          const std::vector<CLI::Option*>& opts) {
   Command preset = cmd;
   preset.train.loss = loss::LossConfig::preset(cmd.train.scene, cmd.train.loss.mode);
+  // MS from scratch: the visible terms at λV 0.1 in both scene types (the paper's indoor 1 makes
+  // them outweigh the thermal ones and the depth does not learn; docs/experiments.md).
+  if (!cmd.paper && cmd.train.loss.mode == loss::LossMode::MS)
+    preset.train.loss.lambda_V = std::min(preset.train.loss.lambda_V, 0.1);
   for (std::size_t i = 0; i < table.size(); ++i)
     if (table[i].preset && opts[i]->count() == 0) table[i].copy(cmd, preset);
 }

@@ -44,6 +44,7 @@ int main(int argc, char** argv) {
   tool::Command cmd;
   const std::vector<CLI::Option*> opts = tool::declare(app, cmd, flags);
   CLI11_PARSE(app, argc, argv);
+  tool::apply_paper(cmd, flags, opts);
   tool::apply_preset(cmd, flags, opts);
   train::TrainConfig& cfg = cmd.train;
   const bool quiet = cmd.quiet;
@@ -112,11 +113,14 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "tsfm-train: warning: %s\n", w);
     if (!quiet && rank == 0)
       std::printf(
-          "tsfm-train: %s, mode %s, %s preset [γT %.2f, γV %.2f, λT %.2f, λV %.2f], "
+          "tsfm-train: %s, mode %s, %s scene [γT %.2f, γV %.2f, λT %.2f, λV %.2f]%s%s, "
           "%d x %d, batch %lld, %d epoch%s x %lld steps, %s%d thread%s -> %s\n",
           cfg.data.c_str(), loss::mode_name(c.loss.mode), scene_name(c.scene), c.loss.gamma_T,
-          c.loss.gamma_V, c.loss.lambda_T, c.loss.lambda_V, c.height, c.width, (long long)c.batch,
-          c.epochs, c.epochs == 1 ? "" : "s", (long long)c.epoch_size,
+          c.loss.gamma_V, c.loss.lambda_T, c.loss.lambda_V,
+          c.loss.mode == loss::LossMode::MS && !c.loss.visible_baseline ? ", no visible baseline"
+                                                                        : "",
+          c.derotate ? ", derotated pairs" : "", c.height, c.width, (long long)c.batch, c.epochs,
+          c.epochs == 1 ? "" : "s", (long long)c.epoch_size,
           size > 1 ? (std::to_string(size) + " ranks (" +
                       (c.sync_bn ? "synchronised" : "per-rank") + " batch norm) x ")
                          .c_str()

@@ -483,6 +483,41 @@ TEST_CASE(
   }
 }
 
+TEST_CASE("multispectral_loss: without the baseline the visible terms are blind to scale") {
+  LossRig rig(1);
+  Predictions<double> p;
+  {
+    NoGradGuard ng;
+    p = rig.predict(1);
+  }
+  LossConfig cfg = LossConfig::preset(Scene::Indoor, LossMode::MS);
+  const LossTerms<double> metric = multispectral_loss(p, rig.in, cfg);
+  cfg.visible_baseline = false;
+  const LossTerms<double> none = multispectral_loss(p, rig.in, cfg);
+  // The same as an extrinsic whose translation is zero.
+  LossConfig with = LossConfig::preset(Scene::Indoor, LossMode::MS);
+  LossInputs<double> zeroed = rig.in;
+  for (Index n = 0; n < zeroed.T_T2RGB.dim(0); ++n)
+    for (int i = 0; i < 3; ++i) zeroed.T_T2RGB[n * 16 + i * 4 + 3] = 0;
+  const LossTerms<double> by_hand = multispectral_loss(p, zeroed, with);
+  CHECK(none.rec_V == by_hand.rec_V);
+  CHECK(none.gc_V == by_hand.gc_V);
+  CHECK(none.rec_T == metric.rec_T);
+  CHECK(std::abs(none.rec_V - metric.rec_V) > 1e-6);
+  // No unit changes it, fixed or learned: the learned one gets no gradient.
+  cfg.depth_unit = 7.5;
+  const LossTerms<double> unit = multispectral_loss(p, rig.in, cfg);
+  CHECK(unit.rec_V == doctest::Approx(none.rec_V).epsilon(1e-12));
+  CHECK(unit.gc_V == doctest::Approx(none.gc_V).epsilon(1e-12));
+  cfg.depth_unit = 1;
+  Var<double> log_unit(Tensor<double>({1}, std::vector<double>{std::log(7.5)}), true);
+  p.log_unit = log_unit;
+  const LossTerms<double> learned = multispectral_loss(p, rig.in, cfg);
+  CHECK(learned.rec_V == doctest::Approx(none.rec_V).epsilon(1e-12));
+  learned.total.backward();
+  CHECK(std::abs(log_unit.grad()[0]) < 1e-12);
+}
+
 TEST_CASE("multispectral_loss: the terms, weights and modes") {
   LossRig rig(1);
   NoGradGuard ng;

@@ -534,7 +534,7 @@ TEST_CASE("trainer: derotated pairs train; the pose files say so and the tools f
   fresh.pretrained_pose = pose_file;
   CHECK_THROWS_WITH(train::Trainer{fresh},
                     doctest::Contains("a pose net trained on derotated pairs, but "
-                                      "TrainConfig.derotate is off; give --derotate"));
+                                      "TrainConfig.derotate is off (they must match)"));
   fs::remove_all(dir);
 }
 

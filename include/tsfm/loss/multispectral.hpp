@@ -81,6 +81,10 @@ struct LossConfig {
   // are blind to that scale, so it stays where the networks start, and the metric baseline cannot
   // pull it while the poses are still near zero. With a learned unit, the unit takes that pull.
   bool detach_visible_scale = false;
+  // MS: the visible terms use the extrinsic's translation, the metric baseline (the paper). Off,
+  // they use its rotation alone, as if the two cameras shared a centre: blind to scale like the
+  // thermal terms, so no unit is needed, at a parallax error of f·b / Z (b the baseline).
+  bool visible_baseline = true;
 
   // The scene type's [γT, γV, λT, λV] (core/scene.hpp); the RGB baseline's λ are [0, 1].
   static LossConfig preset(Scene scene, LossMode mode) {
@@ -231,9 +235,11 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
       const bool learned = pred.log_unit.defined();
       const Var<T> unit = learned ? exp(pred.log_unit) : Var<T>();
       Tensor<T> E = in.T_T2RGB;
-      if (!learned && cfg.depth_unit != 1)
+      if (!cfg.visible_baseline || (!learned && cfg.depth_unit != 1))
         for (Index n = 0; n < E.numel() / 16; ++n)
-          for (int i = 0; i < 3; ++i) E[n * 16 + i * 4 + 3] /= T(cfg.depth_unit);
+          for (int i = 0; i < 3; ++i)
+            E[n * 16 + i * 4 + 3] =
+                cfg.visible_baseline ? E[n * 16 + i * 4 + 3] / T(cfg.depth_unit) : T(0);
       // With visible_grad Pose (Depth) the depths (poses) enter as constants: the visible terms
       // then teach only the poses (depths), the other learning from the thermal terms alone.
       const auto taught = [](const Var<T>& x, bool grad) { return grad ? x : Var<T>(x.value()); };

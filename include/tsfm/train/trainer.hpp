@@ -202,6 +202,7 @@ struct TrainConfig {
         {"loss.visible_grad", loss::visible_grad_name(l.visible_grad)},
         {"loss.depth_unit", l.depth_unit},
         {"loss.detach_visible_scale", l.detach_visible_scale},
+        {"loss.visible_baseline", l.visible_baseline},
         {"depth_warmup", depth_warmup},
         {"visible_warmup", visible_warmup},
         {"visible_ramp", visible_ramp},
@@ -399,7 +400,7 @@ class Trainer {
       const bool derotated = nn::derotated_pose_file(st);
       check(derotated == cfg_.derotate, cfg_.pretrained_pose, ": a pose net trained ",
             derotated ? "on derotated pairs" : "on whole pairs", ", but TrainConfig.derotate is ",
-            cfg_.derotate ? "on" : "off", "; give ", derotated ? "--derotate" : "no --derotate");
+            cfg_.derotate ? "on" : "off", " (they must match)");
       nn::load_state<float>(model_.pose, st, cfg_.pretrained_pose);
     }
     model_.pose.set_output_scale(cfg_.pose_scale);  // the same function, reparametrised
