@@ -41,8 +41,8 @@ TEST_CASE("tsfm-train --paper: the library's defaults, the paper's setting, ever
     for (const char* mode : {"T", "MS", "RGB"}) {
       CAPTURE(scene);
       CAPTURE(mode);
-      const tool::Command cmd = parse(std::string("data --paper --mode ") + mode +
-                                      " --scene-type " + scene);
+      const tool::Command cmd =
+          parse(std::string("data --paper --mode ") + mode + " --scene-type " + scene);
       train::TrainConfig lib;
       lib.data = "data";
       lib.scene = parse_scene(scene);

@@ -12,7 +12,9 @@
 // channels in the input), --diff (the pair's difference as a third channel), --rectify-gt (the
 // reference resampled by the true rotation, K R K^-1: the net sees the translation alone),
 // --lk (the same with the rotation estimated by direct alignment, align_rotation below; the net
-// learns the residual motion), --two-pass (the net's own rotation rectifies a second pass of it).
+// learns the residual motion; --align-zoom, --align-sigma S and --align-huber C vary it, and
+// --steps 0 prints what rotation it leaves), --two-pass (the net's own rotation rectifies a second
+// pass of it).
 // Prints, every --eval-every steps: the translation's and rotation's RMS error over zero motion's,
 // the fraction of pairs whose forward translation has the right sign, and the mean cosine between
 // predicted and true translation.
@@ -78,10 +80,19 @@ static bool sample(const float* img, Index H, Index W, double u, double v, doubl
   return true;
 }
 
+// Variants of the alignment (docs/experiments.md, "Derotated pairs at 400 steps"): a zoom about
+// the principal point as a fourth parameter (forward motion towards a plane), pixels weighted by
+// a Gaussian about the principal point (sigma, a fraction of the width), a Huber weight on the
+// residual (its c).
+static struct {
+  bool zoom = false;
+  double sigma = 0, huber = 0;
+} g_align;
+
 // Rotation-only alignment (Gauss-Newton, numeric Jacobian, 3-level pyramid) of ref to tgt:
-// the euler angles r with ref(K R(r) K^-1 p) ~ tgt(p).
-static Eigen::Vector3d align_rotation(const float* tgt, const float* ref, Index H, Index W,
-                                      const Eigen::Matrix3d& K) {
+// the euler angles r with ref(K Z R(r) K^-1 p) ~ tgt(p), Z = diag(e^z, e^z, 1) with --align-zoom.
+static Eigen::Vector3d probe_align(const float* tgt, const float* ref, Index H, Index W,
+                                   const Eigen::Matrix3d& K) {
   std::vector<std::vector<float>> T{std::vector<float>(tgt, tgt + H * W)},
       R{std::vector<float>(ref, ref + H * W)};
   std::vector<Index> hs{H}, ws{W};
@@ -100,6 +111,8 @@ static Eigen::Vector3d align_rotation(const float* tgt, const float* ref, Index 
     T.push_back(t), R.push_back(r), hs.push_back(h), ws.push_back(w);
   }
   Eigen::Vector3d r = Eigen::Vector3d::Zero();
+  double z = 0;
+  const int P = g_align.zoom ? 4 : 3;
   for (int l = 2; l >= 0; --l) {
     const double sc = 1.0 / double(1 << l);
     Eigen::Matrix3d Kl = K;
@@ -109,30 +122,41 @@ static Eigen::Vector3d align_rotation(const float* tgt, const float* ref, Index 
     const Index h = hs[l], w = ws[l];
     for (int it = 0; it < 8; ++it) {
       const double eps = 1e-3;
-      Eigen::Matrix3d Hs[7];
-      for (int k = 0; k < 7; ++k) {
-        Eigen::Vector3d rr = r;
+      Eigen::Matrix3d Hs[9];
+      for (int k = 0; k < 1 + 2 * P; ++k) {
+        Eigen::Vector4d rr(r(0), r(1), r(2), z);
         if (k > 0) rr((k - 1) / 2) += ((k - 1) % 2 ? -eps : eps);
-        Hs[k] = Kl * data::rotation_xyz(rr(0), rr(1), rr(2)) * Ki;
+        Eigen::Matrix3d Z = Eigen::Matrix3d::Identity();
+        Z(0, 0) = Z(1, 1) = std::exp(rr(3));
+        Hs[k] = Kl * Z * data::rotation_xyz(rr(0), rr(1), rr(2)) * Ki;
       }
-      Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
-      Eigen::Vector3d g = Eigen::Vector3d::Zero();
+      Eigen::Matrix4d A = Eigen::Matrix4d::Zero();
+      Eigen::Vector4d g = Eigen::Vector4d::Zero();
       for (Index y = 0; y < h; ++y)
         for (Index x = 0; x < w; ++x) {
-          double val[7];
+          double val[9];
           bool ok = true;
-          for (int k = 0; k < 7 && ok; ++k) {
+          for (int k = 0; k < 1 + 2 * P && ok; ++k) {
             const Eigen::Vector3d q = Hs[k] * Eigen::Vector3d(double(x), double(y), 1);
             ok = sample(R[l].data(), h, w, q(0) / q(2), q(1) / q(2), val[k]);
           }
           if (!ok) continue;
-          Eigen::Vector3d J;
-          for (int c = 0; c < 3; ++c) J(c) = (val[1 + 2 * c] - val[2 + 2 * c]) / (2 * eps);
+          Eigen::Vector4d J = Eigen::Vector4d::Zero();
+          for (int c = 0; c < P; ++c) J(c) = (val[1 + 2 * c] - val[2 + 2 * c]) / (2 * eps);
           const double e = val[0] - T[l][y * w + x];
-          A += J * J.transpose(), g += J * e;
+          double wt = 1;
+          if (g_align.sigma > 0) {
+            const double sx = g_align.sigma * double(w), dx = double(x) - Kl(0, 2),
+                         dy = double(y) - Kl(1, 2);
+            wt = std::exp(-(dx * dx + dy * dy) / (2 * sx * sx));
+          }
+          if (g_align.huber > 0 && std::abs(e) > g_align.huber) wt *= g_align.huber / std::abs(e);
+          A += wt * J * J.transpose(), g += wt * J * e;
         }
-      const Eigen::Vector3d d = -(A + 1e-9 * Eigen::Matrix3d::Identity()).ldlt().solve(g);
-      r += d;
+      if (P == 3) A(3, 3) = 1;
+      const Eigen::Vector4d d = -(A + 1e-9 * Eigen::Matrix4d::Identity()).ldlt().solve(g);
+      r += d.head<3>();
+      z += d(3);
       if (d.norm() < 1e-6) break;
     }
   }
@@ -177,6 +201,12 @@ int main(int argc, char** argv) {
       o.rectify = true;
     else if (a == "--two-pass")
       o.two_pass = true;
+    else if (a == "--align-zoom")
+      g_align.zoom = true;
+    else if (a == "--align-sigma")
+      g_align.sigma = std::stod(next());
+    else if (a == "--align-huber")
+      g_align.huber = std::stod(next());
     else if (a == "--lk")
       o.lk = true;
     else if (a == "--val")
@@ -262,8 +292,8 @@ int main(int argc, char** argv) {
       for (Index n = 0; n < gt.shape()[0]; ++n) {
         Eigen::Matrix3d Km;
         for (int i = 0; i < 9; ++i) Km(i / 3, i % 3) = b.K_T[(n % b.size()) * 9 + i];
-        const Eigen::Vector3d r = align_rotation(tgt.data() + n * HW, ref.data() + n * HW,
-                                                 tgt.shape()[2], tgt.shape()[3], Km);
+        const Eigen::Vector3d r = probe_align(tgt.data() + n * HW, ref.data() + n * HW,
+                                              tgt.shape()[2], tgt.shape()[3], Km);
         for (int c = 0; c < 3; ++c) lk_rot[n * 6 + 3 + c] = float(r(c));
         rectify(ref, b.K_T, lk_rot, n, n % b.size());
       }
