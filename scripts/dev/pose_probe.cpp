@@ -86,7 +86,7 @@ static bool sample(const float* img, Index H, Index W, double u, double v, doubl
 // residual (its c).
 static struct {
   bool zoom = false;
-  double sigma = 0, huber = 0;
+  double sigma = 0, huber = 0, shrink = 0;
 } g_align;
 
 // Rotation-only alignment (Gauss-Newton, numeric Jacobian, 3-level pyramid) of ref to tgt:
@@ -207,6 +207,8 @@ int main(int argc, char** argv) {
       g_align.sigma = std::stod(next());
     else if (a == "--align-huber")
       g_align.huber = std::stod(next());
+    else if (a == "--align-shrink")
+      g_align.shrink = std::stod(next());
     else if (a == "--lk")
       o.lk = true;
     else if (a == "--val")
@@ -243,7 +245,7 @@ int main(int argc, char** argv) {
   }
   if (o.scale != 0.01) net.set_output_scale(o.scale);
   Tensor<float> coords, lk_rot;
-  double lk_res_rot = 0, lk_gt_rot = 0;
+  double lk_res_rot = 0, lk_gt_rot = 0, lk_pairs = 0;
   auto forward = [&](const Tensor<float>& tgt, const Tensor<float>& ref) {
     if (!o.coord && !o.diff) return net(Var<float>(tgt), Var<float>(ref));
     const Index N = tgt.shape()[0], H = tgt.shape()[2], W = tgt.shape()[3];
@@ -292,8 +294,10 @@ int main(int argc, char** argv) {
       for (Index n = 0; n < gt.shape()[0]; ++n) {
         Eigen::Matrix3d Km;
         for (int i = 0; i < 9; ++i) Km(i / 3, i % 3) = b.K_T[(n % b.size()) * 9 + i];
-        const Eigen::Vector3d r = probe_align(tgt.data() + n * HW, ref.data() + n * HW,
-                                              tgt.shape()[2], tgt.shape()[3], Km);
+        Eigen::Vector3d r = probe_align(tgt.data() + n * HW, ref.data() + n * HW, tgt.shape()[2],
+                                        tgt.shape()[3], Km);
+        if (g_align.shrink > 0)  // an angle near the alignment's error is shrunk towards none
+          r *= r.squaredNorm() / (r.squaredNorm() + g_align.shrink * g_align.shrink);
         for (int c = 0; c < 3; ++c) lk_rot[n * 6 + 3 + c] = float(r(c));
         rectify(ref, b.K_T, lk_rot, n, n % b.size());
       }
@@ -307,6 +311,7 @@ int main(int argc, char** argv) {
             R1.transpose() * Eigen::Vector3d(g0[n * 6], g0[n * 6 + 1], g0[n * 6 + 2]);
         const Eigen::Vector3d e = data::euler_xyz(R1.transpose() * Rg);
         for (int c = 0; c < 3; ++c) gt[n * 6 + c] = float(t(c)), gt[n * 6 + 3 + c] = float(e(c));
+        lk_pairs += 1;
         lk_res_rot += e.squaredNorm(),
             lk_gt_rot += Eigen::Vector3d(g0[n * 6 + 3], g0[n * 6 + 4], g0[n * 6 + 5]).squaredNorm();
       }
@@ -378,7 +383,9 @@ int main(int argc, char** argv) {
   };
   evaluate(0);
   if (o.lk)
-    std::printf("LK residual rotation / rotation (val): %.3f\n", std::sqrt(lk_res_rot / lk_gt_rot));
+    std::printf("LK residual rotation / rotation (val): %.3f (RMS %.4f / %.4f rad)\n",
+                std::sqrt(lk_res_rot / lk_gt_rot), std::sqrt(lk_res_rot / lk_pairs),
+                std::sqrt(lk_gt_rot / lk_pairs));
   for (int s = 1; s <= o.steps; ++s) {
     const data::Batch b = loader.next();
     Tensor<float> tgt, ref, gt;
