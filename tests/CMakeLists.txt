@@ -8,7 +8,7 @@ set(core_ops_tests test_tensor.cpp test_tape.cpp test_elementwise.cpp test_layer
 set(geometry_tests test_pose.cpp test_derotate.cpp test_inverse_warp.cpp test_flow_reversal.cpp
     test_forward_warp.cpp)
 set(nn_loss_tests test_basic_block.cpp test_fused.cpp test_nets.cpp test_weights.cpp test_loss.cpp
-    test_fold_bn.cpp)
+    test_photometric.cpp test_fold_bn.cpp)
 set(data_io_tests test_safetensors.cpp test_image_npy.cpp test_thermal.cpp test_dataset.cpp
     test_synth.cpp test_limits.cpp test_pickle.cpp test_prepare.cpp test_camera.cpp
     test_loss_image.cpp)

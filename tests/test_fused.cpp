@@ -17,21 +17,6 @@ namespace test_fused {
 using namespace tsfm;
 
 namespace {
-// Empty when a and b have one shape and equal elements (== : -0 equals +0).
-template <class T>
-std::string differ(const Tensor<T>& a, const Tensor<T>& b) {
-  if (a.shape() != b.shape()) return "shape " + a.shape().str() + " vs " + b.shape().str();
-  for (Index i = 0; i < a.numel(); ++i)
-    if (!(a[i] == b[i]))
-      return "element " + std::to_string(i) + ": " + std::to_string(double(a[i])) + " vs " +
-             std::to_string(double(b[i]));
-  return "";
-}
-#define CHECK_IDENTICAL(a, b)                 \
-  do {                                        \
-    const std::string tsfm_d_ = differ(a, b); \
-    CHECK_MESSAGE(tsfm_d_.empty(), tsfm_d_);  \
-  } while (0)
 
 std::string mode_name(Mode m) { return m == Mode::Train ? "train" : "eval"; }
 std::string act_name(Activation a) {

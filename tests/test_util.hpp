@@ -69,6 +69,23 @@ std::string mismatch(const Tensor<A>& a, const Tensor<B>& b, double rtol) {
   return "";
 }
 
+// Empty when a and b have one shape and equal elements (== : -0 equals +0), else the first
+// difference.
+template <class T>
+std::string differ(const Tensor<T>& a, const Tensor<T>& b) {
+  if (a.shape() != b.shape()) return "shape " + a.shape().str() + " vs " + b.shape().str();
+  for (Index i = 0; i < a.numel(); ++i)
+    if (!(a[i] == b[i]))
+      return "element " + std::to_string(i) + ": " + std::to_string(double(a[i])) + " vs " +
+             std::to_string(double(b[i]));
+  return "";
+}
+#define CHECK_IDENTICAL(a, b)                       \
+  do {                                              \
+    const std::string tsfm_d_ = test::differ(a, b); \
+    CHECK_MESSAGE(tsfm_d_.empty(), tsfm_d_);        \
+  } while (0)
+
 #define TSFM_CHECK_CLOSE(a, b, rtol)                                 \
   do {                                                               \
     const std::string tsfm_mm_ = ::tsfm::test::mismatch(a, b, rtol); \

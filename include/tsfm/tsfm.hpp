@@ -47,6 +47,7 @@
 #include "ops/elementwise.hpp"
 #include "ops/fused.hpp"
 #include "ops/pad.hpp"
+#include "ops/photometric.hpp"
 #include "ops/pool.hpp"
 #include "ops/reduce.hpp"
 #include "ops/sampler.hpp"

@@ -9,12 +9,15 @@
 // Each masked mean is 0 with no gradient when M holds at most min_valid_fraction of its
 // elements (the reference's "> 10,000 pixels", as a fraction; 10,000 is about 1 % at 256 × 320,
 // B = 4, 3 channels). `extra` is an optional further mask, e.g. forward warping's hole mask.
+// The two per-pixel chains run as single ops by default (ops/photometric.hpp: the same values and
+// gradients bit for bit, without the intermediate maps a composite keeps until backward).
 // Through M_gc a pixel's loss α·e·(1 - D_diff) + β·D_diff falls as D_diff rises wherever its
 // photometric error e exceeds β/α: the depths are paid to disagree there. detach_weight_mask
 // (beyond the paper) keeps M_gc as a weight only, so that D_diff learns from L_gc alone.
 #pragma once
 #include "../geometry/inverse_warp.hpp"
 #include "../ops/elementwise.hpp"
+#include "../ops/photometric.hpp"
 #include "../ops/reduce.hpp"
 #include "../ops/ssim.hpp"
 
@@ -26,6 +29,9 @@ struct PairwiseOptions {
   bool auto_mask = true;             // M_ns
   double min_valid_fraction = 0.01;  // of the masked elements
   bool detach_weight_mask = false;   // M_gc passes no gradient (beyond the paper)
+  // The two chains as single ops (ops/photometric.hpp: the same numbers, a fraction of the
+  // memory); false: composed of elementwise ops, the reference they are tested against.
+  bool fused = true;
 };
 
 template <class T>
@@ -74,20 +80,28 @@ PairwiseLoss<T> pairwise_loss(const Var<T>& tgt, const Var<T>& ref, const Var<T>
     check(extra->shape() == tgt_depth.shape(), "pairwise_loss: extra mask must be ",
           tgt_depth.shape().str(), ", got ", extra->shape().str());
   const WarpResult<T> w = inverse_warp(ref, tgt_depth, ref_depth, pose, K);
+  const Tensor<T> m =
+      detail::loss_mask(tgt.value(), ref.value(), w.warped.value(), w.valid, extra, opt.auto_mask);
+  const double count = m.vec().template cast<double>().sum();
+  const double px = double(m.numel());
+  const double min_photo = opt.min_valid_fraction * px * double(tgt.shape()[1]);
+  const double min_geometry = opt.min_valid_fraction * px;
+  if (opt.fused) {
+    const Var<T> ddiff = depth_inconsistency(w.computed_depth, w.projected_depth);
+    std::optional<Var<T>> weight;
+    if (opt.weight_mask) weight = opt.detach_weight_mask ? Var<T>(ddiff.value()) : ddiff;
+    return {photometric_mean(tgt, w.warped, weight, m, opt.ssim_weight, min_photo),
+            masked_mean(ddiff, m, min_geometry), count / px};
+  }
   Var<T> diff = clamp(abs(tgt - w.warped), T(0), T(1));
   const Var<T> ddiff =
       clamp(abs(w.computed_depth - w.projected_depth) / (w.computed_depth + w.projected_depth),
             T(0), T(1));
-  const Tensor<T> m =
-      detail::loss_mask(tgt.value(), ref.value(), w.warped.value(), w.valid, extra, opt.auto_mask);
   if (opt.ssim_weight > 0)
     diff = diff * T(1 - opt.ssim_weight) + ssim_loss(tgt, w.warped) * T(opt.ssim_weight);
   if (opt.weight_mask)
     diff = diff * (T(1) - (opt.detach_weight_mask ? Var<T>(ddiff.value()) : ddiff));
-  const double count = m.vec().template cast<double>().sum();
-  const double px = double(m.numel());
-  return {masked_mean(diff, m, opt.min_valid_fraction * px * double(tgt.shape()[1])),
-          masked_mean(ddiff, m, opt.min_valid_fraction * px), count / px};
+  return {masked_mean(diff, m, min_photo), masked_mean(ddiff, m, min_geometry), count / px};
 }
 
 }  // namespace tsfm::loss

@@ -41,6 +41,20 @@ inline Broadcast broadcast(const char* op, const Shape& a, const Shape& b) {
   return r;
 }
 
+// f(i) for i in [0, n), in chunks of 16384 (the unary ops' threading).
+template <class F>
+void for_chunks(Index n, F&& f) {
+  constexpr Index kChunk = 16384;
+  const Index chunks = (n + kChunk - 1) / kChunk;
+  parallel_for(
+      chunks,
+      [&](Index k) {
+        const Index e = std::min(n, (k + 1) * kChunk);
+        for (Index i = k * kChunk; i < e; ++i) f(i);
+      },
+      n);
+}
+
 // f(x, y) -> value; dfdx(x, y, g) and dfdy(x, y, g) -> the gradient contributions for upstream g.
 template <class T, class F, class DX, class DY>
 Var<T> binary(const char* op, const Var<T>& a, const Var<T>& b, F f, DX dfdx, DY dfdy) {
@@ -93,31 +107,14 @@ Var<T> unary(const char* op, const Var<T>& x, F f, DF df) {
   Tensor<T> out = Tensor<T>::uninitialized(x.shape());  // written in full
   const T* px = x.value().data();
   T* py = out.data();
-  const Index n = out.numel();
-  constexpr Index kChunk = 16384;
-  const Index chunks = (n + kChunk - 1) / kChunk;
-  parallel_for(
-      chunks,
-      [&](Index k) {
-        const Index e = std::min(n, (k + 1) * kChunk);
-        for (Index i = k * kChunk; i < e; ++i) py[i] = f(px[i]);
-      },
-      n);
+  for_chunks(out.numel(), [&](Index i) { py[i] = f(px[i]); });
   return record<T>(op, std::move(out), {x}, [df](Node<T>& self) {
     Tensor<T>* dX = input_grad(self, 0);
     const T* px = input_value(self, 0).data();
     const T* py = self.value.data();
     const T* g = self.grad.data();
     T* d = dX->data();
-    const Index n = self.value.numel();
-    const Index chunks = (n + kChunk - 1) / kChunk;
-    parallel_for(
-        chunks,
-        [&](Index k) {
-          const Index e = std::min(n, (k + 1) * kChunk);
-          for (Index i = k * kChunk; i < e; ++i) d[i] += df(px[i], py[i], g[i]);
-        },
-        n);
+    for_chunks(self.value.numel(), [&](Index i) { d[i] += df(px[i], py[i], g[i]); });
   });
 }
 

@@ -22,6 +22,7 @@
 #include "batchnorm.hpp"
 #include "conv.hpp"
 #include "detail/expm1.hpp"
+#include "elementwise.hpp"
 #include "pad.hpp"
 
 namespace tsfm {
@@ -39,20 +40,6 @@ struct FusedConvArgs {
 };
 
 namespace detail {
-
-// f(i) for i in [0, n), in the chunks of ops/elementwise.hpp.
-template <class F>
-void for_chunks(Index n, F&& f) {
-  constexpr Index kChunk = 16384;
-  const Index chunks = (n + kChunk - 1) / kChunk;
-  parallel_for(
-      chunks,
-      [&](Index k) {
-        const Index e = std::min(n, (k + 1) * kChunk);
-        for (Index i = k * kChunk; i < e; ++i) f(i);
-      },
-      n);
-}
 
 // y ← act(y), with the expressions of ops/activation.hpp.
 template <class T>

@@ -78,29 +78,43 @@ Var<T> mean_hw(const Var<T>& x) {
   });
 }
 
+namespace detail {
+// The masked mean's sums: Σ x·m and Σ m in double, in order over (n, c, i), those of the batch
+// group under a BatchGroupScope; on: whether the mean is taken (Σ m > min_count).
+struct MaskedSums {
+  double num = 0, den = 0;
+  bool on = false;
+};
+template <class T>
+MaskedSums masked_sums(const T* px, const T* pm, const Broadcast& bc, double min_count) {
+  MaskedSums s;
+  for (Index nc = 0; nc < bc.n * bc.c; ++nc) {
+    const Index im = (bc.b_bc ? nc / bc.c : nc) * bc.hw;
+    for (Index i = 0; i < bc.hw; ++i) {
+      s.num += double(px[nc * bc.hw + i]) * pm[im + i];
+      s.den += pm[im + i];
+    }
+  }
+  if (batch_groups().loss) {
+    double g[3] = {s.num, s.den, min_count};
+    batch_sum(g, 3);
+    s.num = g[0], s.den = g[1], min_count = g[2];
+  }
+  s.on = s.den > min_count && s.den > 0;
+  return s;
+}
+}  // namespace detail
+
 // x (N, C, H, W); mask (N, 1, H, W) or the shape of x, no gradient. Returns shape (1).
 template <class T>
 Var<T> masked_mean(const Var<T>& x, const Tensor<T>& mask, double min_count = 0) {
   const detail::Broadcast bc = detail::broadcast("masked_mean", x.shape(), mask.shape());
   check(bc.out == x.shape(), "masked_mean: mask ", mask.shape().str(), " must broadcast to x ",
         x.shape().str());
-  const T* px = x.value().data();
-  const T* pm = mask.data();
-  double num = 0, den = 0;
-  for (Index nc = 0; nc < bc.n * bc.c; ++nc) {
-    const Index im = (bc.b_bc ? nc / bc.c : nc) * bc.hw;
-    for (Index i = 0; i < bc.hw; ++i) {
-      num += double(px[nc * bc.hw + i]) * pm[im + i];
-      den += pm[im + i];
-    }
-  }
-  if (detail::batch_groups().loss) {
-    double s[3] = {num, den, min_count};
-    detail::batch_sum(s, 3);
-    num = s[0], den = s[1], min_count = s[2];
-  }
-  const bool on = den > min_count && den > 0;
-  const T value = on ? T(num / den) : T(0);
+  const detail::MaskedSums ms = detail::masked_sums(x.value().data(), mask.data(), bc, min_count);
+  const bool on = ms.on;
+  const double den = ms.den;
+  const T value = on ? T(ms.num / den) : T(0);
   Tensor<T> m = mask;
   return detail::record<T>("masked_mean", Tensor<T>(Shape{1}, value), {x},
                            [bc, m = std::move(m), on, den](Node<T>& self) {
