@@ -18,10 +18,6 @@
 #include <utility>
 #include <vector>
 
-#if defined(__unix__) || defined(__APPLE__)
-#include <sys/mman.h>
-#endif
-
 #include "error.hpp"
 #include "rng.hpp"
 
@@ -90,29 +86,6 @@ inline std::atomic<std::int64_t>& peak_bytes_counter() {
   return n;
 }
 
-// Large blocks come from the system's pages directly (mmap) and go back to it when freed
-// (munmap). Through malloc they would live on its heap once they are freed and made again: glibc
-// raises its mmap threshold to the largest block freed (up to 32 MB), after which such blocks come
-// from the heap, and the holes that the next step's other sizes leave there stay resident (about
-// 300 MB of a 256 x 320 training step's 1.9 GB peak RSS). Elsewhere: aligned operator new.
-inline void* big_alloc(std::size_t bytes) {
-#if defined(__unix__) || defined(__APPLE__)
-  void* p = ::mmap(nullptr, bytes, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
-  if (p == MAP_FAILED) throw std::bad_alloc();
-  return p;
-#else
-  return ::operator new (bytes, std::align_val_t{64});
-#endif
-}
-inline void big_free(void* p, std::size_t bytes) {
-#if defined(__unix__) || defined(__APPLE__)
-  ::munmap(p, bytes);
-#else
-  (void)bytes;
-  ::operator delete (p, std::align_val_t{64});
-#endif
-}
-
 // Freed large blocks, kept by exact size for the next allocation of that size. Training repeats
 // the same shapes every step, and on many machines first touching fresh pages from the system
 // costs more than the arithmetic done on them. At most kMaxCached bytes (4 GB: more than a
@@ -142,7 +115,7 @@ class BlockCache {
     // A miss: the caller allocates `bytes` fresh; make room for them.
     for (auto f = free_.begin(); f != free_.end() && live_after + cached_ > high_water_;) {
       while (!f->second.empty() && live_after + cached_ > high_water_) {
-        big_free(f->second.back(), f->first);
+        ::operator delete (f->second.back(), std::align_val_t{64});
         f->second.pop_back();
         cached_ -= f->first;
       }
@@ -161,7 +134,7 @@ class BlockCache {
   void release() {
     std::lock_guard<std::mutex> lock(mutex_);
     for (auto& [bytes, blocks] : free_)
-      for (void* p : blocks) big_free(p, bytes);
+      for (void* p : blocks) ::operator delete (p, std::align_val_t{64});
     free_.clear();
     cached_ = 0;
   }
@@ -190,20 +163,15 @@ struct TrackedAllocator {
     const std::int64_t now = live_bytes_counter() += static_cast<std::int64_t>(bytes);
     std::int64_t peak = peak_bytes_counter().load();
     while (now > peak && !peak_bytes_counter().compare_exchange_weak(peak, now)) {}
-    if (bytes >= BlockCache::kMinBlock) {
+    if (bytes >= BlockCache::kMinBlock)
       if (void* p = BlockCache::instance().take(bytes, std::size_t(std::max<std::int64_t>(now, 0))))
         return static_cast<T*>(p);
-      return static_cast<T*>(big_alloc(bytes));
-    }
     return static_cast<T*>(::operator new (bytes, std::align_val_t{64}));
   }
   void deallocate(T* p, std::size_t n) {
     const std::size_t bytes = n * sizeof(T);
     live_bytes_counter() -= static_cast<std::int64_t>(bytes);
-    if (bytes >= BlockCache::kMinBlock) {
-      if (!BlockCache::instance().give(p, bytes)) big_free(p, bytes);
-      return;
-    }
+    if (bytes >= BlockCache::kMinBlock && BlockCache::instance().give(p, bytes)) return;
     ::operator delete (p, std::align_val_t{64});
   }
   // Elements made without a value (vector(n), resize(n)) are left uninitialised: every such
