@@ -46,6 +46,41 @@ double angle_between(const Eigen::Matrix3d& A, const Eigen::Matrix3d& B) {
   return detail::rotation_angle(A.transpose() * B);
 }
 
+// A corridor of planes (walls at x = -0.9 and 1.3, floor and ceiling at y = 0.8 and -1, the end at
+// z = 8, closed behind at z = -2) with a texture on its surfaces, seen by the target camera at the
+// origin and by the reference, X_ref = R·X + t: a scene whose parallax a rotation-only fit takes
+// for rotation.
+double corridor_texture(const Eigen::Vector3d& X) {
+  return std::sin(9 * X(0) + 11 * X(2)) + 0.8 * std::cos(13 * X(1) - 7 * X(2)) +
+         0.6 * std::sin(17 * X(2) + 5 * X(0) * X(1)) + 0.5 * std::cos(23 * X(0) - 19 * X(1)) +
+         0.4 * std::sin(29 * X(1) + 31 * X(2));
+}
+
+double corridor_ray(const Eigen::Vector3d& o, const Eigen::Vector3d& d) {
+  const double lo[3] = {-0.9, -1.0, -2.0}, hi[3] = {1.3, 0.8, 8.0};
+  double best = 1e300;
+  for (int a = 0; a < 3; ++a)
+    if (std::abs(d(a)) > 1e-12)
+      for (double c : {lo[a], hi[a]}) {
+        const double l = (c - o(a)) / d(a);
+        if (l > 0) best = std::min(best, l);
+      }
+  return corridor_texture(o + best * d);
+}
+
+void render_corridor(Index H, Index W, const Eigen::Matrix3d& K, const Eigen::Matrix3d& R,
+                     const Eigen::Vector3d& t, std::vector<float>& tgt, std::vector<float>& ref) {
+  tgt.resize(std::size_t(H * W)), ref.resize(std::size_t(H * W));
+  const Eigen::Matrix3d Ki = K.inverse();
+  const Eigen::Vector3d o = -R.transpose() * t;  // the reference camera's centre
+  for (Index y = 0; y < H; ++y)
+    for (Index x = 0; x < W; ++x) {
+      const Eigen::Vector3d p(double(x), double(y), 1);
+      tgt[std::size_t(y * W + x)] = float(corridor_ray(Eigen::Vector3d::Zero(), Ki * p));
+      ref[std::size_t(y * W + x)] = float(corridor_ray(o, R.transpose() * (Ki * p)));
+    }
+}
+
 }  // namespace
 
 TEST_CASE("premultiply_rotation matches the PyTorch fixture, double and float") {
@@ -135,6 +170,105 @@ TEST_CASE("align_rotation gives the identity where it cannot align") {
   CHECK(align_rotation(nan_img.data(), ref.data(), H, W, K) == Eigen::Matrix3d::Identity());
   CHECK_THROWS_WITH_AS(align_rotation(tgt.data(), ref.data(), 1, W, K),
                        "align_rotation: images must be at least 2 x 2, got 1 x 64", Error);
+}
+
+TEST_CASE("the epipolar alignment does not take a forward translation's parallax for rotation") {
+  const Index H = 96, W = 128;
+  const Eigen::Matrix3d K = intrinsics(H, W);
+  AlignOptions epi;
+  epi.method = AlignMethod::Epipolar;
+  struct Case {
+    const char* name;
+    double rx, ry, rz, tx, ty, tz;
+    double direct_over,
+        epipolar_under;  // radians: the errors the direct fit exceeds, ours stays under
+  };
+  // Forward down the corridor with a small turn of 0.0037 rad (the direct fit's error four times
+  // the turn; ours a tenth of it) and with a larger one; the translation alone; the rotation alone
+  // (the epipole undefined). Measured: direct 0.0151, 0.0032, 0.0123, 0.00022 rad; epipolar
+  // 0.00036, 0.00057, 0.0010, 0.00019.
+  const Case cases[] = {
+      {"forward, small turn", 0.002, -0.003, 0.001, 0.01, -0.005, 0.12, 0.01, 0.001},
+      {"forward, turning", 0.02, 0.04, -0.01, -0.01, 0.01, 0.08, 0.002, 0.001},
+      {"forward alone", 0, 0, 0, 0, 0, 0.12, 0.01, 0.002},
+      {"rotation alone", 0.01, -0.02, 0.005, 0, 0, 0, 0, 0.0004}};
+  for (const Case& c : cases) {
+    CAPTURE(std::string(c.name));
+    const Eigen::Matrix3d R = euler_to_rotation(c.rx, c.ry, c.rz);
+    std::vector<float> tgt, ref;
+    render_corridor(H, W, K, R, Eigen::Vector3d(c.tx, c.ty, c.tz), tgt, ref);
+    const double direct = angle_between(align_rotation(tgt.data(), ref.data(), H, W, K), R);
+    const Eigen::Matrix3d Re = align_rotation(tgt.data(), ref.data(), H, W, K, epi);
+    const double epipolar = angle_between(Re, R);
+    CAPTURE(direct);
+    CAPTURE(epipolar);
+    CHECK(direct > c.direct_over);
+    CHECK(epipolar < c.epipolar_under);
+    if (c.direct_over > 0) CHECK(epipolar < 0.25 * direct);
+    CHECK((Re * Re.transpose() - Eigen::Matrix3d::Identity()).norm() < 1e-12);
+  }
+}
+
+TEST_CASE("the epipolar alignment: the same at any thread count, its fallbacks and bad input") {
+  const Index N = 2, H = 64, W = 80;
+  const Eigen::Matrix3d K = intrinsics(H, W);
+  AlignOptions epi;
+  epi.method = AlignMethod::Epipolar;
+  Tensor<float> tgt({N, 1, H, W}), ref({N, 1, H, W}), Kt({N, 3, 3});
+  for (Index n = 0; n < N; ++n) {
+    std::vector<float> a, b;
+    render_corridor(H, W, K, euler_to_rotation(0.01 * double(n), -0.02, 0.0),
+                    Eigen::Vector3d(0.01, 0, 0.1), a, b);
+    std::copy(a.begin(), a.end(), tgt.data() + n * H * W);
+    std::copy(b.begin(), b.end(), ref.data() + n * H * W);
+    for (int i = 0; i < 9; ++i) Kt[n * 9 + i] = float(K(i / 3, i % 3));
+  }
+  const int threads = max_threads();
+  set_threads(1);
+  const Tensor<float> R1 = align_rotations(tgt, ref, Kt, epi);
+  set_threads(std::max(2, threads));
+  const Tensor<float> R2 = align_rotations(tgt, ref, Kt, epi);
+  set_threads(threads);
+  CHECK(R1.vec().cwiseEqual(R2.vec()).all());
+  const Eigen::Matrix3d Kf = K.cast<float>().cast<double>();
+  for (Index n = 0; n < N; ++n) {
+    CAPTURE(n);
+    Eigen::Matrix3d Rn;
+    for (int i = 0; i < 9; ++i) Rn(i / 3, i % 3) = double(R1[n * 9 + i]);
+    const Eigen::Matrix3d single =
+        align_rotation(tgt.data() + n * H * W, ref.data() + n * H * W, H, W, Kf, epi);
+    CHECK((single.cast<float>().cast<double>() - Rn).norm() == 0);
+  }
+  // Too small an image for a patch: the direct alignment's rotation; a flat one: the identity;
+  // a non-finite pixel: never NaN.
+  const Index h = 8, w = 10;
+  std::vector<float> a, b;
+  render_pair(h, w, intrinsics(h, w), euler_to_rotation(0.0, 0.02, 0.0), a, b);
+  CHECK(align_rotation(a.data(), b.data(), h, w, intrinsics(h, w), epi) ==
+        align_rotation(a.data(), b.data(), h, w, intrinsics(h, w)));
+  const std::vector<float> flat(std::size_t(H * W), 0.5f);
+  CHECK(align_rotation(flat.data(), flat.data(), H, W, K, epi) == Eigen::Matrix3d::Identity());
+  std::vector<float> nan_img(tgt.data(), tgt.data() + H * W);
+  nan_img[1000] = std::nanf("");
+  CHECK(align_rotation(nan_img.data(), ref.data(), H, W, K, epi).allFinite());
+  AlignOptions bad = epi;
+  bad.epipolar_grid = 0;
+  CHECK_THROWS_WITH_AS(align_rotation(tgt.data(), ref.data(), H, W, K, bad),
+                       "align_rotation: epipolar_grid, epipolar_radius and epipolar_levels must be "
+                       "at least 1, got 0, 5, 2",
+                       Error);
+  bad = epi;
+  bad.epipolar_cauchy = 0;
+  CHECK_THROWS_WITH_AS(align_rotation(tgt.data(), ref.data(), H, W, K, bad),
+                       "align_rotation: epipolar_floor must be at least 0 and epipolar_cauchy "
+                       "positive, got 0.02, 0",
+                       Error);
+  CHECK_THROWS_WITH_AS(align_rotation(tgt.data(), ref.data(), 1, W, K, epi),
+                       "align_rotation: images must be at least 2 x 2, got 1 x 80", Error);
+  CHECK_THROWS_WITH_AS(align_rotations(tgt, Tensor<float>({N, 1, H, W + 1}), Kt, epi),
+                       "align_rotations: tgt (2, 1, 64, 80) and ref (2, 1, 64, 81) must be the "
+                       "same (N, C, H, W)",
+                       Error);
 }
 
 TEST_CASE(

@@ -11,6 +11,12 @@
 //   Σ (ref(K·R·K⁻¹·p) − tgt(p))² over an image pyramid, R updated as R·Exp(δ); pixels that map
 //   outside the reference are left out. Returns the identity where the alignment fails (too few
 //   pixels in view, a singular system, an angle over AlignOptions::max_angle).
+//   A translation's parallax enters that fit as rotation: moving forward down a corridor (a near
+//   wall on one side, the far end in the middle) it finds a turn several times the true one.
+//   With AlignOptions::method = Epipolar it goes on: Lucas–Kanade flow in patches from the target
+//   to the reference resampled by that R, and the rotation refitted, with the translation's
+//   direction, to the flow's component across the epipolar lines alone (a translation's flow runs
+//   along them whatever the depth). Several times slower; the default stays Rotation.
 //   align_rotation_naive is the same with central differences of the warped image in place of
 //   the analytic Jacobian (the check of the fast one).
 // - rotate_image(img, K, R): out(p) = img(K·R·K⁻¹·p), bilinear, clamped at the border: the
@@ -21,6 +27,7 @@
 #pragma once
 #include <Eigen/Cholesky>
 #include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
@@ -32,11 +39,23 @@
 
 namespace tsfm {
 
+// Rotation: the direct rotation-only alignment. Epipolar: that, then the rotation refitted to a
+// patch flow's component across the epipolar lines, which a translation's parallax does not
+// have (align_rotation_epipolar).
+enum class AlignMethod { Rotation, Epipolar };
+
 struct AlignOptions {
   int iterations = 10;        // Gauss–Newton steps at most, per pyramid level
   int coarsest_side = 32;     // pyramid levels are added while the smaller side stays at least this
   double max_angle = 0.5;     // radians; a larger estimate is taken as a failure (the identity)
   double min_in_view = 0.25;  // of a level's pixels, for a step to be taken
+  AlignMethod method = AlignMethod::Rotation;
+  // The epipolar method's flow and fit:
+  int epipolar_grid = 6;         // pixels between the flow's patches
+  int epipolar_radius = 5;       // a patch's half side, pixels
+  int epipolar_levels = 2;       // the flow's pyramid levels
+  double epipolar_floor = 0.02;  // pixels, added to a patch's standard deviation in quadrature
+  double epipolar_cauchy = 3;    // the robust weight's scale, in standard deviations
 };
 
 namespace detail {
@@ -160,12 +179,10 @@ inline bool warp_pixel(const AlignLevel& l, const Eigen::Matrix3d& KRKi, double 
   return u >= 0 && v >= 0 && u <= double(l.w - 1) && v <= double(l.h - 1);
 }
 
-}  // namespace detail
-
-// tgt, ref (H, W) one channel; K (3 × 3) -> R with ref(K·R·K⁻¹·p) ≈ tgt(p)
-inline Eigen::Matrix3d align_rotation(const float* tgt, const float* ref, Index H, Index W,
-                                      const Eigen::Matrix3d& K, const AlignOptions& o = {}) {
-  check(H >= 2 && W >= 2, "align_rotation: images must be at least 2 x 2, got ", H, " x ", W);
+// The direct alignment (AlignMethod::Rotation): tgt, ref (H, W) one channel; K (3 × 3) -> R
+// with ref(K·R·K⁻¹·p) ≈ tgt(p).
+inline Eigen::Matrix3d align_rotation_direct(const float* tgt, const float* ref, Index H, Index W,
+                                             const Eigen::Matrix3d& K, const AlignOptions& o) {
   std::vector<detail::AlignLevel> levels =
       detail::align_pyramid(tgt, ref, H, W, K, o.coarsest_side);
   // e(δ) = ref(π(K·R·Exp(δ)·d)) − tgt(p), d = K⁻¹·p. At δ = 0, with q = R·d and w = K·q:
@@ -192,7 +209,229 @@ inline Eigen::Matrix3d align_rotation(const float* tgt, const float* ref, Index 
   return detail::align_levels(levels, o, prepare);
 }
 
-// The same by central differences of the warped reference (step 1e-4 rad): the plain version.
+// A flow vector of the epipolar alignment: target pixel (x, y) seen at (x + u, y + v) in the
+// reference, and the covariance of (u, v).
+struct FlowMatch {
+  double x, y, u, v;
+  Eigen::Matrix2d cov;
+};
+
+// Patch-wise Lucas–Kanade from tgt to ref on a grid (o.epipolar_grid apart, windows of side
+// 2·o.epipolar_radius + 1): a shift and a brightness offset per patch, coarse to fine over
+// o.epipolar_levels levels, from no shift. Kept: the patches whose system is well conditioned and
+// whose window stays in view at the finest level, with the shift's covariance (the residual's
+// variance times the inverse system's shift block).
+inline std::vector<FlowMatch> patch_flow(const float* tgt, const float* ref, Index H, Index W,
+                                         const AlignOptions& o) {
+  std::vector<AlignLevel> L(1);
+  L[0].h = H, L[0].w = W, L[0].K = Eigen::Matrix3d::Identity();
+  L[0].tgt.assign(tgt, tgt + H * W), L[0].ref.assign(ref, ref + H * W);
+  while (int(L.size()) < o.epipolar_levels && std::min(L.back().h, L.back().w) / 2 >= 8)
+    L.push_back(half_level(L.back()));
+  for (AlignLevel& l : L) {  // here gx, gy are the target's gradient
+    std::swap(l.tgt, l.ref);
+    gradients(l);
+    std::swap(l.tgt, l.ref);
+  }
+  const int r = o.epipolar_radius, n = (2 * r + 1) * (2 * r + 1);
+  const std::size_t ns = static_cast<std::size_t>(n);
+  std::vector<double> tv(ns);
+  std::vector<Eigen::Vector3d> jac(ns);
+  std::vector<FlowMatch> out;
+  for (Index py = r; py + r < H; py += o.epipolar_grid)
+    for (Index px = r; px + r < W; px += o.epipolar_grid) {
+      Eigen::Vector3d q = Eigen::Vector3d::Zero();  // (u, v, offset) at full resolution
+      Eigen::Matrix3d A;
+      double sse = 0;
+      bool ok = false;
+      for (int li = int(L.size()) - 1; li >= 0; --li) {
+        const AlignLevel& l = L[std::size_t(li)];
+        const double s = double(1 << li);
+        const double cx = (double(px) + 0.5) / s - 0.5, cy = (double(py) + 0.5) / s - 0.5;
+        ok = cx - r >= 0 && cy - r >= 0 && cx + r <= double(l.w - 1) && cy + r <= double(l.h - 1);
+        if (!ok) continue;  // a window out of view at this level: on from the last shift
+        A.setZero();
+        std::size_t k = 0;
+        for (int dy = -r; dy <= r; ++dy)
+          for (int dx = -r; dx <= r; ++dx, ++k) {
+            const double X = cx + dx, Y = cy + dy;
+            tv[k] = bilinear(l.tgt.data(), l.h, l.w, X, Y);
+            jac[k] = Eigen::Vector3d(bilinear(l.gx.data(), l.h, l.w, X, Y),
+                                     bilinear(l.gy.data(), l.h, l.w, X, Y), -1);
+            A.noalias() += jac[k] * jac[k].transpose();
+          }
+        const Eigen::LDLT<Eigen::Matrix3d> ldlt(A);
+        ok = ldlt.info() == Eigen::Success && ldlt.rcond() > 1e-10;
+        if (!ok) continue;
+        // e = ref(p + shift) − tgt(p) − offset, the reference's gradient taken as the target's
+        Eigen::Vector3d lq(q(0) / s, q(1) / s, q(2));
+        for (int it = 0; it < 20 && ok; ++it) {
+          Eigen::Vector3d g = Eigen::Vector3d::Zero();
+          sse = 0, k = 0;
+          for (int dy = -r; dy <= r && ok; ++dy)
+            for (int dx = -r; dx <= r; ++dx, ++k) {
+              const double X = cx + dx + lq(0), Y = cy + dy + lq(1);
+              ok = X >= 0 && Y >= 0 && X <= double(l.w - 1) && Y <= double(l.h - 1);
+              if (!ok) break;
+              const double e = bilinear(l.ref.data(), l.h, l.w, X, Y) - tv[k] - lq(2);
+              g += jac[k] * e;
+              sse += e * e;
+            }
+          if (!ok) break;
+          const Eigen::Vector3d d = -ldlt.solve(g);
+          lq += d;
+          if (std::abs(d(0)) + std::abs(d(1)) < 1e-4) break;
+        }
+        if (ok) q = Eigen::Vector3d(lq(0) * s, lq(1) * s, lq(2));
+      }
+      if (!ok || !(std::hypot(q(0), q(1)) < 2.0 * r)) continue;
+      FlowMatch m{double(px), double(py), q(0), q(1),
+                  sse / double(n - 3) * A.inverse().topLeftCorner<2, 2>()};
+      if (m.cov.allFinite()) out.push_back(m);
+    }
+  return out;
+}
+
+// Each match's distance from its epipolar line under the motion (Exp(ω), t), the line of
+// K⁻ᵀ·[t]×·Exp(ω)·K⁻¹ through the target pixel, in the match's standard deviations across the
+// line (its covariance plus floor² isotropic); 0 where the line is undefined (at the epipole).
+inline void epipolar_residuals(const std::vector<FlowMatch>& M, const Eigen::Matrix3d& Ki,
+                               double floor2, const Eigen::Vector3d& w, const Eigen::Vector3d& t,
+                               std::vector<double>& res) {
+  Eigen::Matrix3d T;
+  T << 0, -t(2), t(1), t(2), 0, -t(0), -t(1), t(0), 0;
+  const Eigen::Matrix3d F = Ki.transpose() * T * so3_exp(w) * Ki;
+  res.resize(M.size());
+  for (std::size_t i = 0; i < M.size(); ++i) {
+    const FlowMatch& m = M[i];
+    const Eigen::Vector3d l = F * Eigen::Vector3d(m.x, m.y, 1);
+    const double nn = std::hypot(l(0), l(1));
+    if (!(nn > 1e-12)) {
+      res[i] = 0;
+      continue;
+    }
+    const Eigen::Vector2d nv(l(0) / nn, l(1) / nn);
+    const double d = (l(0) * (m.x + m.u) + l(1) * (m.y + m.v) + l(2)) / nn;
+    res[i] = d / std::sqrt(nv.dot(m.cov * nv) + floor2);
+  }
+}
+
+// The rotation Exp(ω) and translation direction t (a unit vector) of the motion that best explain
+// the matches by the epipolar constraint alone: Σ log(1 + rᵢ²/c²) over epipolar_residuals rᵢ (a
+// Cauchy weight, c = o.epipolar_cauchy). Depth does not enter: a translation's flow runs along
+// its epipolar lines whatever the depth, and only rotation has a component across them. A small
+// or no translation leaves t free and ω still fitted (t and −t give the same lines).
+// Levenberg–Marquardt on (ω, t's tangent plane), numeric Jacobian, from the given ω and t.
+inline void fit_epipolar(const std::vector<FlowMatch>& M, const Eigen::Matrix3d& K,
+                         const AlignOptions& o, Eigen::Vector3d& w, Eigen::Vector3d& t) {
+  using Vec5 = Eigen::Matrix<double, 5, 1>;
+  using Mat5 = Eigen::Matrix<double, 5, 5>;
+  const Eigen::Matrix3d Ki = K.inverse();
+  const double c2 = o.epipolar_cauchy * o.epipolar_cauchy, f2 = o.epipolar_floor * o.epipolar_floor;
+  const auto cost = [c2](const std::vector<double>& res) {
+    double s = 0;
+    for (double e : res) s += std::log1p(e * e / c2);
+    return s;
+  };
+  std::vector<double> res, rp, rm;
+  std::vector<Vec5> J(M.size());
+  epipolar_residuals(M, Ki, f2, w, t, res);
+  double E = cost(res), lambda = 1e-3;
+  for (int it = 0; it < 50; ++it) {
+    // t's tangent plane
+    const Eigen::Vector3d a =
+        std::abs(t(0)) < 0.6 ? Eigen::Vector3d::UnitX() : Eigen::Vector3d::UnitY();
+    const Eigen::Vector3d b1 = t.cross(a).normalized(), b2 = t.cross(b1);
+    const double h = 1e-6;
+    for (int p = 0; p < 5; ++p) {
+      Eigen::Vector3d wp = w, wm = w, tp = t, tm = t;
+      if (p < 3) {
+        wp(p) += h, wm(p) -= h;
+      } else {
+        const Eigen::Vector3d& b = p == 3 ? b1 : b2;
+        tp = (t + h * b).normalized(), tm = (t - h * b).normalized();
+      }
+      epipolar_residuals(M, Ki, f2, wp, tp, rp);
+      epipolar_residuals(M, Ki, f2, wm, tm, rm);
+      for (std::size_t i = 0; i < M.size(); ++i) J[i](p) = (rp[i] - rm[i]) / (2 * h);
+    }
+    Mat5 A = Mat5::Zero();
+    Vec5 g = Vec5::Zero();
+    for (std::size_t i = 0; i < M.size(); ++i) {
+      const double wt = 1 / (1 + res[i] * res[i] / c2);
+      A.noalias() += wt * J[i] * J[i].transpose();
+      g += wt * J[i] * res[i];
+    }
+    bool improved = false;
+    for (int tries = 0; tries < 10 && !improved; ++tries) {
+      Mat5 Ad = A;
+      for (int p = 0; p < 5; ++p) Ad(p, p) += lambda * (A(p, p) + 1e-9);
+      const Vec5 d = -Ad.ldlt().solve(g);
+      if (!d.allFinite()) return;
+      const Eigen::Vector3d wn = w + d.head<3>(), tn = (t + d(3) * b1 + d(4) * b2).normalized();
+      epipolar_residuals(M, Ki, f2, wn, tn, rp);
+      const double En = cost(rp);
+      if (En < E) {
+        w = wn, t = tn, E = En, res.swap(rp);
+        lambda = std::max(lambda * 0.3, 1e-9);
+        improved = true;
+        if (d.norm() < 1e-9) return;
+      } else {
+        lambda *= 10;
+      }
+    }
+    if (!improved) return;
+  }
+}
+
+// The epipolar alignment: the direct one (align_rotation_direct) gives R0; patch_flow from the
+// target to the reference resampled by R0; fit_epipolar from ω = 0 and a forward translation
+// (t = (0, 0, 1), the epipole at the principal point) gives the rotation left, R = R0·Exp(ω).
+// R0 where there are too few matches or R is not finite or beyond max_angle.
+inline Eigen::Matrix3d align_rotation_epipolar(const float* tgt, const float* ref, Index H, Index W,
+                                               const Eigen::Matrix3d& K, const AlignOptions& o) {
+  const Eigen::Matrix3d R0 = align_rotation_direct(tgt, ref, H, W, K, o);
+  // the reference resampled by R0: D(p) = ref(K·R0·K⁻¹·p), clamped at the border
+  std::vector<float> D(std::size_t(H * W));
+  const Eigen::Matrix3d M = K * R0 * K.inverse();
+  for (Index y = 0; y < H; ++y)
+    for (Index x = 0; x < W; ++x) {
+      const Eigen::Vector3d q = M * Eigen::Vector3d(double(x), double(y), 1);
+      const double z = q(2) > 1e-9 ? q(2) : 1e-9;
+      D[std::size_t(y * W + x)] =
+          float(bilinear(ref, H, W, std::clamp(q(0) / z, 0.0, double(W - 1)),
+                         std::clamp(q(1) / z, 0.0, double(H - 1))));
+    }
+  const std::vector<FlowMatch> matches = patch_flow(tgt, D.data(), H, W, o);
+  if (matches.size() < 12) return R0;
+  Eigen::Vector3d w = Eigen::Vector3d::Zero(), t(0, 0, 1);
+  fit_epipolar(matches, K, o, w, t);
+  const Eigen::Matrix3d R = R0 * so3_exp(w);
+  if (!R.allFinite() || rotation_angle(R) > o.max_angle) return R0;
+  return R;
+}
+
+}  // namespace detail
+
+// tgt, ref (H, W) one channel; K (3 × 3) -> R with ref(K·R·K⁻¹·p) ≈ tgt(p)
+inline Eigen::Matrix3d align_rotation(const float* tgt, const float* ref, Index H, Index W,
+                                      const Eigen::Matrix3d& K, const AlignOptions& o = {}) {
+  check(H >= 2 && W >= 2, "align_rotation: images must be at least 2 x 2, got ", H, " x ", W);
+  if (o.method == AlignMethod::Epipolar) {
+    check(o.epipolar_grid >= 1 && o.epipolar_radius >= 1 && o.epipolar_levels >= 1,
+          "align_rotation: epipolar_grid, epipolar_radius and epipolar_levels must be at least 1, "
+          "got ",
+          o.epipolar_grid, ", ", o.epipolar_radius, ", ", o.epipolar_levels);
+    check(o.epipolar_floor >= 0 && o.epipolar_cauchy > 0,
+          "align_rotation: epipolar_floor must be at least 0 and epipolar_cauchy positive, got ",
+          o.epipolar_floor, ", ", o.epipolar_cauchy);
+    return detail::align_rotation_epipolar(tgt, ref, H, W, K, o);
+  }
+  return detail::align_rotation_direct(tgt, ref, H, W, K, o);
+}
+
+// The direct alignment by central differences of the warped reference (step 1e-4 rad), whatever
+// o.method: the plain version of align_rotation_direct.
 inline Eigen::Matrix3d align_rotation_naive(const float* tgt, const float* ref, Index H, Index W,
                                             const Eigen::Matrix3d& K, const AlignOptions& o = {}) {
   check(H >= 2 && W >= 2, "align_rotation: images must be at least 2 x 2, got ", H, " x ", W);
