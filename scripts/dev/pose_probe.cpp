@@ -13,7 +13,8 @@
 // reference resampled by the true rotation, K R K^-1: the net sees the translation alone),
 // --lk (the same with the rotation estimated by direct alignment, align_rotation below; the net
 // learns the residual motion; --align-zoom, --align-sigma S and --align-huber C vary it, and
-// --steps 0 prints what rotation it leaves), --two-pass (the net's own rotation rectifies a second
+// --steps 0 prints what rotation it leaves; --align-direct uses the library's align_rotation in
+// its place, --align-epipolar the same with AlignMethod::Epipolar), --two-pass (the net's own rotation rectifies a second
 // pass of it).
 // Prints, every --eval-every steps: the translation's and rotation's RMS error over zero motion's,
 // the fraction of pairs whose forward translation has the right sign, and the mean cosine between
@@ -87,6 +88,7 @@ static bool sample(const float* img, Index H, Index W, double u, double v, doubl
 static struct {
   bool zoom = false;
   double sigma = 0, huber = 0, shrink = 0;
+  int library = 0;  // 1: the library's align_rotation in place of probe_align; 2: its epipolar one
 } g_align;
 
 // Rotation-only alignment (Gauss-Newton, numeric Jacobian, 3-level pyramid) of ref to tgt:
@@ -209,6 +211,10 @@ int main(int argc, char** argv) {
       g_align.huber = std::stod(next());
     else if (a == "--align-shrink")
       g_align.shrink = std::stod(next());
+    else if (a == "--align-direct")
+      g_align.library = 1;
+    else if (a == "--align-epipolar")
+      g_align.library = 2;
     else if (a == "--lk")
       o.lk = true;
     else if (a == "--val")
@@ -294,8 +300,16 @@ int main(int argc, char** argv) {
       for (Index n = 0; n < gt.shape()[0]; ++n) {
         Eigen::Matrix3d Km;
         for (int i = 0; i < 9; ++i) Km(i / 3, i % 3) = b.K_T[(n % b.size()) * 9 + i];
-        Eigen::Vector3d r = probe_align(tgt.data() + n * HW, ref.data() + n * HW, tgt.shape()[2],
-                                        tgt.shape()[3], Km);
+        Eigen::Vector3d r;
+        if (g_align.library) {
+          AlignOptions ao;
+          if (g_align.library == 2) ao.method = AlignMethod::Epipolar;
+          r = data::euler_xyz(align_rotation(tgt.data() + n * HW, ref.data() + n * HW,
+                                             tgt.shape()[2], tgt.shape()[3], Km, ao));
+        } else {
+          r = probe_align(tgt.data() + n * HW, ref.data() + n * HW, tgt.shape()[2], tgt.shape()[3],
+                          Km);
+        }
         if (g_align.shrink > 0)  // an angle near the alignment's error is shrunk towards none
           r *= r.squaredNorm() / (r.squaredNorm() + g_align.shrink * g_align.shrink);
         for (int c = 0; c < 3; ++c) lk_rot[n * 6 + 3 + c] = float(r(c));
