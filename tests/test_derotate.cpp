@@ -185,13 +185,20 @@ TEST_CASE("the epipolar alignment does not take a forward translation's parallax
   };
   // Forward down the corridor with a small turn of 0.0037 rad (the direct fit's error four times
   // the turn; ours a tenth of it) and with a larger one; the translation alone; the rotation alone
-  // (the epipole undefined). Measured: direct 0.0151, 0.0032, 0.0123, 0.00022 rad; epipolar
-  // 0.00036, 0.00057, 0.0010, 0.00019.
+  // (the epipole undefined); backward, sideways, up and at 45 degrees with the small turn (the
+  // last three from the other starts). Measured: direct 0.0151, 0.0032, 0.0123, 0.00022, 0.0087,
+  // 0.031, 0.024, 0.025 rad; epipolar 0.00036, 0.00057, 0.0010, 0.00019, 0.00097, 0.0020,
+  // 0.0014, 0.0038. Not here: sideways with a large turn (0.08 m and 0.046 rad), where a
+  // sideways translation and a turn look alike, and both fits are off by 0.05 to 0.06 rad.
   const Case cases[] = {
       {"forward, small turn", 0.002, -0.003, 0.001, 0.01, -0.005, 0.12, 0.01, 0.001},
       {"forward, turning", 0.02, 0.04, -0.01, -0.01, 0.01, 0.08, 0.002, 0.001},
       {"forward alone", 0, 0, 0, 0, 0, 0.12, 0.01, 0.002},
-      {"rotation alone", 0.01, -0.02, 0.005, 0, 0, 0, 0, 0.0004}};
+      {"rotation alone", 0.01, -0.02, 0.005, 0, 0, 0, 0, 0.0004},
+      {"backward, small turn", 0.002, -0.003, 0.001, 0.01, 0, -0.12, 0.005, 0.002},
+      {"sideways, small turn", 0.002, -0.003, 0.001, 0.1, 0, 0.02, 0.02, 0.004},
+      {"up, small turn", 0.002, -0.003, 0.001, 0, 0.08, 0.01, 0.02, 0.003},
+      {"diagonal, small turn", 0.002, -0.003, 0.001, 0.07, 0, 0.07, 0.02, 0.006}};
   for (const Case& c : cases) {
     CAPTURE(std::string(c.name));
     const Eigen::Matrix3d R = euler_to_rotation(c.rx, c.ry, c.rz);
@@ -260,8 +267,8 @@ TEST_CASE("the epipolar alignment: the same at any thread count, its fallbacks a
   bad = epi;
   bad.epipolar_cauchy = 0;
   CHECK_THROWS_WITH_AS(align_rotation(tgt.data(), ref.data(), H, W, K, bad),
-                       "align_rotation: epipolar_floor must be at least 0 and epipolar_cauchy "
-                       "positive, got 0.02, 0",
+                       "align_rotation: epipolar_floor and epipolar_switch must be at least 0 and "
+                       "epipolar_cauchy positive, got 0.02, 0.7, 0",
                        Error);
   CHECK_THROWS_WITH_AS(align_rotation(tgt.data(), ref.data(), 1, W, K, epi),
                        "align_rotation: images must be at least 2 x 2, got 1 x 80", Error);

@@ -6,7 +6,7 @@
 //     -isystem /usr/include/eigen3 -isystem /usr/include/stb scripts/dev/derotate_probe.cpp
 //     build/libtsfm_compiled.a -o /tmp/derotate_probe
 //   OMP_NUM_THREADS=1 /tmp/derotate_probe DATA [--method rotation|epipolar|diag]... [--every 5]
-//     [--grid G] [--radius R] [--levels L] [--floor F] [--cauchy C] [--noise S]
+//     [--grid G] [--radius R] [--levels L] [--floor F] [--cauchy C] [--switch S] [--noise S]
 // The pairs are pose_probe's (every 5th validation sample at 128 x 160, the target with each
 // reference); the leftover is euler_xyz(R_estimateᵀ·R_true), as pose_probe's --lk prints it.
 // --method diag needs the true depth: the patch flow's error against the true flow (from the
@@ -125,6 +125,8 @@ int main(int argc, char** argv) {
       ao.epipolar_levels = std::stoi(v);
     else if (a == "--floor")
       ao.epipolar_floor = std::stod(v);
+    else if (a == "--switch")
+      ao.epipolar_switch = std::stod(v);
     else if (a == "--cauchy")
       ao.epipolar_cauchy = std::stod(v);
     else {

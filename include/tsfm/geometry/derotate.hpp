@@ -56,6 +56,9 @@ struct AlignOptions {
   int epipolar_levels = 2;       // the flow's pyramid levels
   double epipolar_floor = 0.02;  // pixels, added to a patch's standard deviation in quadrature
   double epipolar_cauchy = 3;    // the robust weight's scale, in standard deviations
+  // A fit from a sideways and one from a vertical translation replace the one from a forward
+  // translation where their cost is below this fraction of its (0: the forward one alone).
+  double epipolar_switch = 0.7;
 };
 
 namespace detail {
@@ -321,9 +324,10 @@ inline void epipolar_residuals(const std::vector<FlowMatch>& M, const Eigen::Mat
 // Cauchy weight, c = o.epipolar_cauchy). Depth does not enter: a translation's flow runs along
 // its epipolar lines whatever the depth, and only rotation has a component across them. A small
 // or no translation leaves t free and ω still fitted (t and −t give the same lines).
-// Levenberg–Marquardt on (ω, t's tangent plane), numeric Jacobian, from the given ω and t.
-inline void fit_epipolar(const std::vector<FlowMatch>& M, const Eigen::Matrix3d& K,
-                         const AlignOptions& o, Eigen::Vector3d& w, Eigen::Vector3d& t) {
+// Levenberg–Marquardt on (ω, t's tangent plane), numeric Jacobian, from the given ω and t;
+// returns the cost.
+inline double fit_epipolar(const std::vector<FlowMatch>& M, const Eigen::Matrix3d& K,
+                           const AlignOptions& o, Eigen::Vector3d& w, Eigen::Vector3d& t) {
   using Vec5 = Eigen::Matrix<double, 5, 1>;
   using Mat5 = Eigen::Matrix<double, 5, 5>;
   const Eigen::Matrix3d Ki = K.inverse();
@@ -367,26 +371,31 @@ inline void fit_epipolar(const std::vector<FlowMatch>& M, const Eigen::Matrix3d&
       Mat5 Ad = A;
       for (int p = 0; p < 5; ++p) Ad(p, p) += lambda * (A(p, p) + 1e-9);
       const Vec5 d = -Ad.ldlt().solve(g);
-      if (!d.allFinite()) return;
+      if (!d.allFinite()) return E;
       const Eigen::Vector3d wn = w + d.head<3>(), tn = (t + d(3) * b1 + d(4) * b2).normalized();
       epipolar_residuals(M, Ki, f2, wn, tn, rp);
       const double En = cost(rp);
       if (En < E) {
+        const bool small = d.norm() < 1e-7 || E - En < 1e-6 * E;
         w = wn, t = tn, E = En, res.swap(rp);
         lambda = std::max(lambda * 0.3, 1e-9);
         improved = true;
-        if (d.norm() < 1e-9) return;
+        if (small) return E;
       } else {
         lambda *= 10;
       }
     }
-    if (!improved) return;
+    if (!improved) return E;
   }
+  return E;
 }
 
 // The epipolar alignment: the direct one (align_rotation_direct) gives R0; patch_flow from the
 // target to the reference resampled by R0; fit_epipolar from ω = 0 and a forward translation
-// (t = (0, 0, 1), the epipole at the principal point) gives the rotation left, R = R0·Exp(ω).
+// (t = (0, 0, 1), the epipole at the principal point) gives the rotation left, R = R0·Exp(ω),
+// unless a fit from t = (1, 0, 0) or (0, 1, 0) costs less than o.epipolar_switch times as much.
+// (Keeping the lowest cost of all starts does worse on forward motion: a sideways translation
+// with a turn explains a noisy flow about as well, the rotation–translation ambiguity.)
 // R0 where there are too few matches or R is not finite or beyond max_angle.
 inline Eigen::Matrix3d align_rotation_epipolar(const float* tgt, const float* ref, Index H, Index W,
                                                const Eigen::Matrix3d& K, const AlignOptions& o) {
@@ -405,7 +414,17 @@ inline Eigen::Matrix3d align_rotation_epipolar(const float* tgt, const float* re
   const std::vector<FlowMatch> matches = patch_flow(tgt, D.data(), H, W, o);
   if (matches.size() < 12) return R0;
   Eigen::Vector3d w = Eigen::Vector3d::Zero(), t(0, 0, 1);
-  fit_epipolar(matches, K, o, w, t);
+  const double E = fit_epipolar(matches, K, o, w, t);
+  if (o.epipolar_switch > 0) {
+    Eigen::Vector3d wb = w;
+    double Eb = E * o.epipolar_switch;
+    for (const Eigen::Vector3d& t0 : {Eigen::Vector3d(1, 0, 0), Eigen::Vector3d(0, 1, 0)}) {
+      Eigen::Vector3d w1 = Eigen::Vector3d::Zero(), t1 = t0;
+      const double E1 = fit_epipolar(matches, K, o, w1, t1);
+      if (E1 < Eb) Eb = E1, wb = w1;
+    }
+    w = wb;
+  }
   const Eigen::Matrix3d R = R0 * so3_exp(w);
   if (!R.allFinite() || rotation_angle(R) > o.max_angle) return R0;
   return R;
@@ -422,9 +441,10 @@ inline Eigen::Matrix3d align_rotation(const float* tgt, const float* ref, Index 
           "align_rotation: epipolar_grid, epipolar_radius and epipolar_levels must be at least 1, "
           "got ",
           o.epipolar_grid, ", ", o.epipolar_radius, ", ", o.epipolar_levels);
-    check(o.epipolar_floor >= 0 && o.epipolar_cauchy > 0,
-          "align_rotation: epipolar_floor must be at least 0 and epipolar_cauchy positive, got ",
-          o.epipolar_floor, ", ", o.epipolar_cauchy);
+    check(o.epipolar_floor >= 0 && o.epipolar_cauchy > 0 && o.epipolar_switch >= 0,
+          "align_rotation: epipolar_floor and epipolar_switch must be at least 0 and "
+          "epipolar_cauchy positive, got ",
+          o.epipolar_floor, ", ", o.epipolar_switch, ", ", o.epipolar_cauchy);
     return detail::align_rotation_epipolar(tgt, ref, H, W, K, o);
   }
   return detail::align_rotation_direct(tgt, ref, H, W, K, o);
