@@ -1,7 +1,8 @@
 // One training step as tsfm-train takes it: B = 4, 256×320, 3 views, mode MS (both networks on
 // every view, the full multi-spectral loss with forward depth warping, backward, Adam), and mode
 // T for comparison, MS with --precision bf16 (where the CPU has AVX512_BF16), and MS with
-// Winograd's 2×2 tiles in every 3×3 conv (BM_StepMS_F2, the kernel before 4×4 tiles). The default recomputes the pose net's activations during backward; MS is
+// Winograd's 2×2 tiles in every 3×3 conv (BM_StepMS_F2, the kernel before 4×4 tiles), and MS with
+// the pairwise loss composed of elementwise ops (BM_StepMS_CompositeLoss, before its fused ops). The default recomputes the pose net's activations during backward; MS is
 // also run with no recomputation and with both nets' (the same numbers, other memory and time).
 // The batch comes from a small synthetic dataset rendered into a temporary folder first.
 // Counters: peak tensor memory of a step (MB, the engine's allocator) and the process's peak RSS
@@ -33,7 +34,8 @@ double rss_mb() {
 
 // tile: -1 as each conv's shape chooses, else the Winograd tile forced (detail::WinoTile).
 void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc,
-          MatmulPrecision precision = MatmulPrecision::Float32, int tile = -1) {
+          MatmulPrecision precision = MatmulPrecision::Float32, int tile = -1,
+          bool fused_pairwise = true) {
   if (precision == MatmulPrecision::BFloat16 && !bf16_matmul_supported()) {
     state.SkipWithError("no AVX512_BF16 on this CPU or in this build");
     return;
@@ -49,7 +51,8 @@ void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc,
   train::TrainModel m(1, 0);
   m.recompute = rc;
   Adam<float> opt(named_parameters<float>(m), AdamOptions{});
-  const loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, mode);
+  loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, mode);
+  cfg.fused_pairwise = fused_pairwise;
   train::StepResult r = train::train_step(m, opt, b, cfg);  // warm-up: first-touch allocations
   reset_peak_tensor_bytes();
   const std::int64_t base = live_tensor_bytes();
@@ -90,6 +93,9 @@ void BM_StepMS_F2(benchmark::State& s) {
   step(s, loss::LossMode::MS, train::kDefaultRecompute, MatmulPrecision::Float32,
        static_cast<int>(detail::WinoTile::F2));
 }
+void BM_StepMS_CompositeLoss(benchmark::State& s) {
+  step(s, loss::LossMode::MS, train::kDefaultRecompute, MatmulPrecision::Float32, -1, false);
+}
 }  // namespace
 
 // Arg: threads; 0 is OpenMP's default (OMP_NUM_THREADS or every core). BM_StepMS also at 1 and
@@ -99,6 +105,7 @@ void BM_StepMS_F2(benchmark::State& s) {
 TSFM_STEP_BENCH(BM_StepMS)->Arg(0)->Arg(1)->Arg(2);
 TSFM_STEP_BENCH(BM_StepMS_BF16)->Arg(0);
 TSFM_STEP_BENCH(BM_StepMS_F2)->Arg(0);
+TSFM_STEP_BENCH(BM_StepMS_CompositeLoss)->Arg(0);
 TSFM_STEP_BENCH(BM_StepMS_NoRecompute)->Arg(0);
 TSFM_STEP_BENCH(BM_StepMS_RecomputeAll)->Arg(0);
 TSFM_STEP_BENCH(BM_StepT)->Arg(0);

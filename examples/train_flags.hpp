@@ -202,9 +202,9 @@ inline std::vector<Flag> train_flags() {
            "MS: learn the metres a network unit is in the visible terms (from --depth-unit), so "
            "that they learn the unit instead of pulling the depth's scale"),
       option<int>("--derotate", TSFM_FIELD(derotate),
-                  "The pose net sees each pair with its rotation removed (found by direct "
-                  "alignment) and predicts the motion left (0/1): for cameras that turn more "
-                  "than they move; it hurts where they mostly move forward (docs/experiments.md)")
+                  "The pose net sees each pair with its rotation removed (an epipolar estimate "
+                  "from the pair's patch flow) and predicts the motion left (0/1): for cameras "
+                  "that turn as much as they move (docs/experiments.md)")
           .check(CLI::Range(0, 1)),
       option("--unit-lr", TSFM_FIELD(unit_lr), "Adam's learning rate of the learned unit's log")
           .check(CLI::PositiveNumber),

@@ -194,7 +194,7 @@ inline void evaluate_pose(nn::PoseResNet<float>& pose, const data::Sequence& s,
     Tensor<float> r = stack(ref), R;
     if (opt.derotate) {  // the net's motion is the residual; the pair's is R·residual
       const Tensor<float> K = input_intrinsics(s, opt, t.dim(0));
-      R = align_rotations(t, r, K);
+      R = align_rotations(t, r, K, derotation_options());
       r = rotate_images(r, K, R);
     }
     const Tensor<float> p = pose(Var<float>(t), Var<float>(r)).value();  // (B, 6)
@@ -204,11 +204,7 @@ inline void evaluate_pose(nn::PoseResNet<float>& pose, const data::Sequence& s,
       check(v.allFinite(), "evaluate: ", s.name, " frames ", s.frames[a + b], " -> ",
             s.frames[a + b + 1], ": the pose network's output is not finite");
       Eigen::Matrix4d m = data::pose_mat(v);  // = pose_vec2mat, in double
-      if (opt.derotate) {
-        Eigen::Matrix4d Rb = Eigen::Matrix4d::Identity();
-        for (int i = 0; i < 9; ++i) Rb(i / 3, i % 3) = double(R[b * 9 + i]);
-        m = Rb * m;
-      }
+      if (opt.derotate) m = rotated_motion(R, b, m);
       motions.push_back(m);
     }
     prev = ref.back();

@@ -363,18 +363,14 @@ inline void append_motions(const nn::FoldedPoseResNet<float>& pose, const Tensor
     Tensor<float> Ks({p, 3, 3});
     for (Index j = 0; j < p; ++j)
       for (int i = 0; i < 9; ++i) Ks[j * 9 + i] = float(K(i / 3, i % 3));
-    R = align_rotations(tgt, ref, Ks);
+    R = align_rotations(tgt, ref, Ks, derotation_options());
     ref = rotate_images(ref, Ks, R);
   }
   const Var<float> vec = pose(Var<float>(tgt), Var<float>(ref));  // (p, 6)
   const Tensor<float> mats = pose_vec2mat(vec).value();           // (p, 3, 4)
   for (Index j = 0; j < p; ++j) {
     Eigen::Matrix4d m4 = se3_at(mats, j).cast<double>();
-    if (derotate) {
-      Eigen::Matrix4d Rj = Eigen::Matrix4d::Identity();
-      for (int i = 0; i < 9; ++i) Rj(i / 3, i % 3) = double(R[j * 9 + i]);
-      m4 = Rj * m4;
-    }
+    if (derotate) m4 = rotated_motion(R, j, m4);
     relative.push_back(m4);
   }
 }

@@ -483,6 +483,24 @@ inline Eigen::Matrix3d align_rotation_naive(const float* tgt, const float* ref, 
   return detail::align_levels(levels, o, prepare);
 }
 
+// R_n·m: the motion of a whole pair from the motion m (4 × 4) that the pose net gives for the
+// pair derotated by R_n, the n-th rotation of R (N, 3, 3).
+template <class T>
+Eigen::Matrix4d rotated_motion(const Tensor<T>& R, Index n, const Eigen::Matrix4d& m) {
+  Eigen::Matrix4d Rn = Eigen::Matrix4d::Identity();
+  for (int i = 0; i < 9; ++i) Rn(i / 3, i % 3) = double(R[n * 9 + i]);
+  return Rn * m;
+}
+
+// The alignment that derotated pairs are made with, in training, evaluation and inference alike:
+// the epipolar estimate, which a forward translation's parallax does not pull (docs/experiments.md,
+// "An epipolar rotation estimate").
+inline AlignOptions derotation_options() {
+  AlignOptions o;
+  o.method = AlignMethod::Epipolar;
+  return o;
+}
+
 // tgt, ref (N, C, H, W), K (N, 3, 3) -> (N, 3, 3): each pair's rotation (align_rotation of the
 // channels' means).
 template <class T>

@@ -67,7 +67,10 @@ struct LossConfig {
   bool thr_mask = true, rgb_mask = true;  // M_gc in the thermal and the visible terms
   bool auto_mask = true;                  // M_ns
   bool detach_weight_mask = false;        // M_gc passes no gradient (the paper: it does)
-  int num_scales = 1;                     // 1-4
+  // The pairwise terms' per-pixel chains as single ops (PairwiseOptions::fused): the same numbers
+  // either way, so not among a run's settings; false is the reference, for tests and benchmarks.
+  bool fused_pairwise = true;
+  int num_scales = 1;  // 1-4
   double min_valid_fraction = 0.01;
   ForwardWarpOptions forward_warp;               // the paper's: all off
   VisibleGrad visible_grad = VisibleGrad::Both;  // what the visible terms teach (the paper: both)
@@ -208,10 +211,10 @@ LossTerms<T> multispectral_loss(const Predictions<T>& pred, const LossInputs<T>&
   for (const auto& t : in.thermal) thr.emplace_back(t);
   for (const auto& t : in.rgb) rgb.emplace_back(t);
   const std::vector<const Tensor<T>*> no_extra(views, nullptr);
-  PairwiseOptions pt{cfg.with_ssim ? cfg.gamma_T : 0, cfg.thr_mask, cfg.auto_mask,
-                     cfg.min_valid_fraction, cfg.detach_weight_mask};
-  PairwiseOptions pv{cfg.with_ssim ? cfg.gamma_V : 0, cfg.rgb_mask, cfg.auto_mask,
-                     cfg.min_valid_fraction, cfg.detach_weight_mask};
+  PairwiseOptions pt{cfg.with_ssim ? cfg.gamma_T : 0, cfg.thr_mask,           cfg.auto_mask,
+                     cfg.min_valid_fraction,          cfg.detach_weight_mask, cfg.fused_pairwise};
+  PairwiseOptions pv{cfg.with_ssim ? cfg.gamma_V : 0, cfg.rgb_mask,           cfg.auto_mask,
+                     cfg.min_valid_fraction,          cfg.detach_weight_mask, cfg.fused_pairwise};
 
   Var<T> rec_T, gc_T, rec_V, gc_V;
   double valid_T = 0, valid_V = 0;

@@ -123,7 +123,8 @@ inline loss::Predictions<float> predict(TrainModel& m, const data::Batch& b, los
       p.pose_inv.push_back(pose_of(ref, tgt));
       continue;
     }
-    Tensor<float> R = align_rotations(x[0], x[r], K), Ri = transpose_rotations(R);
+    Tensor<float> R = align_rotations(x[0], x[r], K, derotation_options()),
+                  Ri = transpose_rotations(R);
     p.pose.push_back(pose_of(tgt, Var<float>(rotate_images(x[r], K, R))));
     p.pose_inv.push_back(pose_of(ref, Var<float>(rotate_images(x[0], K, Ri))));
     p.pose_rot.push_back(std::move(R));
