@@ -28,10 +28,11 @@ double rss_mb() {
 void show(const char* what) {
   rusage u{};
   getrusage(RUSAGE_SELF, &u);
-  std::printf("%-8s live %7.1f MB  peak %7.1f MB  cached %7.1f MB  RSS %7.1f MB  peak RSS %7.1f MB  faults %ld\n",
-              what, double(live_tensor_bytes()) / 1e6, double(peak_tensor_bytes()) / 1e6,
-              double(cached_tensor_bytes()) / 1e6, rss_mb(), double(u.ru_maxrss) / 1024,
-              u.ru_minflt);
+  std::printf(
+      "%-8s live %7.1f MB  peak %7.1f MB  cached %7.1f MB  RSS %7.1f MB  peak RSS %7.1f MB  faults "
+      "%ld\n",
+      what, double(live_tensor_bytes()) / 1e6, double(peak_tensor_bytes()) / 1e6,
+      double(cached_tensor_bytes()) / 1e6, rss_mb(), double(u.ru_maxrss) / 1024, u.ru_minflt);
 }
 }  // namespace
 
