@@ -2,7 +2,9 @@
 // every view, the full multi-spectral loss with forward depth warping, backward, Adam), and mode
 // T for comparison, MS with --precision bf16 (where the CPU has AVX512_BF16), and MS with
 // Winograd's 2×2 tiles in every 3×3 conv (BM_StepMS_F2, the kernel before 4×4 tiles), and MS with
-// the pairwise loss composed of elementwise ops (BM_StepMS_CompositeLoss, before its fused ops). The default recomputes the pose net's activations during backward; MS is
+// the pairwise loss composed of elementwise ops (BM_StepMS_CompositeLoss, before its fused ops),
+// and MS with its tensors on the ordinary allocator instead of the step's planned arena
+// (BM_StepMS_Unplanned, core/alloc_plan.hpp). The default recomputes the pose net's activations during backward; MS is
 // also run with no recomputation and with both nets' (the same numbers, other memory and time).
 // The batch comes from a small synthetic dataset rendered into a temporary folder first.
 // Counters: peak tensor memory of a step (MB, the engine's allocator) and the process's peak RSS
@@ -35,7 +37,7 @@ double rss_mb() {
 // tile: -1 as each conv's shape chooses, else the Winograd tile forced (detail::WinoTile).
 void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc,
           MatmulPrecision precision = MatmulPrecision::Float32, int tile = -1,
-          bool fused_pairwise = true) {
+          bool fused_pairwise = true, bool planned = true) {
   if (precision == MatmulPrecision::BFloat16 && !bf16_matmul_supported()) {
     state.SkipWithError("no AVX512_BF16 on this CPU or in this build");
     return;
@@ -53,7 +55,11 @@ void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc,
   Adam<float> opt(named_parameters<float>(m), AdamOptions{});
   loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, mode);
   cfg.fused_pairwise = fused_pairwise;
-  train::StepResult r = train::train_step(m, opt, b, cfg);  // warm-up: first-touch allocations
+  // Warm-up: the first step is recorded, the second touches the planned arena's pages.
+  reset_allocation_plan();
+  set_allocation_planning(planned);
+  train::StepResult r = train::train_step(m, opt, b, cfg);
+  r = train::train_step(m, opt, b, cfg);
   reset_peak_tensor_bytes();
   const std::int64_t base = live_tensor_bytes();
   profile::Profiler prof;
@@ -75,6 +81,8 @@ void step(benchmark::State& state, loss::LossMode mode, train::Recompute rc,
   state.counters["peak_tensor_MB"] = double(peak_tensor_bytes() - base) / 1e6;
   state.counters["peak_rss_MB"] = rss_mb();
   state.counters["threads"] = threads;
+  state.counters["planned_MB"] = double(allocation_plan_stats().arena_bytes) / 1e6;
+  set_allocation_planning(true);
   set_threads(threads_before);
 }
 
@@ -96,6 +104,9 @@ void BM_StepMS_F2(benchmark::State& s) {
 void BM_StepMS_CompositeLoss(benchmark::State& s) {
   step(s, loss::LossMode::MS, train::kDefaultRecompute, MatmulPrecision::Float32, -1, false);
 }
+void BM_StepMS_Unplanned(benchmark::State& s) {
+  step(s, loss::LossMode::MS, train::kDefaultRecompute, MatmulPrecision::Float32, -1, true, false);
+}
 }  // namespace
 
 // Arg: threads; 0 is OpenMP's default (OMP_NUM_THREADS or every core). BM_StepMS also at 1 and
@@ -106,6 +117,7 @@ TSFM_STEP_BENCH(BM_StepMS)->Arg(0)->Arg(1)->Arg(2);
 TSFM_STEP_BENCH(BM_StepMS_BF16)->Arg(0);
 TSFM_STEP_BENCH(BM_StepMS_F2)->Arg(0);
 TSFM_STEP_BENCH(BM_StepMS_CompositeLoss)->Arg(0);
+TSFM_STEP_BENCH(BM_StepMS_Unplanned)->Arg(0);
 TSFM_STEP_BENCH(BM_StepMS_NoRecompute)->Arg(0);
 TSFM_STEP_BENCH(BM_StepMS_RecomputeAll)->Arg(0);
 TSFM_STEP_BENCH(BM_StepT)->Arg(0);

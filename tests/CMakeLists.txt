@@ -4,7 +4,7 @@ include(doctest)
 # The tests, one binary a layer; `ctest -L <layer>` runs one layer.
 set(TSFM_TEST_LAYERS core_ops geometry nn_loss data_io train_eval)
 set(core_ops_tests test_tensor.cpp test_tape.cpp test_elementwise.cpp test_layers.cpp test_conv.cpp
-    test_sampler.cpp test_ssim.cpp test_profile.cpp)
+    test_sampler.cpp test_ssim.cpp test_profile.cpp test_alloc_plan.cpp)
 set(geometry_tests test_pose.cpp test_derotate.cpp test_inverse_warp.cpp test_flow_reversal.cpp
     test_forward_warp.cpp)
 set(nn_loss_tests test_basic_block.cpp test_fused.cpp test_nets.cpp test_weights.cpp test_loss.cpp

@@ -8,6 +8,7 @@ foreach(entry
     "networks: gradient checks through both whole networks on random parameters=60"
     "networks built from the fused ops equal the unfused compositions bit for bit=40"
     "train_step: recomputing the networks' activations gives the same step, bit for bit=30"
+    "train_step: steps on planned memory give the same numbers as on the ordinary path=30"
     "whole networks match the PyTorch formula-weight fixtures=20")
   string(FIND "${entry}" "=" eq REVERSE)
   string(SUBSTRING "${entry}" 0 ${eq} name)

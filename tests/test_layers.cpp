@@ -42,7 +42,7 @@ TEST_CASE(
                                       : static_cast<float>(std::floor(rng.uniform(0, 4)));
         const Index Ho = pool_out_size(H, 3, 2, p), Wo = pool_out_size(W, 3, 2, p);
         Tensor<float> out({2, 3, Ho, Wo});
-        std::vector<std::int32_t> arg;
+        PoolIndices arg;
         max_pool_forward(out, arg, x, 3, 2, p);
         int mismatches = 0;
         for (Index nc = 0; nc < 6; ++nc)

@@ -154,6 +154,7 @@ TEST_CASE("data parallel: validation split between the ranks gives one process's
 TEST_CASE("data parallel: --sync-bn gives one process's step on the whole batch, to rounding") {
   const loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
   train::TrainModel one(1, 3), dp(1, 3);
+  one.keep_gradients = dp.keep_gradients = true;
   Adam<float> opt_one(named_parameters<float>(one), AdamOptions{});
   Adam<float> opt_dp(named_parameters<float>(dp), AdamOptions{});
   const train::StepResult a = train::train_step(one, opt_one, batch_of(0, 1, 0), cfg);

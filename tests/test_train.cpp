@@ -181,6 +181,47 @@ TEST_CASE("train_step: recomputing the networks' activations gives the same step
                        Error);
 }
 
+TEST_CASE("train_step: steps on planned memory give the same numbers as on the ordinary path") {
+  const data::Batch b = sample_batch("train_indoor.txt", false);
+  const loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  // Three steps (recorded, then two from the plan), the losses and the state after them.
+  const auto run = [&](bool planned, std::vector<double>* losses) {
+    reset_allocation_plan();
+    set_allocation_planning(planned);
+    train::TrainModel m(1, 5);
+    Adam<float> opt(named_parameters<float>(m), AdamOptions{});
+    for (int i = 0; i < 3; ++i) losses->push_back(train::train_step(m, opt, b, cfg).loss);
+    set_allocation_planning(true);
+    std::vector<Tensor<float>> state;
+    m.visit("", [&](const std::string&, nn::StateRef<float> s) {
+      state.push_back(s.is_param() ? s.param->value() : *s.tensor);
+      const bool kept = s.is_param() && s.param->has_grad();
+      CHECK_FALSE(kept);  // freed after Adam's step
+    });
+    return state;
+  };
+  std::vector<double> lp, lo;
+  const std::vector<Tensor<float>> planned = run(true, &lp);
+  const AllocationPlanStats s = allocation_plan_stats();
+  const std::vector<Tensor<float>> ordinary = run(false, &lo);
+  if (TSFM_ALLOC_PLAN) {
+    CHECK(s.recordings == 1);
+    CHECK(s.replays == 2);
+    CHECK(s.misses == 0);
+    CHECK(s.hits == 2 * s.planned_blocks);
+    CHECK(s.planned_blocks > 100);
+    CHECK(s.arena_bytes >= s.live_peak_bytes);
+    CHECK(double(s.arena_bytes) <= 1.05 * double(s.live_peak_bytes));
+  }
+  CHECK(lp == lo);
+  REQUIRE(planned.size() == ordinary.size());
+  std::size_t differ = 0;
+  for (std::size_t i = 0; i < planned.size(); ++i)
+    differ += !test::mismatch(planned[i], ordinary[i], 0).empty();
+  CHECK(differ == 0);
+  reset_allocation_plan();
+}
+
 TEST_CASE("train_step in bfloat16: the same numbers run after run, near float's; its names") {
   CHECK(parse_precision("bf16") == MatmulPrecision::BFloat16);
   CHECK(std::string(precision_name(MatmulPrecision::Float32)) == "f32");

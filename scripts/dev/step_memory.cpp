@@ -5,10 +5,12 @@
 //   g++ -std=c++17 -O2 -march=native -fopenmp -DNDEBUG -DTSFM_COMPILED -I include -I bench \
 //     -isystem /usr/include/eigen3 -isystem /usr/include/stb scripts/dev/step_memory.cpp \
 //     build/libtsfm_compiled.a -o /tmp/step_memory
-//   OMP_NUM_THREADS=2 /tmp/step_memory [none|pose|all]
+//   OMP_NUM_THREADS=2 /tmp/step_memory [none|pose|all] [plan|noplan] [steps]
 #include <sys/resource.h>
 
+#include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <fstream>
 #include <tsfm/train/checkpoint.hpp>
@@ -38,6 +40,7 @@ void show(const char* what) {
 
 int main(int argc, char** argv) {
   const char* rc = argc > 1 ? argv[1] : "pose";
+  if (argc > 2 && std::strcmp(argv[2], "noplan") == 0) set_allocation_planning(false);
   const data::Batch b = bench::step_batch();
   show("batch");
   train::TrainModel m(1, 0);
@@ -46,12 +49,23 @@ int main(int argc, char** argv) {
   Adam<float> opt(named_parameters<float>(m), AdamOptions{});
   show("adam");
   const loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
-  for (int i = 0; i < 5; ++i) {
+  const int steps = argc > 3 ? std::atoi(argv[3]) : 5;
+  for (int i = 0; i < steps; ++i) {
     reset_peak_tensor_bytes();
+    const auto t0 = std::chrono::steady_clock::now();
     const train::StepResult r = train::train_step(m, opt, b, cfg);
+    const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     char name[16];
     std::snprintf(name, sizeof name, "step %d", i);
     show(name);
+    std::printf("  %.3f s\n", s);
     if (!r.applied) std::printf("  not applied: %s\n", r.problem.c_str());
+    const AllocationPlanStats a = allocation_plan_stats();
+    std::printf(
+        "  plan: recordings %lld replays %lld failed %lld blocks %lld arena %.1f MB live peak %.1f "
+        "MB hits %lld misses %lld\n",
+        (long long)a.recordings, (long long)a.replays, (long long)a.failed_replays,
+        (long long)a.planned_blocks, double(a.arena_bytes) / 1e6, double(a.live_peak_bytes) / 1e6,
+        (long long)a.hits, (long long)a.misses);
   }
 }

@@ -82,12 +82,16 @@ void max_pool_row_interior(const T* src, Index W, Index p, Index oi, Index j0, I
 }
 }  // namespace detail
 
+// The maximum's index in its input plane for each output, counted like a tensor (it is as large
+// as the pool's output, and a training step plans its memory: core/alloc_plan.hpp).
+using PoolIndices = std::vector<std::int32_t, detail::TrackedAllocator<std::int32_t>>;
+
 // argmax (N·C·Ho·Wo): index of the maximum within its input plane. The 3×3, stride-2 windows
 // (ResNet's) away from the left and right borders take the vectorised kernel; every other
 // window the bounds-checked one. Both give the same values and indices.
 template <class T>
-void max_pool_forward(Tensor<T>& out, std::vector<std::int32_t>& argmax, const Tensor<T>& x,
-                      Index k, Index s, Index p) {
+void max_pool_forward(Tensor<T>& out, PoolIndices& argmax, const Tensor<T>& x, Index k, Index s,
+                      Index p) {
   const Index H = x.h(), W = x.w(), Ho = out.h(), Wo = out.w();
   argmax.resize(static_cast<std::size_t>(out.numel()));
   const bool fast = k == 3 && s == 2;
@@ -117,8 +121,7 @@ void max_pool_forward(Tensor<T>& out, std::vector<std::int32_t>& argmax, const T
 }
 
 template <class T>
-void max_pool_backward(Tensor<T>& dX, const Tensor<T>& dOut,
-                       const std::vector<std::int32_t>& argmax) {
+void max_pool_backward(Tensor<T>& dX, const Tensor<T>& dOut, const PoolIndices& argmax) {
   const Index HW = dX.h() * dX.w(), HoWo = dOut.h() * dOut.w();
   parallel_for(
       dX.n() * dX.c(),
@@ -139,7 +142,7 @@ Var<T> max_pool2d(const Var<T>& x, Index k = 3, Index s = 2, Index p = 1) {
   check(v.h() + 2 * p >= k && v.w() + 2 * p >= k, "max_pool2d: input ", v.shape().str(),
         " is smaller than the ", k, "x", k, " window");
   Tensor<T> out(Shape{v.n(), v.c(), pool_out_size(v.h(), k, s, p), pool_out_size(v.w(), k, s, p)});
-  std::vector<std::int32_t> argmax;
+  PoolIndices argmax;
   max_pool_forward(out, argmax, v, k, s, p);
   if (!grad_enabled() || !x.requires_grad()) argmax = {};
   return detail::record<T>("max_pool2d", std::move(out), {x},
@@ -151,11 +154,10 @@ Var<T> max_pool2d(const Var<T>& x, Index k = 3, Index s = 2, Index p = 1) {
 // ---- explicit instantiations -----------------------------------------------------------------
 // The kernels in float and double; the project's own targets (TSFM_COMPILED) take them from
 // src/kernels_*.cpp, compiled once (ops/conv.hpp says more).
-#define TSFM_POOL_KERNELS(EXTERN, T)                                               \
-  EXTERN template void max_pool_forward<T>(Tensor<T>&, std::vector<std::int32_t>&, \
-                                           const Tensor<T>&, Index, Index, Index); \
-  EXTERN template void max_pool_backward<T>(Tensor<T>&, const Tensor<T>&,          \
-                                            const std::vector<std::int32_t>&);
+#define TSFM_POOL_KERNELS(EXTERN, T)                                                          \
+  EXTERN template void max_pool_forward<T>(Tensor<T>&, PoolIndices&, const Tensor<T>&, Index, \
+                                           Index, Index);                                     \
+  EXTERN template void max_pool_backward<T>(Tensor<T>&, const Tensor<T>&, const PoolIndices&);
 #if defined(TSFM_COMPILED) && !defined(TSFM_INSTANTIATE_POOL)
 TSFM_POOL_KERNELS(extern, float)
 TSFM_POOL_KERNELS(extern, double)

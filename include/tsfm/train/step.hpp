@@ -60,6 +60,10 @@ struct TrainModel {
   nn::PoseResNet<float> pose;
   Recompute recompute = kDefaultRecompute;
   bool derotate = false;  // TrainConfig::derotate
+  // Gradients kept after train_step (for a caller that reads them); by default the step frees
+  // them once Adam has used them, so that they share the step's planned memory with the
+  // activations instead of sitting beside the next forward pass.
+  bool keep_gradients = false;
   // MS with a learned unit (TrainConfig::learn_unit): ln of the metres a network unit is, a
   // parameter of its own ("unit.log_scale"), visited only when learned.
   Var<float> log_unit;
@@ -192,6 +196,9 @@ inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch&
                              const loss::LossConfig& cfg, Group* group = nullptr,
                              bool sync_bn = false,
                              const std::function<void(TrainModel&)>& after_backward = {}) {
+  // Every step makes the same tensors: from the second on, they lie where the first one's record
+  // planned them (core/alloc_plan.hpp).
+  const PlannedAllocations planned;
   std::vector<Tensor<float>> stats;
   detail::for_each_buffer(m, [&](const std::string&, Tensor<float>& t) { stats.push_back(t); });
   const auto restore = [&] {
@@ -246,6 +253,7 @@ inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch&
     const profile::Scope timed("adam");
     opt.step();
   }
+  if (!m.keep_gradients) opt.zero_grad();
   if (group && group->size() > 1) detail::broadcast_state(m, *group, 0, true);
   r.applied = true;
   return r;
