@@ -355,8 +355,9 @@ inline std::vector<Flag> train_flags() {
            "(default: each rank's shard, as PyTorch's DistributedDataParallel)"),
       flag("--quiet", TSFM_TOOL(quiet), true, "Print only epoch summaries and errors"),
       option("--profile", TSFM_TOOL(profile),
-             "Time N training steps, print their self time by op and pass (the top 15, share of "
-             "the step, GFLOP/s of the convolutions) and exit; writes nothing")
+             "Time N training steps after two untimed ones (the first plans the step's memory, "
+             "the second faults it in), print their self time by op and pass (the top 15, share "
+             "of the step, GFLOP/s of the convolutions) and exit; writes nothing")
           .check(CLI::Range(Index(1), Index(1000000)))
           .no_default(),
   };

@@ -138,8 +138,8 @@ int main(int argc, char** argv) {
       check(size == 1, "--profile times one process; run it without mpirun");
       const profile::Profiler p = t.profile(cmd.profile);
       std::printf(
-          "%sprofile: %lld step%s, %.3f s a step, %d thread%s; self time by op and pass "
-          "(core/profile.hpp)\n\n%s",
+          "%sprofile: %lld step%s after 2 untimed, %.3f s a step, %d thread%s; self time by op "
+          "and pass (core/profile.hpp)\n\n%s",
           tty ? "\r\033[K" : "", (long long)p.sessions(), p.sessions() == 1 ? "" : "s",
           p.seconds() / double(p.sessions()), max_threads(), max_threads() == 1 ? "" : "s",
           p.table(15).c_str());

@@ -260,6 +260,26 @@ TEST_CASE("train_step in bfloat16: the same numbers run after run, near float's;
   }
 }
 
+TEST_CASE("trainer: --profile times the steps after its warm-up ones and writes nothing") {
+  namespace fs = std::filesystem;
+  const std::string dir = test::fresh_dir("profile");
+  fs::remove_all(dir);
+  train::TrainConfig c;
+  c.data = test::data_path("sample");
+  c.save_dir = dir;
+  c.height = 64, c.width = 96;
+  c.batch = 1;
+  c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::T);
+  train::Trainer t(c);
+  const profile::Profiler p = t.profile(2, 1);
+  CHECK(p.sessions() == 2);
+  CHECK(p.seconds() > 0);
+  CHECK_FALSE(fs::exists(dir + "/" + c.name));
+  CHECK_THROWS_WITH_AS(t.profile(1, -1),
+                       "Trainer::profile: warm-up steps must be at least 0, got -1", Error);
+  CHECK_THROWS_WITH_AS(t.profile(0), "Trainer::profile: needs at least 1 step, got 0", Error);
+}
+
 TEST_CASE("trainer: files, logs with matching headers, and a resume that repeats the run exactly") {
   namespace fs = std::filesystem;
   const std::string dir = test::fresh_dir("train");

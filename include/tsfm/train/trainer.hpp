@@ -529,17 +529,23 @@ class Trainer {
     return taken;
   }
 
-  // Times n steps as run() takes a run's first n, each one profile::Session of the profiler
-  // returned (the batch's loading, on the loader's thread, is outside them), and writes nothing:
-  // no run folder, log or checkpoint. The model and Adam's state are left n steps on.
-  profile::Profiler profile(Index n) {
+  // Times n steps as run() takes them after a run's first `warmup`, each one profile::Session of
+  // the profiler returned (the batch's loading, on the loader's thread, is outside them), and
+  // writes nothing: no run folder, log or checkpoint. The warm-up steps are not timed: the first
+  // step is recorded to plan the step's memory and the second faults that memory in
+  // (core/alloc_plan.hpp), and neither is what the run's later steps cost. The model and Adam's
+  // state are left warmup + n steps on.
+  profile::Profiler profile(Index n, Index warmup = 2) {
     check(n >= 1, "Trainer::profile: needs at least 1 step, got ", n);
+    check(warmup >= 0, "Trainer::profile: warm-up steps must be at least 0, got ", warmup);
     profile::Profiler p;
     loader_->seek(0);
-    for (Index step = 0; step < n; ++step) {
+    for (Index step = 0; step < warmup + n; ++step) {
       const data::Batch b = loader_->next();
       StepResult r;
-      {
+      if (step < warmup) {
+        r = take_step(step, b);
+      } else {
         const profile::Session timed(p);
         r = take_step(step, b);
       }
