@@ -167,11 +167,12 @@ Var<T> photometric_mean(const Var<T>& t, const Var<T>& w, const std::optional<Va
         const Index C = bc.c, HW = bc.hw, NC = bc.n * C;
         // Pass 1: g_e' = g·m, g_e = g_e'·(1 - dd), and their shares g_e·(1 - γ), g_e·γ, each
         // product stored (rounded) before any sum reads it, as the composite's ops store them.
-        Tensor<T> gw = Tensor<T>::uninitialized(tv.shape()),
-                  gl = Tensor<T>::uninitialized(tv.shape());
+        // g_e' is kept only for dd's gradient.
+        Tensor<T> gw, gl = Tensor<T>::uninitialized(tv.shape());
+        if (dD) gw = Tensor<T>::uninitialized(tv.shape());
         Tensor<T> gs;  // upstream of ssim_loss (N, C, H, W)
         if (ssim) gs = Tensor<T>::uninitialized(tv.shape());
-        T* pgw = gw.data();
+        T* pgw = dD ? gw.data() : nullptr;
         T* pgl = gl.data();
         T* pgs = ssim ? gs.data() : nullptr;
         parallel_for(
@@ -180,8 +181,9 @@ Var<T> photometric_mean(const Var<T>& t, const Var<T>& w, const std::optional<Va
               const Index n = nc / C, im = (bc.b_bc ? n : nc) * HW;
               for (Index i = 0; i < HW; ++i) {
                 const Index k = nc * HW + i;
-                pgw[k] = g * pm[im + i];
-                pgl[k] = pd ? pgw[k] * (T(1) - pd[n * HW + i]) : pgw[k];
+                const T ge = g * pm[im + i];
+                if (pgw) pgw[k] = ge;
+                pgl[k] = pd ? ge * (T(1) - pd[n * HW + i]) : ge;
               }
               if (!ssim) return;
               for (Index i = nc * HW; i < (nc + 1) * HW; ++i) {
