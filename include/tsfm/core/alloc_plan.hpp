@@ -90,10 +90,6 @@ class AllocationPlanner {
     enabled_ = on;
     if (!on) drop_plan();
   }
-  bool enabled() {
-    std::lock_guard<std::mutex> lock(mutex_);
-    return enabled_ && TSFM_ALLOC_PLAN;
-  }
 
   void begin() {
     std::lock_guard<std::mutex> lock(mutex_);
@@ -102,8 +98,7 @@ class AllocationPlanner {
     owner_ = std::this_thread::get_id();
     active_ = enabled_ && TSFM_ALLOC_PLAN && !stats_.stopped;
     if (!active_) return;
-    recording_ = !plan_made_;
-    if (recording_) {
+    if (recording()) {
       record_.clear();
       clock_ = 0;
     } else {
@@ -117,8 +112,9 @@ class AllocationPlanner {
     std::lock_guard<std::mutex> lock(mutex_);
     in_region_ = false;
     if (!active_) return;
+    const bool recorded = recording();
     active_ = false;
-    if (recording_) {
+    if (recorded) {
       ++stats_.recordings;
       make_plan();
       return;
@@ -144,7 +140,7 @@ class AllocationPlanner {
     const int slot = slot_of_caller();
     if (slot < 0) return nullptr;
     const auto s = static_cast<std::size_t>(slot);
-    if (recording_) {
+    if (recording()) {
       void* p = map_for_record(bytes, live_after);
       if (!p) return nullptr;
       if (record_.size() <= s) record_.resize(s + 1);
@@ -199,10 +195,10 @@ class AllocationPlanner {
     mapped_.erase(m);
     auto r = recorded_.find(p);
     if (r != recorded_.end()) {
-      if (recording_ && active_) record_[r->second.first][r->second.second].freed = clock_++;
+      if (recording()) record_[r->second.first][r->second.second].freed = clock_++;
       recorded_.erase(r);
     }
-    if (recording_ && active_) {
+    if (recording()) {
       spare_[bytes].push_back(p);
       spare_bytes_ += bytes;
     } else {
@@ -239,6 +235,9 @@ class AllocationPlanner {
       return base && c >= base && c < base + bytes;
     }
   };
+
+  // A region runs that has no plan yet.
+  bool recording() const { return active_ && !plan_made_; }
 
   static std::size_t round_up(std::size_t bytes) { return (bytes + 63) & ~std::size_t(63); }
 
@@ -387,7 +386,7 @@ class AllocationPlanner {
   };
 
   std::mutex mutex_;
-  bool enabled_ = true, in_region_ = false, active_ = false, recording_ = false;
+  bool enabled_ = true, in_region_ = false, active_ = false;
   bool plan_made_ = false, mismatch_ = false;
   int failures_ = 0;
   std::thread::id owner_;

@@ -164,14 +164,11 @@ struct TrackedAllocator {
     const std::int64_t now = live_bytes_counter() += static_cast<std::int64_t>(bytes);
     std::int64_t peak = peak_bytes_counter().load();
     while (now > peak && !peak_bytes_counter().compare_exchange_weak(peak, now)) {}
+    const std::size_t live = std::size_t(std::max<std::int64_t>(now, 0));
     if (bytes >= AllocationPlanner::kMinBlock)
-      if (void* p = AllocationPlanner::instance().take(bytes,
-                                                       std::size_t(std::max<std::int64_t>(now, 0))))
-        return static_cast<T*>(p);
-    if (bytes >= BlockCache::kMinBlock) {
-      if (void* p = BlockCache::instance().take(bytes, std::size_t(std::max<std::int64_t>(now, 0))))
-        return static_cast<T*>(p);
-    }
+      if (void* p = AllocationPlanner::instance().take(bytes, live)) return static_cast<T*>(p);
+    if (bytes >= BlockCache::kMinBlock)
+      if (void* p = BlockCache::instance().take(bytes, live)) return static_cast<T*>(p);
     return static_cast<T*>(::operator new (bytes, std::align_val_t{64}));
   }
   void deallocate(T* p, std::size_t n) {

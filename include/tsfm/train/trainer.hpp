@@ -542,13 +542,10 @@ class Trainer {
     loader_->seek(0);
     for (Index step = 0; step < warmup + n; ++step) {
       const data::Batch b = loader_->next();
-      StepResult r;
-      if (step < warmup) {
-        r = take_step(step, b);
-      } else {
-        const profile::Session timed(p);
-        r = take_step(step, b);
-      }
+      std::optional<profile::Session> timed;
+      if (step >= warmup) timed.emplace(p);
+      const StepResult r = take_step(step, b);
+      timed.reset();
       if (!r.applied) say("step " + std::to_string(step + 1) + " skipped: " + r.problem);
     }
     return p;
