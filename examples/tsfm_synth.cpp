@@ -45,6 +45,14 @@ int main(int argc, char** argv) {
   app.add_option("--outdoor-test", o.outdoor_test, "Outdoor val/test sequences (night)")
       ->capture_default_str()
       ->check(CLI::Range(0, 100));
+  app.add_option("--indoor-lit-test", o.indoor_lit_test,
+                 "Held-out well-lit indoor test sequences (test_indoor_welllit.txt)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 100));
+  app.add_option("--outdoor-lit-test", o.outdoor_lit_test,
+                 "Held-out day outdoor test sequences (test_outdoor_day.txt)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 100));
   std::string camera = "a65";
   app.add_option("--camera", camera,
                  "Thermal camera to render for: a65, planck:R,B,F,O, tlinear:0.01, tlinear:0.1 or "

@@ -12,6 +12,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
 #include <string>
 #include <tsfm/core/parallel.hpp>
 #include <tsfm/data/dataset.hpp>
@@ -19,6 +20,8 @@
 #include <tsfm/data/pose.hpp>
 #include <tsfm/geometry/forward_warp.hpp>
 #include <tsfm/geometry/inverse_warp.hpp>
+#include <tsfm/synth/ms2_layout.hpp>
+#include <tsfm/synth/vivid_layout.hpp>
 #include <tsfm/synth/world.hpp>
 #include <vector>
 
@@ -559,6 +562,76 @@ TEST_CASE("synth: the scene and motion mix choose what the sequences cycle throu
   const auto j = synth::describe(o, synth::demo_sequences(o), synth::make_rig(64, 48, o.seed));
   CHECK(j["indoor_scenes"] == "rooms");
   CHECK(j["motion"] == "aggressive");
+}
+
+TEST_CASE("synth: held-out lit test sequences: their own split files; the others unchanged") {
+  synth::SynthOptions o;
+  o.width = 32, o.height = 32, o.frames = 3, o.seed = 5;
+  o.indoor_train = 2, o.indoor_test = 1, o.outdoor_train = 1, o.outdoor_test = 1;
+  const auto before = synth::demo_sequences(o);
+  o.indoor_lit_test = 2, o.outdoor_lit_test = 1;
+  const auto after = synth::demo_sequences(o);
+  REQUIRE(after.size() == before.size() + 3);
+  for (std::size_t i = 0; i < before.size(); ++i) {
+    CAPTURE(before[i].name);
+    CHECK(after[i].name == before[i].name);
+    CHECK(after[i].seed == before[i].seed);
+    CHECK(!after[i].lit_test);
+  }
+  std::vector<std::string> names;
+  for (const auto& s : after) names.push_back(s.name);
+  std::sort(names.begin(), names.end());
+  CHECK(std::adjacent_find(names.begin(), names.end()) == names.end());
+  const synth::SequenceSpec &room = after[before.size()], &corridor = after[before.size() + 1],
+                            &street = after[before.size() + 2];
+  CHECK(room.name == "indoor_welllit_slow_test00");
+  CHECK(room.scene == synth::SceneKind::Room);
+  CHECK(corridor.name == "indoor_welllit_aggressive_test01");
+  CHECK(corridor.lighting == synth::Lighting::WellLit);
+  CHECK(street.name == "outdoor_day_slow_test00");
+  CHECK(street.lighting == synth::Lighting::Day);
+  for (const auto* s : {&room, &corridor, &street}) {
+    CHECK(s->lit_test);
+    CHECK(!s->train);
+  }
+  // The seeds of the lit tests are new ones, not those of the sequences of their kind.
+  for (const auto& s : before) CHECK(s.seed != room.seed);
+
+  const fs::path root = fs::temp_directory_path() / ("tsfm_test_lit_" + std::to_string(::getpid()));
+  fs::remove_all(root);
+  synth::write_dataset(root.string(), o);
+  const auto lines = [&](const char* file) {
+    std::ifstream f(root / file);
+    std::vector<std::string> v;
+    for (std::string l; std::getline(f, l);) v.push_back(l);
+    return v;
+  };
+  CHECK(lines("test_indoor_welllit.txt") ==
+        std::vector<std::string>{"indoor_welllit_slow_test00", "indoor_welllit_aggressive_test01"});
+  CHECK(lines("test_outdoor_day.txt") == std::vector<std::string>{"outdoor_day_slow_test00"});
+  CHECK(lines("test_indoor.txt") == std::vector<std::string>{"indoor_dark_slow_00"});
+  CHECK(lines("val_outdoor.txt") == std::vector<std::string>{"outdoor_night_slow_00"});
+  CHECK(lines("train_indoor.txt").size() == 2);
+  // They read back through the loader as a split of their own, with ground truth.
+  data::DatasetOptions dso;
+  dso.split = "test_outdoor_day.txt";
+  dso.height = dso.width = 32;
+  const data::Dataset day = data::Dataset::open(root.string(), dso);
+  REQUIRE(day.sequences().size() == 1);
+  CHECK(day.sequences()[0].name == "outdoor_day_slow_test00");
+  CHECK(day.sequences()[0].any_depth());
+  CHECK(day.sequences()[0].has_poses());
+  fs::remove_all(root);
+
+  // The layouts as distributed have no such scenes: a clear error, not a silent drop.
+  const auto message = [&](auto&& f) {
+    try {
+      f();
+    } catch (const std::exception& e) { return std::string(e.what()); }
+    return std::string();
+  };
+  CHECK(message([&] { synth::vivid_sequences(o); }).find("--indoor-lit-test") != std::string::npos);
+  CHECK(message([&] { synth::ms2_sequences(o); }).find("--outdoor-lit-test") != std::string::npos);
 }
 
 TEST_CASE("synth: a ray grazing a box edge hits in float and misses in double: a finite hit") {

@@ -50,7 +50,11 @@ struct SequenceSpec {
   Motion motion = Motion::Slow;
   int frames = 200;
   std::uint64_t seed = 1;
-  bool train = true;          // in the train split, or in val/test
+  bool train = true;  // in the train split, or in val/test
+  // A held-out well-lit (indoor) or day (outdoor) sequence: in test_indoor_welllit.txt or
+  // test_outdoor_day.txt only, not in train, val or test (train is false). It is what an RGB
+  // network is measured on where it can see, beside the dark test split where it cannot.
+  bool lit_test = false;
   double thermal_detail = 0;  // °C of fine surface heterogeneity (Scene::thermal_detail)
   double speed_scale = 1;     // multiplies the camera's speed along its path (speed())
 
@@ -149,6 +153,9 @@ struct SynthOptions {
   int width = 320, height = 256, frames = 200;
   std::uint64_t seed = 1;
   int indoor_train = 2, indoor_test = 1, outdoor_train = 2, outdoor_test = 1;
+  // Held-out well-lit indoor and day outdoor test sequences (SequenceSpec::lit_test). They come
+  // after the others and take their own seeds, so adding them changes no other sequence.
+  int indoor_lit_test = 0, outdoor_lit_test = 0;
   ThermalSensor sensor;
   // °C of fine thermal surface heterogeneity (0: the smooth fields only); see Scene.
   double thermal_detail = 0;
@@ -183,14 +190,15 @@ inline std::uint64_t spec_seed(std::uint64_t seed, int group, int index) {
 }
 
 // The demo sequences: indoor train cycles well-lit/varying rooms and corridors, slow and
-// aggressive; indoor test is dark; outdoor train is day, outdoor test night.
+// aggressive; indoor test is dark; outdoor train is day, outdoor test night; the held-out lit
+// tests are well-lit rooms and corridors, and streets by day.
 inline std::vector<SequenceSpec> demo_sequences(const SynthOptions& o) {
   struct Kind {
     SceneKind scene;
     Lighting light;
     Motion motion;
   };
-  const std::vector<Kind> kinds[4] = {
+  const std::vector<Kind> kinds[6] = {
       {{SceneKind::Room, Lighting::WellLit, Motion::Slow},
        {SceneKind::Corridor, Lighting::Varying, Motion::Aggressive},
        {SceneKind::Room, Lighting::Varying, Motion::Slow},
@@ -200,15 +208,21 @@ inline std::vector<SequenceSpec> demo_sequences(const SynthOptions& o) {
       {{SceneKind::Street, Lighting::Day, Motion::Slow},
        {SceneKind::Street, Lighting::Day, Motion::Aggressive}},
       {{SceneKind::Street, Lighting::Night, Motion::Slow},
-       {SceneKind::Street, Lighting::Night, Motion::Aggressive}}};
-  const int counts[4] = {o.indoor_train, o.indoor_test, o.outdoor_train, o.outdoor_test};
+       {SceneKind::Street, Lighting::Night, Motion::Aggressive}},
+      {{SceneKind::Room, Lighting::WellLit, Motion::Slow},
+       {SceneKind::Corridor, Lighting::WellLit, Motion::Aggressive}},
+      {{SceneKind::Street, Lighting::Day, Motion::Slow},
+       {SceneKind::Street, Lighting::Day, Motion::Aggressive}}};
+  const int counts[6] = {o.indoor_train, o.indoor_test,     o.outdoor_train,
+                         o.outdoor_test, o.indoor_lit_test, o.outdoor_lit_test};
   std::vector<SequenceSpec> out;
-  for (int g = 0; g < 4; ++g)
+  for (int g = 0; g < 6; ++g)
     for (int i = 0; i < counts[g]; ++i) {
       Kind k = kinds[g][static_cast<std::size_t>(i) % kinds[g].size()];
       using SM = SynthOptions::SceneMix;
       using MM = SynthOptions::MotionMix;
-      if (g < 2 && o.indoor_scenes != SM::Mixed)
+      const bool indoor = g < 2 || g == 4;
+      if (indoor && o.indoor_scenes != SM::Mixed)
         k.scene = o.indoor_scenes == SM::Rooms ? SceneKind::Room : SceneKind::Corridor;
       if (o.motion != MM::Mixed)
         k.motion = o.motion == MM::Slow ? Motion::Slow : Motion::Aggressive;
@@ -219,12 +233,13 @@ inline std::vector<SequenceSpec> demo_sequences(const SynthOptions& o) {
       s.frames = o.frames;
       s.seed = spec_seed(o.seed, g, i);
       s.train = g == 0 || g == 2;
+      s.lit_test = g >= 4;
       s.thermal_detail = o.thermal_detail;
       s.speed_scale = o.speed_scale;
       char idx[16];
       std::snprintf(idx, sizeof idx, "%02d", i);
-      s.name = std::string(g < 2 ? "indoor_" : "outdoor_") + lighting_name(k.light) + "_" +
-               motion_name(k.motion) + "_" + idx;
+      s.name = std::string(indoor ? "indoor_" : "outdoor_") + lighting_name(k.light) + "_" +
+               motion_name(k.motion) + (s.lit_test ? "_test" : "_") + idx;
       out.push_back(s);
     }
   return out;
@@ -326,12 +341,15 @@ inline nlohmann::json describe(const SynthOptions& o, const std::vector<Sequence
     j["camera"] = thermal::camera_spec(o.sensor.camera);
   j["baseline_m"] = rig.T_T2RGB.topRightCorner<3, 1>().norm();
   for (const auto& s : specs)
-    j["sequences"].push_back({{"name", s.name},
-                              {"scene", scene_name(s.scene)},
-                              {"lighting", lighting_name(s.lighting)},
-                              {"motion", motion_name(s.motion)},
-                              {"seed", s.seed},
-                              {"split", s.train ? "train" : "val/test"}});
+    j["sequences"].push_back(
+        {{"name", s.name},
+         {"scene", scene_name(s.scene)},
+         {"lighting", lighting_name(s.lighting)},
+         {"motion", motion_name(s.motion)},
+         {"seed", s.seed},
+         {"split", s.train      ? "train"
+                   : s.lit_test ? (s.outdoor() ? "test_outdoor_day" : "test_indoor_welllit")
+                                : "val/test"}});
   return j;
 }
 
@@ -343,7 +361,8 @@ inline void check_dataset_size(const SynthOptions& o, const char* who) {
 }
 
 // Writes the whole dataset under root: sequences, split files (train_*, val_* and test_*, the
-// last two alike, each written when it has sequences) and synth.json (how it was made).
+// last two alike, each written when it has sequences; test_indoor_welllit.txt and
+// test_outdoor_day.txt for the held-out lit sequences) and synth.json (how it was made).
 // `progress`, if set, is called after each sequence with its wall time in seconds.
 inline std::vector<SequenceSpec> write_dataset(
     const std::string& root, const SynthOptions& o,
@@ -359,11 +378,14 @@ inline std::vector<SequenceSpec> write_dataset(
       progress(s, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }
   for (const bool outdoor : {false, true}) {
-    std::string train, test;
+    std::string train, test, lit;
     for (const SequenceSpec& s : specs)
-      if (s.outdoor() == outdoor) (s.train ? train : test) += s.name + "\n";
+      if (s.outdoor() == outdoor) (s.train ? train : s.lit_test ? lit : test) += s.name + "\n";
     const std::string where = outdoor ? "outdoor" : "indoor";
     if (!train.empty()) io::detail::write_file_atomic(root + "/train_" + where + ".txt", train);
+    if (!lit.empty())
+      io::detail::write_file_atomic(
+          root + "/test_" + where + (outdoor ? "_day" : "_welllit") + ".txt", lit);
     if (!test.empty()) {
       io::detail::write_file_atomic(root + "/val_" + where + ".txt", test);
       io::detail::write_file_atomic(root + "/test_" + where + ".txt", test);
