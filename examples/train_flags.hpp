@@ -162,6 +162,12 @@ inline std::vector<Flag> train_flags() {
   const auto recompute_str = [](train::Recompute r) {
     return std::string(train::recompute_name(r));
   };
+  const auto input_norm = [](const std::string& s) {
+    return thermal::parse_input_norm(s, "--input-norm");
+  };
+  const auto input_norm_str = [](thermal::InputNorm n) {
+    return std::string(thermal::input_norm_name(n));
+  };
   const auto precision = [](const std::string& s) { return parse_precision(s); };
   const auto precision_str = [](MatmulPrecision p) { return std::string(precision_name(p)); };
   const Index max_epoch_size = Index(1) << 40;
@@ -181,6 +187,11 @@ inline std::vector<Flag> train_flags() {
              "joint histogram rearrangement of the sample's frames) or clahe (that, then CLAHE), "
              "as the successor method; docs/loss-images.md",
              {"raw", "rearranged", "clahe"}, loss_image, loss_image_name),
+      choice("--input-norm", TSFM_FIELD(input_norm),
+             "The thermal network input's normalisation: fixed ((x - 0.45) / 0.225, the paper's) "
+             "or image (each image to mean 0, standard deviation 1: the same input at another "
+             "ambient temperature, as by day and by night); the weight files say which",
+             {"fixed", "image"}, input_norm, input_norm_str),
       option("--rearrange-bins", TSFM_FIELD(rearrange_bins),
              "Bins of the joint histogram of rearranged and clahe")
           .check(CLI::Range(2, 4096)),

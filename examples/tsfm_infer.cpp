@@ -41,7 +41,7 @@ auto with_flag(const char* flag, F&& f) {
 
 // --stream WxH: frames from stdin, depth to stdout or a folder, frames per second on stderr.
 int run_stream(const std::string& size, const std::string& input, const std::string& out,
-               const std::string& disp_path, const tsfm::eval::InferOptions& o, bool quiet) {
+               const std::string& disp_path, tsfm::eval::InferOptions o, bool quiet) {
   tsfm::eval::StreamOptions so;
   const auto x = size.find_first_of("xX");
   char* end = nullptr;
@@ -55,8 +55,8 @@ int run_stream(const std::string& size, const std::string& input, const std::str
   if (!out.empty() && out != "-") so.out_dir = out;
   tsfm::check(!so.out_dir.empty() || !::isatty(STDOUT_FILENO),
               "--stream: stdout is a terminal; redirect it, or give --out DIR");
-  auto disp =
-      with_flag("--pretrained-disp", [&] { return tsfm::nn::open_disp_net<float>(disp_path); });
+  auto disp = with_flag("--pretrained-disp",
+                        [&] { return tsfm::nn::open_disp_net<float>(disp_path, &o.input_norm); });
   const auto res = tsfm::eval::infer_stream(
       std::cin, "stdin", so.out_dir.empty() ? &std::cout : nullptr, disp, o, so,
       [&](tsfm::Index n, double fps) {
@@ -144,16 +144,22 @@ int run(int argc, char** argv) {
     });
   o.intrinsics = intrinsics;
 
-  auto disp =
-      with_flag("--pretrained-disp", [&] { return tsfm::nn::open_disp_net<float>(disp_path); });
+  auto disp = with_flag("--pretrained-disp",
+                        [&] { return tsfm::nn::open_disp_net<float>(disp_path, &o.input_norm); });
   tsfm::check(disp.encoder.in_channels == 1, "--pretrained-disp: ", disp_path,
               ": the network takes ", disp.encoder.in_channels,
               "-channel (RGB) input; tsfm-infer takes thermal input (a thermal DispResNet's conv1 "
               "has 1 input channel)");
   std::optional<tsfm::nn::PoseResNet<float>> pose;
   if (!pose_path.empty()) {
-    pose = with_flag("--pretrained-pose",
-                     [&] { return tsfm::nn::open_pose_net<float>(pose_path, &o.derotate); });
+    tsfm::thermal::InputNorm pose_norm{};
+    pose = with_flag("--pretrained-pose", [&] {
+      return tsfm::nn::open_pose_net<float>(pose_path, &o.derotate, &pose_norm);
+    });
+    tsfm::check(pose_norm == o.input_norm, "--pretrained-pose: ", pose_path,
+                ": trained on input normalised '", tsfm::thermal::input_norm_name(pose_norm),
+                "', but ", disp_path, " on '", tsfm::thermal::input_norm_name(o.input_norm),
+                "' (they must match)");
     tsfm::check(!o.derotate || !intrinsics.empty(), "--pretrained-pose: ", pose_path,
                 ": the pose network takes derotated pairs (trained with --derotate), which needs "
                 "the camera's intrinsics: give --intrinsics");

@@ -117,14 +117,16 @@ int main(int argc, char** argv) {
       } catch (const tsfm::Error& e) { throw tsfm::Error(std::string("--camera: ") + e.what()); }
       std::vector<tsfm::nn::DispResNet<float>> nets;
       std::vector<std::string> labels;
+      std::vector<tsfm::thermal::InputNorm> norms(model_args.size());
       nets.reserve(model_args.size());
       for (const std::string& m : model_args) {
         const auto [label, path] = label_and_path(m, "--model");
         labels.push_back(label);
-        nets.push_back(tsfm::nn::open_disp_net<float>(path));
+        nets.push_back(tsfm::nn::open_disp_net<float>(path, &norms[nets.size()]));
       }
       std::vector<tsfm::eval::FigureModel> models;
-      for (std::size_t k = 0; k < nets.size(); ++k) models.push_back({labels[k], &nets[k]});
+      for (std::size_t k = 0; k < nets.size(); ++k)
+        models.push_back({labels[k], &nets[k], norms[k]});
       tsfm::io::write_png(frame_out, tsfm::eval::frame_figure(root, sequence, frame, models, fig));
     }
   } catch (const std::exception& e) {

@@ -64,6 +64,36 @@ TEST_CASE("colour maps: matplotlib's indexing, under, over and NaN") {
                     "colorize: x must have 1 channel, got (1, 2, 2, 2)");
 }
 
+TEST_CASE("input normalisation: fixed as the reference, image to mean 0 and deviation 1") {
+  std::vector<float> x = {0.2f, 0.4f, 0.6f, 0.8f};
+  std::vector<float> fixed = x;
+  normalise_input(fixed.data(), 4, InputNorm::Fixed);
+  for (std::size_t i = 0; i < x.size(); ++i) CHECK(fixed[i] == (x[i] - 0.45f) / 0.225f);
+  std::vector<float> img = x;
+  normalise_input(img.data(), 4, InputNorm::Image);
+  // mean 0.5, deviation sqrt(0.05): (x - 0.5) / 0.2236...
+  const double sd = std::sqrt(0.05);
+  for (std::size_t i = 0; i < x.size(); ++i)
+    CHECK(img[i] == doctest::Approx((x[i] - 0.5) / sd).epsilon(1e-6));
+  // An offset and a gain of the whole image change nothing (to rounding).
+  std::vector<float> moved = {0.1f + 0.5f * 0.2f, 0.1f + 0.5f * 0.4f, 0.1f + 0.5f * 0.6f,
+                              0.1f + 0.5f * 0.8f};
+  normalise_input(moved.data(), 4, InputNorm::Image);
+  for (std::size_t i = 0; i < x.size(); ++i)
+    CHECK(moved[i] == doctest::Approx(img[i]).epsilon(1e-5));
+  // A flat image gives zeros, a nearly flat one at most its offsets / kMinImageStd.
+  std::vector<float> flat(5, 0.7f);
+  normalise_input(flat.data(), 5, InputNorm::Image);
+  for (float v : flat) CHECK(v == 0.0f);
+  std::vector<float> faint = {0.5f, 0.5f, 0.5f, 0.502f};
+  normalise_input(faint.data(), 4, InputNorm::Image);
+  CHECK(faint[3] == doctest::Approx(0.0015 / kMinImageStd).epsilon(1e-3));
+  CHECK(parse_input_norm("image", "--input-norm") == InputNorm::Image);
+  CHECK(std::string(input_norm_name(InputNorm::Fixed)) == "fixed");
+  CHECK_THROWS_WITH(parse_input_norm("minmax", "--input-norm"),
+                    "--input-norm: expected fixed or image, got 'minmax'");
+}
+
 TEST_CASE("representations: N_whole, N_MM, N_WC, N_NC and N_CC") {
   const Planck p;
   const std::vector<double> temps = {-5, 0, 10, 25, 40, 60, 70};

@@ -566,6 +566,8 @@ TEST_CASE("trainer: derotated pairs train; the pose files say so and the tools f
   CHECK(derotated);
   CHECK_FALSE(nn::derotated_pose_file(
       io::SafeTensors::read(dir + "/derotated/dispnet_checkpoint.safetensors")));
+  CHECK(nn::input_norm_file(io::SafeTensors::read(pose_file), pose_file) ==
+        thermal::InputNorm::Fixed);
   // Its validation figures are the evaluation's with the file's setting.
   nn::DispResNet<float> disp =
       nn::open_disp_net<float>(dir + "/derotated/dispnet_checkpoint.safetensors");
@@ -596,6 +598,83 @@ TEST_CASE("trainer: derotated pairs train; the pose files say so and the tools f
   CHECK_THROWS_WITH(train::Trainer{fresh},
                     doctest::Contains("a pose net trained on derotated pairs, but "
                                       "TrainConfig.derotate is off (they must match)"));
+  fs::remove_all(dir);
+}
+
+TEST_CASE("trainer: input normalised per image trains; the weight files say so, the tools follow") {
+  namespace fs = std::filesystem;
+  const std::string dir = test::fresh_dir("train_input_norm");
+  train::TrainConfig c;
+  c.data = test::data_path("sample");
+  c.save_dir = dir;
+  c.height = 96, c.width = 128;
+  c.batch = 1;
+  c.epochs = 1, c.epoch_size = 2;
+  c.with_gt = true;
+  c.val_frame_step = 10;
+  c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  c.input_norm = thermal::InputNorm::Image;
+  c.name = "image";
+  // What the networks see: each view's thermal image at mean 0 and deviation 1; the loss images
+  // and RGB as before.
+  data::DatasetOptions d;
+  d.split = c.split(Split::Train);
+  d.height = c.height, d.width = c.width;
+  d.augment = false;
+  const data::Dataset fixed_ds = data::Dataset::open(c.data, d);
+  d.input_norm = thermal::InputNorm::Image;
+  const data::Dataset image_ds = data::Dataset::open(c.data, d);
+  const data::Batch fb = fixed_ds.get(0), ib = image_ds.get(0);
+  for (std::size_t v = 0; v < ib.thermal.size(); ++v) {
+    const Tensor<float>& x = ib.thermal[v];
+    double s = 0, ss = 0;
+    for (Index i = 0; i < x.numel(); ++i) s += x[i];
+    const double mean = s / double(x.numel());
+    for (Index i = 0; i < x.numel(); ++i) ss += (x[i] - mean) * (x[i] - mean);
+    CHECK(std::abs(mean) < 1e-5);
+    CHECK(std::sqrt(ss / double(x.numel())) == doctest::Approx(1.0).epsilon(1e-4));
+    CHECK(test::differ(ib.thermal_loss[v], fb.thermal_loss[v]) == "");
+    CHECK(test::differ(ib.rgb[v], fb.rgb[v]) == "");
+    CHECK(test::differ(ib.thermal[v], fb.thermal[v]) != "");
+  }
+
+  CHECK(train::Trainer(c).run() == 2);
+  const nlohmann::json saved = nlohmann::json::parse(test::slurp(dir + "/image/run.json"));
+  CHECK(saved["settings"]["input_norm"] == "image");
+  const std::string disp_file = dir + "/image/dispnet_checkpoint.safetensors",
+                    pose_file = dir + "/image/exp_pose_checkpoint.safetensors";
+  thermal::InputNorm dn = thermal::InputNorm::Fixed, pn = thermal::InputNorm::Fixed;
+  nn::DispResNet<float> disp = nn::open_disp_net<float>(disp_file, &dn);
+  nn::PoseResNet<float> pose = nn::open_pose_net<float>(pose_file, nullptr, &pn);
+  CHECK(dn == thermal::InputNorm::Image);
+  CHECK(pn == thermal::InputNorm::Image);
+  CHECK(nn::input_norm_file(io::SafeTensors::read(dir + "/image/dispnet_model_best.safetensors"),
+                            "best") == thermal::InputNorm::Image);
+  // The last validation's AbsRel is the evaluation's with the file's setting, not the fixed one.
+  eval::EvalOptions eo;
+  eo.data.split = c.split(Split::Val);
+  eo.data.height = c.height, eo.data.width = c.width;
+  eo.frame_step = c.val_frame_step;
+  eo.data.input_norm = thermal::InputNorm::Image;
+  const eval::EvalResult r = eval::evaluate(disp, &pose, c.data, eo);
+  const nlohmann::json best = nlohmann::json::parse(test::slurp(dir + "/image/best.json"));
+  CHECK(best["value"].get<double>() == doctest::Approx(r.depth.abs_rel).epsilon(1e-12));
+  eo.data.input_norm = thermal::InputNorm::Fixed;
+  CHECK(eval::evaluate(disp, &pose, c.data, eo).depth.abs_rel != r.depth.abs_rel);
+
+  // Pretrained weights must match the setting; the RGB baseline takes no thermal input.
+  train::TrainConfig fresh = c;
+  fresh.name = "from_image";
+  fresh.input_norm = thermal::InputNorm::Fixed;
+  fresh.pretrained_disp = disp_file;
+  CHECK_THROWS_WITH(train::Trainer{fresh},
+                    doctest::Contains("a net trained on input normalised 'image', but "
+                                      "TrainConfig.input_norm is 'fixed' (they must match)"));
+  fresh.pretrained_disp.clear();
+  fresh.input_norm = thermal::InputNorm::Image;
+  fresh.loss.mode = loss::LossMode::RGB;
+  CHECK_THROWS_WITH(train::Trainer{fresh},
+                    doctest::Contains("TrainConfig.input_norm image normalises the thermal input"));
   fs::remove_all(dir);
 }
 

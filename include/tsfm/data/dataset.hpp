@@ -49,6 +49,8 @@ struct DatasetOptions {
   // the sample's frames together (thermal/loss_image.hpp).
   thermal::LossImageOptions loss_image;
   bool normalise_input = true, normalise_loss = true;
+  // How the thermal network input is normalised (the RGB images keep the fixed normalisation)
+  thermal::InputNorm input_norm = thermal::InputNorm::Fixed;
   bool allow_8bit_thermal = false;            // 8-bit thermal without the agc8 camera: values / 255
   bool load_depth = true, load_poses = true;  // ground truth, where present
 };
@@ -231,7 +233,7 @@ class Dataset {
       const io::ThermalImage th = read_thermal_frame(s, f, eight_bit_ok(opt_));
       std::vector<float> raw = resample_thermal(th, tm);
       b.thermal.push_back(thermal_image(raw, th.bit_depth, H, W, opt_.input, *opt_.range,
-                                        opt_.camera, opt_.normalise_input));
+                                        opt_.camera, opt_.normalise_input, opt_.input_norm));
       if (joint_loss)
         raws.push_back(std::move(raw));
       else

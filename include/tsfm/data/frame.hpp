@@ -79,10 +79,11 @@ inline std::vector<float> resample_thermal(const io::ThermalImage& th, const Fra
 }
 
 // One representation of raw counts on the H × W grid, from a `bits`-bit file: (1, C, H, W),
-// C = representation_channels(rep).
+// C = representation_channels(rep); normalised, if asked, as `norm` says (thermal::InputNorm).
 inline Tensor<float> thermal_image(const std::vector<float>& raw, int bits, int H, int W,
                                    thermal::Representation rep, const thermal::ThermalRange& range,
-                                   const thermal::Camera& camera, bool normalise) {
+                                   const thermal::Camera& camera, bool normalise,
+                                   thermal::InputNorm norm = thermal::InputNorm::Fixed) {
   const Index n = static_cast<Index>(H) * W;
   check(static_cast<Index>(raw.size()) == n, "thermal_image: ", raw.size(), " raw values for a ", H,
         " x ", W, " image");
@@ -103,16 +104,17 @@ inline Tensor<float> thermal_image(const std::vector<float>& raw, int bits, int 
       x[i] = std::clamp((raw[static_cast<std::size_t>(i)] - lo) / (hi - lo), 0.0f, 1.0f);
     if (C == 3) thermal::apply_colormap(thermal::Colormap::Jet, x, n, out.data());
   }
-  if (normalise) thermal::normalise(out.data(), out.numel());
+  if (normalise) thermal::normalise_input(out.data(), out.numel(), norm);
   return out;
 }
 
 // A thermal frame on the grid in one representation, (1, C, H, W).
 inline Tensor<float> thermal_image(const io::ThermalImage& th, const FrameMap& m,
                                    thermal::Representation rep, const thermal::ThermalRange& range,
-                                   const thermal::Camera& camera, bool normalise) {
+                                   const thermal::Camera& camera, bool normalise,
+                                   thermal::InputNorm norm = thermal::InputNorm::Fixed) {
   return thermal_image(resample_thermal(th, m), th.bit_depth, m.height, m.width, rep, range, camera,
-                       normalise);
+                       normalise, norm);
 }
 
 // An RGB frame on the grid, (1, 3, H, W).

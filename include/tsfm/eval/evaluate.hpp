@@ -107,7 +107,7 @@ inline Tensor<float> frame_input(const data::Sequence& s, Index f, const data::D
                            data::frame_map(s.rgb_width, s.rgb_height, W, H), opt.normalise_input);
   return data::thermal_image(data::read_thermal_frame(s, f, data::eight_bit_ok(opt)),
                              data::frame_map(s.thermal_width, s.thermal_height, W, H), opt.input,
-                             range, opt.camera, opt.normalise_input);
+                             range, opt.camera, opt.normalise_input, opt.input_norm);
 }
 
 namespace detail {

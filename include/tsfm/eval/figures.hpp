@@ -26,6 +26,7 @@ namespace tsfm::eval {
 struct FigureModel {
   std::string label;
   nn::DispResNet<float>* disp = nullptr;  // its conv1 says thermal (1) or RGB (3) input
+  thermal::InputNorm input_norm = thermal::InputNorm::Fixed;  // its thermal input's, as trained
 };
 
 struct FrameFigureOptions {
@@ -109,6 +110,7 @@ inline io::Image8 frame_figure(const std::string& root, const std::string& seque
     check(m.disp != nullptr, "frame_figure: model '", m.label, "' has no network");
     const bool rgb = m.disp->encoder.in_channels == 3;
     data::DatasetOptions d = o.data;
+    d.input_norm = m.input_norm;
     const nn::ModeGuard eval_mode(Mode::Eval, m.disp);
     const Tensor<float> x = frame_input(s, frame, d, range, rgb);
     const Tensor<float> disp = (*m.disp)(Var<float>(x))[0].value();  // (1, 1, H, W)

@@ -147,12 +147,14 @@ inline Tensor<float> clipped_thermal(const io::ThermalImage& th, int H, int W,
                              thermal::Representation::NarrowClip, range, camera, false);
 }
 
-// The network input of a frame, (1, 1, H, W): the clipped image, then (x - 0.45) / 0.225.
+// The network input of a frame, (1, 1, H, W): the clipped image, then (x - 0.45) / 0.225, or
+// standardised (thermal::InputNorm).
 inline Tensor<float> thermal_input(const io::ThermalImage& th, int H, int W,
                                    const thermal::ThermalRange& range,
-                                   const thermal::Camera& camera = {}) {
+                                   const thermal::Camera& camera = {},
+                                   thermal::InputNorm norm = thermal::InputNorm::Fixed) {
   Tensor<float> x = clipped_thermal(th, H, W, range, camera);
-  thermal::normalise(x.data(), x.numel());
+  thermal::normalise_input(x.data(), x.numel(), norm);
   return x;
 }
 
@@ -319,7 +321,9 @@ struct InferOptions {
   int batch = 4;           // frames per network call
   std::string intrinsics;  // 3 x 3 K of the input frames; empty: no cam.txt, no point cloud
   bool derotate = false;   // the pose net takes derotated pairs (needs intrinsics)
-  int sheet_frames = 8;    // frames on the contact sheet (evenly spaced)
+  // How the networks' input is normalised: as their files say (nn::input_norm_file)
+  thermal::InputNorm input_norm = thermal::InputNorm::Fixed;
+  int sheet_frames = 8;  // frames on the contact sheet (evenly spaced)
   PlotOptions plot;
 };
 
@@ -460,8 +464,8 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
       const Tensor<float> c = clipped_thermal(th, H, W, opt.range, opt.camera);
       std::copy(c.data(), c.data() + hw, clipped.data() + j * hw);
     }
-    Tensor<float> x = clipped;  // (m, 1, H, W) the network input
-    thermal::normalise(x.data(), x.numel());
+    Tensor<float> x = clipped;  // (m, 1, H, W) the network input, normalised image by image
+    for (Index j = 0; j < m; ++j) thermal::normalise_input(x.data() + j * hw, hw, opt.input_norm);
 
     const Tensor<float> d = fdisp(Var<float>(x))[0].value();  // (m, 1, H, W)
     for (Index j = 0; j < m; ++j) {
@@ -568,7 +572,7 @@ inline StreamResult infer_stream(std::istream& in, const std::string& in_name, s
       th.data[i] =
           so.bits == 16 ? static_cast<std::uint16_t>(buf[2 * i] | (buf[2 * i + 1] << 8)) : buf[i];
     Tensor<float> x = clipped_thermal(th, H, W, opt.range, opt.camera);
-    thermal::normalise(x.data(), x.numel());
+    thermal::normalise_input(x.data(), x.numel(), opt.input_norm);
     const Tensor<float> d = fdisp(Var<float>(x))[0].value();  // (1, 1, H, W)
     for (std::size_t i = 0; i < net_depth.size(); ++i)
       net_depth[i] = 1.0f / d[static_cast<Index>(i)];

@@ -26,24 +26,29 @@ inline Index conv1_channels(const io::SafeTensors& st, const std::string& path, 
 }
 }  // namespace detail
 
-// In eval mode; in_ch from the file.
+// In eval mode; in_ch from the file. input_norm, if given: how the file says its thermal input
+// is normalised (kInputNormKey).
 template <class T>
-DispResNet<T> open_disp_net(const std::string& path) {
+DispResNet<T> open_disp_net(const std::string& path, thermal::InputNorm* input_norm = nullptr) {
   const io::SafeTensors st = io::SafeTensors::read(path);
   DispResNet<T> net(detail::conv1_channels(st, path, "DispResNet", {1, 3}));
   load_state<T>(net, st, path);
+  if (input_norm) *input_norm = input_norm_file(st, path);
   net.mode = Mode::Eval;
   return net;
 }
 
 // In eval mode; image channels from the file (conv1 takes two images). derotated, if given:
-// whether the file says the net takes derotated pairs (kDerotatedPoseKey).
+// whether the file says the net takes derotated pairs (kDerotatedPoseKey); input_norm as for
+// open_disp_net.
 template <class T>
-PoseResNet<T> open_pose_net(const std::string& path, bool* derotated = nullptr) {
+PoseResNet<T> open_pose_net(const std::string& path, bool* derotated = nullptr,
+                            thermal::InputNorm* input_norm = nullptr) {
   const io::SafeTensors st = io::SafeTensors::read(path);
   PoseResNet<T> net(detail::conv1_channels(st, path, "PoseResNet", {2, 6}) / 2);
   load_state<T>(net, st, path);
   if (derotated) *derotated = derotated_pose_file(st);
+  if (input_norm) *input_norm = input_norm_file(st, path);
   net.mode = Mode::Eval;
   return net;
 }

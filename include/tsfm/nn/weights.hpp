@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "../io/safetensors.hpp"
+#include "../thermal/representation.hpp"
 #include "module.hpp"
 #include "pose_resnet.hpp"
 #include "resnet.hpp"
@@ -134,6 +135,15 @@ inline constexpr const char* kDerotatedPoseKey = "tsfm.derotate";
 inline bool derotated_pose_file(const io::SafeTensors& st) {
   const auto it = st.metadata().find(kDerotatedPoseKey);
   return it != st.metadata().end() && it->second == "1";
+}
+
+// A net's file saying how its thermal input is normalised (thermal::InputNorm): "image", or
+// absent for the reference's fixed normalisation. The tools that run the net read it.
+inline constexpr const char* kInputNormKey = "tsfm.input_norm";
+inline thermal::InputNorm input_norm_file(const io::SafeTensors& st, const std::string& path) {
+  const auto it = st.metadata().find(kInputNormKey);
+  if (it == st.metadata().end()) return thermal::InputNorm::Fixed;
+  return thermal::parse_input_norm(it->second, path + ": metadata " + kInputNormKey);
 }
 
 // metadata: more entries for the header's __metadata__ beside {"format": "pt"}.

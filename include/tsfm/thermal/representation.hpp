@@ -5,7 +5,8 @@
 //   NarrowClip  N_NC     clipped to [raw(τmin), raw(τmax)], scaled to [0, 1]; one channel
 //   ClipColour  N_CC     N_NC through matplotlib's jet; three channels
 // τ is 10-40 °C indoors and 0-30 °C outdoors (core/scene.hpp). The network input is the N_NC
-// image and the thermal loss image the N_CC one, each then normalised as (x - 0.45) / 0.225.
+// image and the thermal loss image the N_CC one, each then normalised as (x - 0.45) / 0.225
+// (the input, optionally, per image instead: InputNorm).
 #pragma once
 #include <algorithm>
 #include <cmath>
@@ -51,6 +52,45 @@ inline constexpr float kNormMean = 0.45f, kNormStd = 0.225f;
 // x <- (x - 0.45) / 0.225 over n values.
 inline void normalise(float* x, Index n) {
   for (Index i = 0; i < n; ++i) x[i] = (x[i] - kNormMean) / kNormStd;
+}
+
+// How the thermal network input is normalised after its representation:
+//   Fixed  (x - 0.45) / 0.225, the reference's
+//   Image  each image to mean 0 and standard deviation 1 over its pixels (at least kMinImageStd
+//          of the [0, 1] scale, so that a flat image gives zeros). An offset and a gain of the
+//          whole image leave it unchanged: a scene seen at another ambient temperature (a street
+//          by day, then by night) gives the network the same input, where clipping spares it.
+enum class InputNorm { Fixed, Image };
+
+inline const char* input_norm_name(InputNorm n) {
+  return n == InputNorm::Image ? "image" : "fixed";
+}
+
+// "fixed" or "image"; an error names `who` (the flag or field).
+inline InputNorm parse_input_norm(const std::string& s, const std::string& who) {
+  if (s == "fixed") return InputNorm::Fixed;
+  if (s == "image") return InputNorm::Image;
+  throw Error(who + ": expected fixed or image, got '" + s + "'");
+}
+
+inline constexpr double kMinImageStd = 0.01;
+
+// x <- (x - mean) / max(std, kMinImageStd) over n values, the sums in double in index order.
+inline void standardise(float* x, Index n) {
+  if (n <= 0) return;
+  double sum = 0;
+  for (Index i = 0; i < n; ++i) sum += x[i];
+  const double mean = sum / static_cast<double>(n);
+  double ss = 0;
+  for (Index i = 0; i < n; ++i) ss += (x[i] - mean) * (x[i] - mean);
+  const double inv = 1.0 / std::max(std::sqrt(ss / static_cast<double>(n)), kMinImageStd);
+  for (Index i = 0; i < n; ++i) x[i] = static_cast<float>((x[i] - mean) * inv);
+}
+
+// Normalises one image of n values as `norm` says.
+inline void normalise_input(float* x, Index n, InputNorm norm) {
+  if (norm == InputNorm::Image) return standardise(x, n);
+  normalise(x, n);
 }
 
 namespace detail {

@@ -96,6 +96,9 @@ struct TrainConfig {
   // The pose net sees each pair derotated (geometry/derotate.hpp) and predicts the residual
   // motion; its weight files say so (nn::kDerotatedPoseKey)
   bool derotate = false;
+  // How the thermal network input is normalised (thermal::InputNorm; RGB input keeps the fixed
+  // one); both weight files say so when it is not the fixed one (nn::kInputNormKey)
+  thermal::InputNorm input_norm = thermal::InputNorm::Fixed;
   std::uint64_t seed = 0;
   int sequence_length = 3, interval = 1;
   int height = 256, width = 320;
@@ -177,6 +180,7 @@ struct TrainConfig {
         {"unit_lr", unit_lr},
         {"pose_scale", pose_scale},
         {"derotate", derotate},
+        {"input_norm", thermal::input_norm_name(input_norm)},
         {"sequence_length", sequence_length},
         {"interval", interval},
         {"augment", augment},
@@ -385,6 +389,10 @@ class Trainer {
           "one");
     check(cfg_.precision != MatmulPrecision::BFloat16 || bf16_matmul_supported(),
           "TrainConfig.precision bf16 ", bf16_missing(), ". Use f32.");
+    check(cfg_.loss.mode != loss::LossMode::RGB || cfg_.input_norm == thermal::InputNorm::Fixed,
+          "TrainConfig.input_norm ", thermal::input_norm_name(cfg_.input_norm),
+          " normalises the thermal input; the RGB baseline (loss.mode RGB) takes RGB images. Use "
+          "fixed.");
     const Index ch = cfg_.loss.mode == loss::LossMode::RGB ? 3 : 1;
     model_ = TrainModel(ch, cfg_.seed);
     model_.recompute = cfg_.recompute;
@@ -393,7 +401,17 @@ class Trainer {
       nn::init_encoder_from_imagenet(model_.disp.encoder, cfg_.pretrained_encoder, ch);
       nn::init_encoder_from_imagenet(model_.pose.encoder, cfg_.pretrained_encoder, ch);
     }
-    if (!cfg_.pretrained_disp.empty()) nn::load_state<float>(model_.disp, cfg_.pretrained_disp);
+    const auto same_input = [&](const io::SafeTensors& st, const std::string& path) {
+      const thermal::InputNorm n = nn::input_norm_file(st, path);
+      check(n == cfg_.input_norm, path, ": a net trained on input normalised '",
+            thermal::input_norm_name(n), "', but TrainConfig.input_norm is '",
+            thermal::input_norm_name(cfg_.input_norm), "' (they must match)");
+    };
+    if (!cfg_.pretrained_disp.empty()) {
+      const io::SafeTensors st = io::SafeTensors::read(cfg_.pretrained_disp);
+      same_input(st, cfg_.pretrained_disp);
+      nn::load_state<float>(model_.disp, st, cfg_.pretrained_disp);
+    }
     if (cfg_.init_depth > 0) model_.disp.set_initial_depth(cfg_.init_depth);
     if (!cfg_.pretrained_pose.empty()) {
       const io::SafeTensors st = io::SafeTensors::read(cfg_.pretrained_pose);
@@ -401,6 +419,7 @@ class Trainer {
       check(derotated == cfg_.derotate, cfg_.pretrained_pose, ": a pose net trained ",
             derotated ? "on derotated pairs" : "on whole pairs", ", but TrainConfig.derotate is ",
             cfg_.derotate ? "on" : "off", " (they must match)");
+      same_input(st, cfg_.pretrained_pose);
       nn::load_state<float>(model_.pose, st, cfg_.pretrained_pose);
     }
     model_.pose.set_output_scale(cfg_.pose_scale);  // the same function, reparametrised
@@ -417,6 +436,7 @@ class Trainer {
     d.height = cfg_.height, d.width = cfg_.width;
     d.sequence_length = cfg_.sequence_length, d.interval = cfg_.interval;
     d.augment = cfg_.augment;
+    d.input_norm = cfg_.input_norm;
     d.load_depth = d.load_poses = false;  // training never reads GT
     train_ = std::make_unique<data::Dataset>(data::Dataset::open(cfg_.data, d));
     data::LoaderOptions lo;
@@ -791,13 +811,16 @@ class Trainer {
     row.push_back(best ? "1" : "0");
     // Weights first, the resume checkpoint last: a kill between them resumes from the previous
     // epoch, which rewrites these files identically.
-    std::map<std::string, std::string> pose_meta;
+    std::map<std::string, std::string> disp_meta, pose_meta;
+    if (cfg_.input_norm != thermal::InputNorm::Fixed)
+      disp_meta[nn::kInputNormKey] = pose_meta[nn::kInputNormKey] =
+          thermal::input_norm_name(cfg_.input_norm);
     if (cfg_.derotate) pose_meta[nn::kDerotatedPoseKey] = "1";
-    nn::save_state<float>(model_.disp, dir + "/dispnet_checkpoint.safetensors");
+    nn::save_state<float>(model_.disp, dir + "/dispnet_checkpoint.safetensors", disp_meta);
     nn::save_state<float>(model_.pose, dir + "/exp_pose_checkpoint.safetensors", pose_meta);
     if (best) {
       best_ = figure;
-      nn::save_state<float>(model_.disp, dir + "/dispnet_model_best.safetensors");
+      nn::save_state<float>(model_.disp, dir + "/dispnet_model_best.safetensors", disp_meta);
       nn::save_state<float>(model_.pose, dir + "/exp_pose_model_best.safetensors", pose_meta);
       const nlohmann::json j{{"value", figure},
                              {"metric", cfg_.with_gt ? "abs_rel" : "val_loss"},
