@@ -151,6 +151,41 @@ TEST_CASE("align_rotation recovers the rotation between two views of a scene at 
   }
 }
 
+TEST_CASE("align_rotation estimates a large pair at half size: the same as halving it by hand") {
+  const Index H = 192, W = 256;  // smaller side over estimate_side (128): halved once
+  const Eigen::Matrix3d K = intrinsics(H, W);
+  const Eigen::Matrix3d R = euler_to_rotation(0.03, 0.05, -0.04);
+  std::vector<float> tgt, ref;
+  render_pair(H, W, K, R, tgt, ref);
+  for (const AlignMethod m : {AlignMethod::Rotation, AlignMethod::Epipolar}) {
+    AlignOptions o;
+    o.method = m;
+    const Eigen::Matrix3d est = align_rotation(tgt.data(), ref.data(), H, W, K, o);
+    CHECK(angle_between(est, R) < 5e-4);
+    // By hand: 2 x 2 means and K for the half-size grid, whose pixel x' lies at 2x' + 0.5.
+    const Index h = H / 2, w = W / 2;
+    std::vector<float> a(std::size_t(h * w)), b(std::size_t(h * w));
+    for (Index y = 0; y < h; ++y)
+      for (Index x = 0; x < w; ++x) {
+        const auto at = [&](const std::vector<float>& v, Index yy, Index xx) {
+          return v[std::size_t(yy * W + xx)];
+        };
+        a[std::size_t(y * w + x)] =
+            0.25f * ((at(tgt, 2 * y, 2 * x) + at(tgt, 2 * y, 2 * x + 1)) +
+                     (at(tgt, 2 * y + 1, 2 * x) + at(tgt, 2 * y + 1, 2 * x + 1)));
+        b[std::size_t(y * w + x)] =
+            0.25f * ((at(ref, 2 * y, 2 * x) + at(ref, 2 * y, 2 * x + 1)) +
+                     (at(ref, 2 * y + 1, 2 * x) + at(ref, 2 * y + 1, 2 * x + 1)));
+      }
+    Eigen::Matrix3d Kh;
+    Kh << K(0, 0) / 2, 0, (K(0, 2) - 0.5) / 2, 0, K(1, 1) / 2, (K(1, 2) - 0.5) / 2, 0, 0, 1;
+    CHECK(align_rotation(a.data(), b.data(), h, w, Kh, o) == est);
+    // At full size (estimate_side 0) the estimate is as good.
+    o.estimate_side = 0;
+    CHECK(angle_between(align_rotation(tgt.data(), ref.data(), H, W, K, o), R) < 5e-4);
+  }
+}
+
 TEST_CASE("align_rotation gives the identity where it cannot align") {
   const Index H = 48, W = 64;
   const Eigen::Matrix3d K = intrinsics(H, W);

@@ -59,6 +59,10 @@ struct AlignOptions {
   // A fit from a sideways and one from a vertical translation replace the one from a forward
   // translation where their cost is below this fraction of its (0: the forward one alone).
   double epipolar_switch = 0.7;
+  // A larger pair is estimated at a working size: halved (means of 2 × 2 pixels, K with it) until
+  // its smaller side is at most this (0: at full size). The rotation does not depend on the size;
+  // at 256 × 320 this makes the estimate a fifth of its full-size cost.
+  Index estimate_side = 128;
 };
 
 namespace detail {
@@ -436,6 +440,23 @@ inline Eigen::Matrix3d align_rotation_epipolar(const float* tgt, const float* re
 inline Eigen::Matrix3d align_rotation(const float* tgt, const float* ref, Index H, Index W,
                                       const Eigen::Matrix3d& K, const AlignOptions& o = {}) {
   check(H >= 2 && W >= 2, "align_rotation: images must be at least 2 x 2, got ", H, " x ", W);
+  if (o.estimate_side > 0 && std::min(H, W) > o.estimate_side) {
+    const Index h = H / 2, w = W / 2;  // an odd last row or column is left out
+    std::vector<float> a(std::size_t(h * w)), b(std::size_t(h * w));
+    const auto half = [&](const float* in, std::vector<float>& out) {
+      for (Index y = 0; y < h; ++y)
+        for (Index x = 0; x < w; ++x) {
+          const float* p = in + 2 * y * W + 2 * x;
+          out[std::size_t(y * w + x)] = 0.25f * ((p[0] + p[1]) + (p[W] + p[W + 1]));
+        }
+    };
+    half(tgt, a), half(ref, b);
+    // A half-size pixel x' covers full-size pixels 2x' and 2x' + 1: x = 2x' + 0.5.
+    Eigen::Matrix3d Kh = K;
+    Kh.row(0) *= 0.5, Kh.row(1) *= 0.5;
+    Kh(0, 2) = (K(0, 2) - 0.5) / 2, Kh(1, 2) = (K(1, 2) - 0.5) / 2;
+    return align_rotation(a.data(), b.data(), h, w, Kh, o);
+  }
   if (o.method == AlignMethod::Epipolar) {
     check(o.epipolar_grid >= 1 && o.epipolar_radius >= 1 && o.epipolar_levels >= 1,
           "align_rotation: epipolar_grid, epipolar_radius and epipolar_levels must be at least 1, "
