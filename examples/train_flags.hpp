@@ -20,10 +20,15 @@ namespace tsfm::tool {
 
 // The tool's defaults, where they differ from the library's (train::TrainConfig{}, the paper's
 // setting): visible terms without the metric baseline, so that --mode MS needs no unit tuned to
-// the world (docs/experiments.md), and λV 0.1 for MS (apply_preset). --paper undoes both.
+// the world, and λV 0.1 for MS (apply_preset); pairs derotated for the pose net, so that poses
+// learn where the camera turns; the thermal input normalised per image, so that a scene at
+// another ambient temperature (by night) gives the same input (the RGB baseline keeps the fixed
+// one: apply_preset). docs/experiments.md has the runs. --paper undoes them all.
 inline train::TrainConfig tool_defaults() {
   train::TrainConfig c;
   c.loss.visible_baseline = false;
+  c.derotate = true;
+  c.input_norm = thermal::InputNorm::Image;
   return c;
 }
 
@@ -203,7 +208,9 @@ inline std::vector<Flag> train_flags() {
              mode_name),
       flag("--paper", TSFM_TOOL(paper), true,
            "The paper's exact setting for every flag not given: the scene's λ preset, the "
-           "metric baseline at a unit of 1 m (--visible-baseline 1 and the preset's λV)"),
+           "metric baseline at a unit of 1 m (--visible-baseline 1 and the preset's λV), whole "
+           "pairs for the pose net (--derotate 0) and the fixed input normalisation "
+           "(--input-norm fixed)"),
       option("--epochs", TSFM_FIELD(epochs), "Epochs").check(CLI::Range(1, 100000)),
       option("--epoch-size", TSFM_FIELD(epoch_size), "Steps an epoch (0: one pass over the data)")
           .check(CLI::Range(Index(0), max_epoch_size)),
@@ -214,8 +221,8 @@ inline std::vector<Flag> train_flags() {
            "that they learn the unit instead of pulling the depth's scale"),
       option<int>("--derotate", TSFM_FIELD(derotate),
                   "The pose net sees each pair with its rotation removed (an epipolar estimate "
-                  "from the pair's patch flow) and predicts the motion left (0/1): for cameras "
-                  "that turn as much as they move (docs/experiments.md)")
+                  "from the pair's patch flow) and predicts the motion left (0/1): poses then "
+                  "learn where the camera turns as much as it moves (docs/experiments.md)")
           .check(CLI::Range(0, 1)),
       option("--unit-lr", TSFM_FIELD(unit_lr), "Adam's learning rate of the learned unit's log")
           .check(CLI::PositiveNumber),
@@ -431,6 +438,12 @@ inline void apply_preset(Command& cmd, const std::vector<Flag>& table,
     preset.train.loss.lambda_V = std::min(preset.train.loss.lambda_V, 0.1);
   for (std::size_t i = 0; i < table.size(); ++i)
     if (table[i].preset && opts[i]->count() == 0) table[i].copy(cmd, preset);
+  // The RGB baseline's input is RGB: the thermal input's normalisation, not given, is the fixed
+  // one (which the trainer requires there).
+  if (cmd.train.loss.mode == loss::LossMode::RGB)
+    for (std::size_t i = 0; i < table.size(); ++i)
+      if (table[i].field == "input_norm" && opts[i]->count() == 0)
+        cmd.train.input_norm = thermal::InputNorm::Fixed;
 }
 
 // `text` with each "TrainConfig.<field>" that has a flag written as the flag.
