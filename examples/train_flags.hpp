@@ -21,14 +21,13 @@ namespace tsfm::tool {
 // The tool's defaults, where they differ from the library's (train::TrainConfig{}, the paper's
 // setting): visible terms without the metric baseline, so that --mode MS needs no unit tuned to
 // the world, and λV 0.1 for MS (apply_preset); pairs derotated for the pose net, so that poses
-// learn where the camera turns; the thermal input normalised per image, so that a scene at
-// another ambient temperature (by night) gives the same input (the RGB baseline keeps the fixed
-// one: apply_preset). docs/experiments.md has the runs. --paper undoes them all.
+// learn where the camera turns; and outdoors the thermal input normalised per image, so that a
+// street by night gives the input it gave by day (apply_preset). docs/experiments.md has the
+// runs. --paper undoes them all.
 inline train::TrainConfig tool_defaults() {
   train::TrainConfig c;
   c.loss.visible_baseline = false;
   c.derotate = true;
-  c.input_norm = thermal::InputNorm::Image;
   return c;
 }
 
@@ -195,7 +194,8 @@ inline std::vector<Flag> train_flags() {
       choice("--input-norm", TSFM_FIELD(input_norm),
              "The thermal network input's normalisation: fixed ((x - 0.45) / 0.225, the paper's) "
              "or image (each image to mean 0, standard deviation 1: the same input at another "
-             "ambient temperature, as by day and by night); the weight files say which",
+             "ambient temperature, as by day and by night); default: image outdoors, fixed "
+             "indoors and for RGB input; the weight files say which",
              {"fixed", "image"}, input_norm, input_norm_str),
       option("--rearrange-bins", TSFM_FIELD(rearrange_bins),
              "Bins of the joint histogram of rearranged and clahe")
@@ -438,12 +438,17 @@ inline void apply_preset(Command& cmd, const std::vector<Flag>& table,
     preset.train.loss.lambda_V = std::min(preset.train.loss.lambda_V, 0.1);
   for (std::size_t i = 0; i < table.size(); ++i)
     if (table[i].preset && opts[i]->count() == 0) table[i].copy(cmd, preset);
-  // The RGB baseline's input is RGB: the thermal input's normalisation, not given, is the fixed
-  // one (which the trainer requires there).
-  if (cmd.train.loss.mode == loss::LossMode::RGB)
+  // The thermal input's normalisation, not given: per image outdoors, where the ambient
+  // temperature swings between day and night (the fixed one shifts the whole night input), fixed
+  // indoors, where per image cost about 0.01 AbsRel in the runs of docs/experiments.md, and for
+  // the RGB baseline, whose input is RGB.
+  if (!cmd.paper)
     for (std::size_t i = 0; i < table.size(); ++i)
       if (table[i].field == "input_norm" && opts[i]->count() == 0)
-        cmd.train.input_norm = thermal::InputNorm::Fixed;
+        cmd.train.input_norm =
+            cmd.train.scene == Scene::Outdoor && cmd.train.loss.mode != loss::LossMode::RGB
+                ? thermal::InputNorm::Image
+                : thermal::InputNorm::Fixed;
 }
 
 // `text` with each "TrainConfig.<field>" that has a flag written as the flag.

@@ -18,6 +18,20 @@ namespace test_train {
 using namespace tsfm;
 
 namespace {
+// Two MS steps on the sample data at 96 x 128, batch 1, validated with GT, saved under dir.
+train::TrainConfig two_step_ms(const std::string& dir) {
+  train::TrainConfig c;
+  c.data = test::data_path("sample");
+  c.save_dir = dir;
+  c.height = 96, c.width = 128;
+  c.batch = 1;
+  c.epochs = 1, c.epoch_size = 2;
+  c.with_gt = true;
+  c.val_frame_step = 10;
+  c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  return c;
+}
+
 data::Batch sample_batch(const std::string& split, bool gt, const std::string& root = "",
                          int interval = 1) {
   data::DatasetOptions o;
@@ -544,15 +558,7 @@ TEST_CASE("loss: derotated poses are composed with their rotations; the identity
 TEST_CASE("trainer: derotated pairs train; the pose files say so and the tools follow them") {
   namespace fs = std::filesystem;
   const std::string dir = test::fresh_dir("train_derotate");
-  train::TrainConfig c;
-  c.data = test::data_path("sample");
-  c.save_dir = dir;
-  c.height = 96, c.width = 128;
-  c.batch = 1;
-  c.epochs = 1, c.epoch_size = 2;
-  c.with_gt = true;
-  c.val_frame_step = 10;
-  c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  train::TrainConfig c = two_step_ms(dir);
   c.derotate = true;
   c.name = "derotated";
   CHECK(train::Trainer(c).run() == 2);
@@ -604,15 +610,7 @@ TEST_CASE("trainer: derotated pairs train; the pose files say so and the tools f
 TEST_CASE("trainer: input normalised per image trains; the weight files say so, the tools follow") {
   namespace fs = std::filesystem;
   const std::string dir = test::fresh_dir("train_input_norm");
-  train::TrainConfig c;
-  c.data = test::data_path("sample");
-  c.save_dir = dir;
-  c.height = 96, c.width = 128;
-  c.batch = 1;
-  c.epochs = 1, c.epoch_size = 2;
-  c.with_gt = true;
-  c.val_frame_step = 10;
-  c.loss = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  train::TrainConfig c = two_step_ms(dir);
   c.input_norm = thermal::InputNorm::Image;
   c.name = "image";
   // What the networks see: each view's thermal image at mean 0 and deviation 1; the loss images

@@ -19,19 +19,19 @@ tool::Command parse(const std::string& line) {
 }
 }  // namespace
 
-TEST_CASE(
-    "tsfm-train: its defaults: no visible baseline, λV 0.1 in MS, derotated pairs, input per "
-    "image") {
+TEST_CASE("tsfm-train: its defaults: no visible baseline, λV 0.1 in MS, derotated pairs, input") {
   const train::TrainConfig ms = parse("data --mode MS").train;
   CHECK(ms.derotate);
-  CHECK(ms.input_norm == thermal::InputNorm::Image);
-  CHECK(parse("data --mode T").train.input_norm == thermal::InputNorm::Image);
-  // The RGB baseline takes RGB: its input keeps the fixed normalisation; derotated pairs too.
-  const train::TrainConfig rgb = parse("data --mode RGB").train;
-  CHECK(rgb.input_norm == thermal::InputNorm::Fixed);
-  CHECK(rgb.derotate);
+  // The input per image outdoors, for the thermal models; fixed indoors and for RGB input.
+  using N = thermal::InputNorm;
+  CHECK(ms.input_norm == N::Fixed);
+  CHECK(parse("data --mode MS --scene-type outdoor").train.input_norm == N::Image);
+  CHECK(parse("data --mode T --scene-type outdoor").train.input_norm == N::Image);
+  CHECK(parse("data --mode RGB --scene-type outdoor").train.input_norm == N::Fixed);
+  CHECK(parse("data --mode T --input-norm image").train.input_norm == N::Image);
+  CHECK(parse("data --scene-type outdoor --input-norm fixed").train.input_norm == N::Fixed);
+  CHECK(parse("data --mode RGB").train.derotate);
   CHECK_FALSE(parse("data --derotate 0").train.derotate);
-  CHECK(parse("data --input-norm fixed").train.input_norm == thermal::InputNorm::Fixed);
   CHECK_FALSE(ms.loss.visible_baseline);
   CHECK(ms.loss.depth_unit == 1);
   CHECK(ms.loss.lambda_V == doctest::Approx(0.1));
@@ -44,7 +44,7 @@ TEST_CASE(
   CHECK(t.loss.lambda_V == doctest::Approx(1.0));  // unused by T: the preset's, as it was
   CHECK(parse("data --mode MS -r 0.7").train.loss.lambda_V == doctest::Approx(0.7));
   CHECK(parse("data --derotate 1").train.derotate);
-  CHECK(parse("data --paper").train.input_norm == thermal::InputNorm::Fixed);
+  CHECK(parse("data --paper --scene-type outdoor").train.input_norm == thermal::InputNorm::Fixed);
   CHECK_FALSE(parse("data --paper").train.derotate);
   CHECK(parse("data --paper --input-norm image").train.input_norm == thermal::InputNorm::Image);
 }
