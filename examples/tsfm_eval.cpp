@@ -123,14 +123,9 @@ int main(int argc, char** argv) {
       Model& m = models[k];
       tsfm::thermal::InputNorm norm{};
       m.disp = tsfm::nn::open_disp_net<float>(disp_files[k], &norm);
-      const auto norm_name = [](tsfm::thermal::InputNorm n) {
-        return std::string(tsfm::thermal::input_norm_name(n));
-      };
       if (k == 0) opt.data.input_norm = norm;
-      tsfm::check(norm == opt.data.input_norm, disp_files[k],
-                  ": a net trained on input normalised '", norm_name(norm), "', but ",
-                  disp_files[0], " on '", norm_name(opt.data.input_norm),
-                  "' (one kind of model a call)");
+      tsfm::nn::check_input_norm(norm, disp_files[k], opt.data.input_norm,
+                                 disp_files[0] + " (one kind of model a call) was trained on");
       tsfm::check(m.disp.encoder.in_channels == models[0].disp.encoder.in_channels, disp_files[k],
                   ": takes ", m.disp.encoder.in_channels, "-channel images, but ", disp_files[0],
                   " takes ", models[0].disp.encoder.in_channels, " (one kind of model a call)");
@@ -139,9 +134,8 @@ int main(int argc, char** argv) {
         tsfm::thermal::InputNorm pose_norm{};
         m.pose = tsfm::nn::open_pose_net<float>(pose_files[k], &derotated, &pose_norm);
         m.has_pose = true;
-        tsfm::check(pose_norm == norm, pose_files[k], ": a pose net trained on input normalised '",
-                    norm_name(pose_norm), "', but ", disp_files[k], " on '", norm_name(norm),
-                    "' (they must match)");
+        tsfm::nn::check_input_norm(pose_norm, pose_files[k], norm,
+                                   disp_files[k] + " was trained on");
         if (k == 0) opt.derotate = derotated;
         tsfm::check(derotated == opt.derotate, pose_files[k], ": a pose net trained ",
                     derotated ? "on derotated pairs" : "on whole pairs", ", but ", pose_files[0],

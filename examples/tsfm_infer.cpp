@@ -156,10 +156,9 @@ int run(int argc, char** argv) {
     pose = with_flag("--pretrained-pose", [&] {
       return tsfm::nn::open_pose_net<float>(pose_path, &o.derotate, &pose_norm);
     });
-    tsfm::check(pose_norm == o.input_norm, "--pretrained-pose: ", pose_path,
-                ": trained on input normalised '", tsfm::thermal::input_norm_name(pose_norm),
-                "', but ", disp_path, " on '", tsfm::thermal::input_norm_name(o.input_norm),
-                "' (they must match)");
+    with_flag("--pretrained-pose", [&] {
+      tsfm::nn::check_input_norm(pose_norm, pose_path, o.input_norm, disp_path + " was trained on");
+    });
     tsfm::check(!o.derotate || !intrinsics.empty(), "--pretrained-pose: ", pose_path,
                 ": the pose network takes derotated pairs (trained with --derotate), which needs "
                 "the camera's intrinsics: give --intrinsics");

@@ -146,6 +146,15 @@ inline thermal::InputNorm input_norm_file(const io::SafeTensors& st, const std::
   return thermal::parse_input_norm(it->second, path + ": metadata " + kInputNormKey);
 }
 
+// That the net in `path`, trained on input normalised `found`, matches `want`, which `what`
+// names ("TrainConfig.input_norm is", "X.safetensors was trained on").
+inline void check_input_norm(thermal::InputNorm found, const std::string& path,
+                             thermal::InputNorm want, const std::string& what) {
+  check(found == want, path, ": a net trained on input normalised '",
+        thermal::input_norm_name(found), "', but ", what, " '", thermal::input_norm_name(want),
+        "' (they must match)");
+}
+
 // metadata: more entries for the header's __metadata__ beside {"format": "pt"}.
 template <class T, class Net>
 void save_state(Net& net, const std::string& path,

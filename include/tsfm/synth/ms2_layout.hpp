@@ -79,10 +79,7 @@ inline std::string odom_text(const Eigen::Matrix4d& P) {
 
 // The sequences of the MS2 layout: the world's, each outdoor test sequence of odd index by day.
 inline std::vector<SequenceSpec> ms2_sequences(const SynthOptions& o) {
-  check(o.indoor_lit_test == 0 && o.outdoor_lit_test == 0,
-        "tsfm-synth --layout ms2: MS2's day test scenes are the odd outdoor test sequences; "
-        "--indoor-lit-test and --outdoor-lit-test must be 0, got ",
-        o.indoor_lit_test, " and ", o.outdoor_lit_test);
+  check_no_lit_tests(o, "ms2", "MS2's day test scenes are the odd outdoor test sequences");
   std::vector<SequenceSpec> specs = demo_sequences(o);
   int outdoor_test = 0;
   for (SequenceSpec& s : specs) {

@@ -38,10 +38,7 @@ inline std::vector<SequenceSpec> vivid_sequences(const SynthOptions& o) {
                                          "indoor_unstable_dark"};
   const std::vector<std::string> day = {"outdoor_robust_day1", "outdoor_robust_day2"};
   const std::vector<std::string> night = {"outdoor_robust_night1", "outdoor_robust_night2"};
-  check(o.indoor_lit_test == 0 && o.outdoor_lit_test == 0,
-        "tsfm-synth --layout vivid: ViViD has no held-out well-lit or day test scenes; "
-        "--indoor-lit-test and --outdoor-lit-test must be 0, got ",
-        o.indoor_lit_test, " and ", o.outdoor_lit_test);
+  check_no_lit_tests(o, "vivid", "ViViD has no held-out well-lit or day test scenes");
   std::vector<SequenceSpec> specs = demo_sequences(o);
   std::size_t n[4] = {0, 0, 0, 0};
   for (SequenceSpec& s : specs) {

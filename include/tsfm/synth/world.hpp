@@ -189,6 +189,19 @@ inline std::uint64_t spec_seed(std::uint64_t seed, int group, int index) {
   return r.next_u64();
 }
 
+// The split file stem of the held-out lit test sequences (SequenceSpec::lit_test).
+inline const char* lit_split_stem(bool outdoor) {
+  return outdoor ? "test_outdoor_day" : "test_indoor_welllit";
+}
+
+// A distributed layout's refusal of held-out lit test sequences, which it has no place for
+// (`layout` names the tsfm-synth layout, `why` says so).
+inline void check_no_lit_tests(const SynthOptions& o, const char* layout, const char* why) {
+  check(o.indoor_lit_test == 0 && o.outdoor_lit_test == 0, "tsfm-synth --layout ", layout, ": ",
+        why, "; --indoor-lit-test and --outdoor-lit-test must be 0, got ", o.indoor_lit_test,
+        " and ", o.outdoor_lit_test);
+}
+
 // The demo sequences: indoor train cycles well-lit/varying rooms and corridors, slow and
 // aggressive; indoor test is dark; outdoor train is day, outdoor test night; the held-out lit
 // tests are well-lit rooms and corridors, and streets by day.
@@ -341,15 +354,14 @@ inline nlohmann::json describe(const SynthOptions& o, const std::vector<Sequence
     j["camera"] = thermal::camera_spec(o.sensor.camera);
   j["baseline_m"] = rig.T_T2RGB.topRightCorner<3, 1>().norm();
   for (const auto& s : specs)
-    j["sequences"].push_back(
-        {{"name", s.name},
-         {"scene", scene_name(s.scene)},
-         {"lighting", lighting_name(s.lighting)},
-         {"motion", motion_name(s.motion)},
-         {"seed", s.seed},
-         {"split", s.train      ? "train"
-                   : s.lit_test ? (s.outdoor() ? "test_outdoor_day" : "test_indoor_welllit")
-                                : "val/test"}});
+    j["sequences"].push_back({{"name", s.name},
+                              {"scene", scene_name(s.scene)},
+                              {"lighting", lighting_name(s.lighting)},
+                              {"motion", motion_name(s.motion)},
+                              {"seed", s.seed},
+                              {"split", s.train      ? "train"
+                                        : s.lit_test ? lit_split_stem(s.outdoor())
+                                                     : "val/test"}});
   return j;
 }
 
@@ -384,8 +396,7 @@ inline std::vector<SequenceSpec> write_dataset(
     const std::string where = outdoor ? "outdoor" : "indoor";
     if (!train.empty()) io::detail::write_file_atomic(root + "/train_" + where + ".txt", train);
     if (!lit.empty())
-      io::detail::write_file_atomic(
-          root + "/test_" + where + (outdoor ? "_day" : "_welllit") + ".txt", lit);
+      io::detail::write_file_atomic(root + "/" + lit_split_stem(outdoor) + ".txt", lit);
     if (!test.empty()) {
       io::detail::write_file_atomic(root + "/val_" + where + ".txt", test);
       io::detail::write_file_atomic(root + "/test_" + where + ".txt", test);

@@ -402,10 +402,8 @@ class Trainer {
       nn::init_encoder_from_imagenet(model_.pose.encoder, cfg_.pretrained_encoder, ch);
     }
     const auto same_input = [&](const io::SafeTensors& st, const std::string& path) {
-      const thermal::InputNorm n = nn::input_norm_file(st, path);
-      check(n == cfg_.input_norm, path, ": a net trained on input normalised '",
-            thermal::input_norm_name(n), "', but TrainConfig.input_norm is '",
-            thermal::input_norm_name(cfg_.input_norm), "' (they must match)");
+      nn::check_input_norm(nn::input_norm_file(st, path), path, cfg_.input_norm,
+                           "TrainConfig.input_norm is");
     };
     if (!cfg_.pretrained_disp.empty()) {
       const io::SafeTensors st = io::SafeTensors::read(cfg_.pretrained_disp);
