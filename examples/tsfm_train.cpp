@@ -148,6 +148,8 @@ int main(int argc, char** argv) {
     t.run();
     if (rank == 0) std::printf("%sdone: %s\n", tty ? "\r\033[K" : "", c.run_dir().c_str());
     return 0;
+  } catch (const train::GroupStopped&) {  // rank 0 reports it
+    return fail(1);
   } catch (const train::ResumeRefused& e) {
     std::fflush(stdout);
     std::fprintf(stderr, "\ntsfm-train%s: %s\n", who.c_str(), tool::with_flags(e, flags).c_str());

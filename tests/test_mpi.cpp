@@ -7,7 +7,9 @@
 //     one process with the whole batch, to rounding;
 //   - resume: with the same rank count the numbers repeat exactly; with another (one process)
 //     and synchronised batch norm they agree to rounding;
-//   - a NaN in one rank's shard skips the step on both.
+//   - a NaN in one rank's shard skips the step on both;
+//   - a failed write or a refused resume on rank 0 stops both ranks at that point, rank 0 with
+//     its error and rank 1 with GroupStopped naming it, and the next sums still pair up.
 #define DOCTEST_CONFIG_IMPLEMENT
 #include <doctest/doctest.h>
 #include <unistd.h>
@@ -217,6 +219,8 @@ TEST_CASE("data parallel: resume repeats the numbers, and another rank count agr
       CHECK(w < 0.25 * lr);  // as in the sync-bn test above
     }
     world().any(false);
+    if (world().rank() == 0)  // 0.8 GB a run folder: two at most on the disk at once
+      for (const std::string& f : {whole, cut}) fs::remove_all(dir + "/" + f);
   }
 }
 
@@ -237,6 +241,57 @@ TEST_CASE("data parallel: a NaN in one rank's shard skips the step on every rank
       train::train_step(m, opt, batch_of(world().rank(), 2, 2), cfg, &world(), false);
   CHECK(ok.applied);
   CHECK(same_bits(state_of(m), rank0(state_of(m))));
+}
+
+// What run() threw on this rank: (its text, whether it was GroupStopped); ("", false) if nothing.
+std::pair<std::string, bool> stopped(const train::TrainConfig& c) {
+  try {
+    train::Trainer(c, {}, &world()).run();
+  } catch (const train::GroupStopped& e) {
+    return {e.what(), true};
+  } catch (const std::exception& e) { return {e.what(), false}; }
+  return {"", false};
+}
+
+TEST_CASE("data parallel: a failed write or a refused resume on rank 0 stops every rank there") {
+  const std::string dir = shared_dir("stop");
+  const bool r0 = world().rank() == 0;
+  train::TrainConfig c = config(dir, "blocked", false);
+  c.epochs = 1, c.epoch_size = 1;
+  // A folder where the epoch's first weights file goes: its write (a rename onto it) fails.
+  if (r0) fs::create_directories(dir + "/blocked/dispnet_checkpoint.safetensors/in_the_way");
+  world().any(false);
+  const auto w = stopped(c);
+  const std::string write = w.first;
+  const bool write_group = w.second;
+  CAPTURE(write);
+  CHECK(write.find("dispnet_checkpoint.safetensors") != std::string::npos);
+  CHECK(write_group == !r0);  // rank 0 its own error, rank 1 GroupStopped
+  CHECK(world().any(write.empty()) == false);
+
+  c.name = "refused";
+  CHECK(stopped(c).first.empty());  // one epoch, on both
+  c.resume = true, c.epochs = 2, c.seed = c.seed + 1;
+  bool refused_type = false;
+  if (r0) try {
+      train::Trainer(c, {}, &world()).run();
+    } catch (const train::ResumeRefused& e) {
+      refused_type = std::string(e.what()).find("seed") != std::string::npos;
+    } catch (...) {}
+  const auto rf = r0 ? std::pair<std::string, bool>{} : stopped(c);
+  const std::string refused = rf.first;
+  const bool refused_group = rf.second;
+  if (r0)
+    CHECK(refused_type);
+  else {
+    CAPTURE(refused);
+    CHECK(refused_group);
+    CHECK(refused.find("seed") != std::string::npos);
+  }
+  // The sums still pair up: the next test case's steps run on both.
+  double one = 1;
+  world().sum(&one, 1);
+  CHECK(one == world().size());
 }
 
 int main(int argc, char** argv) {

@@ -36,7 +36,10 @@
 // evenly), train_step summing the gradients. Rank 0 alone reads the checkpoint on resume, writes
 // every file and reports events. Validation is split between the processes by batch or by
 // sequence and reduced in the one-process order: its figures are the one-process figures. At
-// each checkpoint the processes check that their weights are the same bits.
+// each checkpoint the processes check that their weights are the same bits. When rank 0's
+// reading or writing fails (a full disk, a damaged checkpoint, a refused resume), every rank
+// stops at the same point: rank 0 throws its error and the others GroupStopped, which names it,
+// instead of waiting for rank 0 in the next sum.
 #pragma once
 #include <unistd.h>
 
@@ -222,6 +225,14 @@ struct TrainConfig {
 struct SettingChange {
   std::string field;  // as TrainConfig::settings() names it
   nlohmann::ordered_json saved, now;
+};
+
+// Thrown on the ranks other than 0 when rank 0's reading or writing of the run's files failed;
+// what() is rank 0's error.
+class GroupStopped : public Error {
+ public:
+  explicit GroupStopped(const std::string& rank0_error)
+      : Error("rank 0 stopped the run: " + rank0_error) {}
 };
 
 // A resume refused: the run was started with other settings. what() names each field with both
@@ -474,30 +485,29 @@ class Trainer {
     const bool writer = rank() == 0;
     const std::string dir = cfg_.run_dir();
     io::detail::LockFile lock;  // held to the end of the run
-    if (writer) open_run_dir(dir, lock);
     TrainState st;
     const std::string settings = dir + "/run.json";
-    if (cfg_.resume) {
-      const std::string ck = dir + "/" + kCheckpoint;
-      if (writer) {
-        check_settings(settings);
-        st = resume_state(ck, dir + "/" + kPreviousCheckpoint);
-        read_history(dir + "/validation.json", st.epoch);
-      }
-      if (group_) broadcast_training_state(st);
-      say("resumed from " + ck + " at step " + std::to_string(st.step) + ", epoch " +
-          std::to_string(st.epoch));
-    } else if (writer) {
-      const nlohmann::ordered_json j{
-          {"settings", cfg_.settings()}, {"threads", max_threads()}, {"ranks", ranks()}};
-      io::detail::write_file_atomic(settings, j.dump(1) + "\n");
-    }
     std::optional<detail::CsvLog> full, summary;
-    if (writer) {
+    as_writer([&] {
+      open_run_dir(dir, lock);
+      if (cfg_.resume) {
+        check_settings(settings);
+        st = resume_state(dir + "/" + kCheckpoint, dir + "/" + kPreviousCheckpoint);
+        read_history(dir + "/validation.json", st.epoch);
+      } else {
+        const nlohmann::ordered_json j{
+            {"settings", cfg_.settings()}, {"threads", max_threads()}, {"ranks", ranks()}};
+        io::detail::write_file_atomic(settings, j.dump(1) + "\n");
+      }
       full.emplace(dir + "/progress_log_full.csv", detail::full_header(cfg_.learn_unit),
                    cfg_.resume, st.step, 0);
       summary.emplace(dir + "/progress_log_summary.csv", detail::summary_header(cfg_.with_gt),
                       cfg_.resume, st.epoch, 0);
+    });
+    if (cfg_.resume) {
+      if (group_) broadcast_training_state(st);
+      say("resumed from " + dir + "/" + kCheckpoint + " at step " + std::to_string(st.step) +
+          ", epoch " + std::to_string(st.epoch));
     }
     const Index total = cfg_.max_steps > 0 ? cfg_.max_steps : Index(cfg_.epochs) * cfg_.epoch_size;
     loader_->seek(std::uint64_t(st.step));
@@ -521,7 +531,7 @@ class Trainer {
         ++skipped_epoch;
         say("step " + std::to_string(st.step) + " skipped: " + r.problem);
       }
-      if (full) {
+      as_writer([&] {
         std::vector<std::string> cells{
             std::to_string(st.step), std::to_string(st.epoch), std::to_string(iter + 1),
             detail::fmt(r.loss),     detail::fmt(r.rec_T),     detail::fmt(r.gc_T),
@@ -530,7 +540,7 @@ class Trainer {
             r.applied ? "0" : "1"};
         if (cfg_.learn_unit) cells.push_back(detail::fmt(unit_metres()));
         full->row(cells);
-      }
+      });
       if (ev_.on_step && writer)
         ev_.on_step(st.step, st.epoch, iter + 1, cfg_.epoch_size, r,
                     std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
@@ -664,6 +674,32 @@ class Trainer {
 
   // The run folder, created if missing and locked against a second trainer; a folder that cannot
   // be written is refused here, before the first step.
+  // Runs f on rank 0 alone (on the one process without a group) and lets every rank know how it
+  // went: when it threw, rank 0 rethrows its error and the others throw GroupStopped with its
+  // text, so that a failed read or write of the run's files stops every rank here rather than
+  // leaving the others waiting for rank 0 in the next sum. One agreement (and a broadcast of the
+  // text when it failed).
+  template <class F>
+  void as_writer(F&& f) {
+    if (!group_) return f();
+    std::exception_ptr error;
+    std::string what;
+    if (rank() == 0) try {
+        f();
+      } catch (const std::exception& e) {
+        error = std::current_exception(), what = e.what();
+      } catch (...) {
+        error = std::current_exception(), what = "an exception that is not a std::exception";
+      }
+    if (!group_->any(bool(error))) return;
+    std::uint64_t n = what.size();
+    group_->broadcast(&n, sizeof n, 0);
+    what.resize(std::size_t(n));
+    group_->broadcast(what.data(), std::size_t(n), 0);
+    if (error) std::rethrow_exception(error);
+    throw GroupStopped(what);
+  }
+
   void open_run_dir(const std::string& dir, io::detail::LockFile& lock) {
     std::error_code ec;
     std::filesystem::create_directories(dir, ec);
@@ -801,35 +837,36 @@ class Trainer {
     }
     if (cfg_.learn_unit) text += " unit " + detail::fmt(unit_metres()) + " m";
     if (group_) check_same_weights(st);
-    if (!summary) return;  // not the writer
-    const bool best = std::isfinite(figure) && figure < best_;
-    if (std::isfinite(figure)) history_.push_back({{"epoch", st.epoch}, {"value", figure}});
-    io::detail::write_file_atomic(dir + "/validation.json", history_.dump(1) + "\n");
-    row.push_back(std::to_string(skipped));
-    row.push_back(best ? "1" : "0");
-    // Weights first, the resume checkpoint last: a kill between them resumes from the previous
-    // epoch, which rewrites these files identically.
-    std::map<std::string, std::string> disp_meta, pose_meta;
-    if (cfg_.input_norm != thermal::InputNorm::Fixed)
-      disp_meta[nn::kInputNormKey] = pose_meta[nn::kInputNormKey] =
-          thermal::input_norm_name(cfg_.input_norm);
-    if (cfg_.derotate) pose_meta[nn::kDerotatedPoseKey] = "1";
-    nn::save_state<float>(model_.disp, dir + "/dispnet_checkpoint.safetensors", disp_meta);
-    nn::save_state<float>(model_.pose, dir + "/exp_pose_checkpoint.safetensors", pose_meta);
-    if (best) {
-      best_ = figure;
-      nn::save_state<float>(model_.disp, dir + "/dispnet_model_best.safetensors", disp_meta);
-      nn::save_state<float>(model_.pose, dir + "/exp_pose_model_best.safetensors", pose_meta);
-      const nlohmann::json j{{"value", figure},
-                             {"metric", cfg_.with_gt ? "abs_rel" : "val_loss"},
-                             {"epoch", st.epoch},
-                             {"step", st.step}};
-      io::detail::write_file_atomic(dir + "/best.json", j.dump(2) + "\n");
-    }
-    summary->row(row);
-    save_checkpoint(dir + "/" + kCheckpoint, model_, *opt_, st, dir + "/" + kPreviousCheckpoint);
-    write_curves(dir);
-    if (ev_.on_epoch) ev_.on_epoch(st.epoch, text + (best ? " (best)" : ""));
+    as_writer([&] {
+      const bool best = std::isfinite(figure) && figure < best_;
+      if (std::isfinite(figure)) history_.push_back({{"epoch", st.epoch}, {"value", figure}});
+      io::detail::write_file_atomic(dir + "/validation.json", history_.dump(1) + "\n");
+      row.push_back(std::to_string(skipped));
+      row.push_back(best ? "1" : "0");
+      // Weights first, the resume checkpoint last: a kill between them resumes from the previous
+      // epoch, which rewrites these files identically.
+      std::map<std::string, std::string> disp_meta, pose_meta;
+      if (cfg_.input_norm != thermal::InputNorm::Fixed)
+        disp_meta[nn::kInputNormKey] = pose_meta[nn::kInputNormKey] =
+            thermal::input_norm_name(cfg_.input_norm);
+      if (cfg_.derotate) pose_meta[nn::kDerotatedPoseKey] = "1";
+      nn::save_state<float>(model_.disp, dir + "/dispnet_checkpoint.safetensors", disp_meta);
+      nn::save_state<float>(model_.pose, dir + "/exp_pose_checkpoint.safetensors", pose_meta);
+      if (best) {
+        best_ = figure;
+        nn::save_state<float>(model_.disp, dir + "/dispnet_model_best.safetensors", disp_meta);
+        nn::save_state<float>(model_.pose, dir + "/exp_pose_model_best.safetensors", pose_meta);
+        const nlohmann::json j{{"value", figure},
+                               {"metric", cfg_.with_gt ? "abs_rel" : "val_loss"},
+                               {"epoch", st.epoch},
+                               {"step", st.step}};
+        io::detail::write_file_atomic(dir + "/best.json", j.dump(2) + "\n");
+      }
+      summary->row(row);
+      save_checkpoint(dir + "/" + kCheckpoint, model_, *opt_, st, dir + "/" + kPreviousCheckpoint);
+      write_curves(dir);
+      if (ev_.on_epoch) ev_.on_epoch(st.epoch, text + (best ? " (best)" : ""));
+    });
   }
 
   TrainConfig cfg_;
