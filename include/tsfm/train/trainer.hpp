@@ -44,6 +44,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <exception>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
