@@ -182,7 +182,8 @@ TEST_CASE("conv2d: gradient checks through Winograd") {
 
 // FixedConvWeights keeps the weights' Winograd transforms: inside it, conv2d gives the numbers it
 // gives outside, on every call; weights not given to it, and all weights once it is gone, are
-// transformed at each call, so a change to their values is seen.
+// transformed at each call, so a change to their values is seen. A transform handed back
+// (release) frees its bytes and is made again on the next call.
 TEST_CASE("conv2d: FixedConvWeights gives the same numbers and keeps only the weights given") {
   Rng rng(36);
   const Tensor<float> x = Tensor<float>::normal({2, 16, 9, 11}, rng);
@@ -210,7 +211,7 @@ TEST_CASE("conv2d: FixedConvWeights gives the same numbers and keeps only the we
   }();
   REQUIRE_FALSE(same(plain, halved));
   {
-    const FixedConvWeights<float> fixed({wv.value().data()});
+    FixedConvWeights<float> fixed({wv.value().data()});
     for (int call = 0; call < 3; ++call) {
       CAPTURE(call);
       CHECK(same(run(wv), plain));
@@ -227,8 +228,17 @@ TEST_CASE("conv2d: FixedConvWeights gives the same numbers and keeps only the we
     }
     // the outer one again: it kept the transform of the values it saw first
     CHECK(same(run(wv), plain));
+    // handed back: its bytes are freed, and the next call makes it again from the values now
+    const std::int64_t live = live_tensor_bytes();
+    const std::size_t freed = fixed.release({wv.value().data(), other.value().data()});
+    CHECK(freed == 16 * 24 * 16 * sizeof(float));  // one F(2×2, 3×3) transform; `other` not kept
+    CHECK(live - live_tensor_bytes() == std::int64_t(freed));
+    CHECK(fixed.release({wv.value().data()}) == 0);
+    CHECK(same(run(wv), halved));
+    wv.mutable_value().vec() = w.vec();
+    CHECK(same(run(wv), halved));  // kept again
   }
-  CHECK(same(run(wv), halved));  // no cache: the current value
+  CHECK(same(run(wv), plain));  // no cache: the current value
 }
 
 TEST_CASE("conv2d: results do not depend on the run") {

@@ -195,6 +195,50 @@ TEST_CASE("train_step: recomputing the networks' activations gives the same step
                        Error);
 }
 
+// predict hands the depth net's weight transforms back after its forward calls; its backward,
+// the tape's last, makes them again. The gradients are those of a forward that keeps them, bit
+// for bit, and the tensors live as backward starts (and through the pose net's backward, where a
+// full-size step peaks) are fewer by about those transforms.
+TEST_CASE("train_step: the depth net's weight transforms handed back after its forward") {
+  const data::Batch b = sample_batch("train_indoor.txt", false);
+  const loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);
+  const auto grads = [&](bool hand_back, std::int64_t* at_backward) {
+    train::TrainModel m(1, 5);
+    m.recompute = train::Recompute::Pose;
+    m.set_mode(Mode::Train);
+    const std::int64_t before = live_tensor_bytes();
+    {
+      FixedConvWeights<float> fixed(nn::parameter_data<float>(m.disp, m.pose));
+      const loss::LossTerms<float> t = loss::multispectral_loss(
+          train::predict(m, b, cfg.mode, cfg.num_scales, hand_back ? &fixed : nullptr),
+          train::loss_inputs(b), cfg);
+      *at_backward = live_tensor_bytes() - before;
+      t.total.backward();
+    }
+    std::vector<Tensor<float>> g;
+    for (const auto& [name, p] : named_parameters<float>(m)) g.push_back(p->grad());
+    return g;
+  };
+  std::int64_t kept = 0, handed = 0;
+  const std::vector<Tensor<float>> a = grads(false, &kept), c = grads(true, &handed);
+  REQUIRE(a.size() == c.size());
+  std::size_t differ = 0;
+  for (std::size_t i = 0; i < a.size(); ++i) differ += !test::mismatch(a[i], c[i], 0).empty();
+  CHECK(differ == 0);
+  // The scale of the transforms: 16/9 of the depth net's 3 × 3 weights (F(2×2, 3×3)).
+  train::TrainModel m(1, 5);
+  double wino = 0;
+  for (const auto& [name, p] : named_parameters<float>(m.disp)) {
+    const Shape& s = p->value().shape();
+    if (s.rank() == 4 && s[2] == 3 && s[3] == 3 && s[0] >= 8 && s[1] >= 8)
+      wino += 16.0 / 9.0 * double(p->value().numel()) * sizeof(float);
+  }
+  MESSAGE("live as backward starts: ", kept / 1e6, " MB keeping them, ", handed / 1e6,
+          " MB handing them back; 16/9 of the depth net's 3 x 3 weights: ", wino / 1e6, " MB");
+  CHECK(double(kept - handed) > 0.5 * wino);
+  CHECK(double(kept - handed) < 1.5 * wino);
+}
+
 TEST_CASE("train_step: steps on planned memory give the same numbers as on the ordinary path") {
   const data::Batch b = sample_batch("train_indoor.txt", false);
   const loss::LossConfig cfg = loss::LossConfig::preset(Scene::Indoor, loss::LossMode::MS);

@@ -95,8 +95,12 @@ inline loss::LossInputs<float> loss_inputs(const data::Batch& b) {
   return {b.thermal_loss, b.rgb, b.K_T, b.K_RGB, b.T_T2RGB};
 }
 
+// With `fixed`, the depth net's weight transforms are handed back to it once the depth net's
+// forward calls are done: its backward comes last (the tape runs the pose net's first, and with
+// Recompute::Pose that is where a step's tensors peak), so they need not be held meanwhile; they
+// are made again there, the same numbers, once a step.
 inline loss::Predictions<float> predict(TrainModel& m, const data::Batch& b, loss::LossMode mode,
-                                        int num_scales) {
+                                        int num_scales, FixedConvWeights<float>* fixed = nullptr) {
   const std::vector<Tensor<float>>& x = network_input(b, mode);
   loss::Predictions<float> p;
   const std::size_t scales = std::size_t(std::max(1, std::min(num_scales, 4)));
@@ -114,6 +118,7 @@ inline loss::Predictions<float> predict(TrainModel& m, const data::Batch& b, los
     p.disp.push_back(m.recompute == Recompute::All ? recompute<float>("disp_net", {in}, disp)
                                                    : disp({in}));
   }
+  if (fixed) fixed->release(nn::parameter_data<float>(m.disp));
   const auto pose_of = [&](const Var<float>& a, const Var<float>& b) {
     return (m.recompute == Recompute::None ? pose({a, b})
                                            : recompute<float>("pose_net", {a, b}, pose))[0];
@@ -211,10 +216,10 @@ inline StepResult train_step(TrainModel& m, Adam<float>& opt, const data::Batch&
   StepResult r;
   {
     // The weights are fixed until opt.step(): each conv layer's transform is made once a step.
-    const FixedConvWeights<float> fixed(nn::parameter_data<float>(m.disp, m.pose));
+    FixedConvWeights<float> fixed(nn::parameter_data<float>(m.disp, m.pose));
     const BatchGroupScope batch_group(group, sync_bn);
-    const loss::LossTerms<float> t =
-        loss::multispectral_loss(predict(m, b, cfg.mode, cfg.num_scales), loss_inputs(b), cfg);
+    const loss::LossTerms<float> t = loss::multispectral_loss(
+        predict(m, b, cfg.mode, cfg.num_scales, &fixed), loss_inputs(b), cfg);
     r.loss = double(t.total.value()[0]);
     r.rec_T = t.rec_T, r.gc_T = t.gc_T, r.rec_V = t.rec_V, r.gc_V = t.gc_V, r.smooth = t.smooth;
     r.valid_T = t.valid_T, r.valid_V = t.valid_V;

@@ -526,6 +526,22 @@ class WinoWeightCache {
     return U.data();
   }
 
+  // Hands back the transforms of these weights, of every kind; each is made again on its next
+  // use, with the same numbers. For a network that will not run again until its backward: its
+  // transforms then need not be held through the other network's backward. Returns their bytes.
+  std::size_t release(const std::vector<const T*>& weights) {
+    std::size_t bytes = 0;
+    for (const T* w : weights) {
+      const auto it = kept_.find(w);
+      if (it == kept_.end()) continue;
+      for (WinoBuf<T>& U : it->second.U) {
+        bytes += U.size() * sizeof(T);
+        WinoBuf<T>().swap(U);
+      }
+    }
+    return bytes;
+  }
+
  private:
   struct Kept {
     WinoBuf<T> U[3];  // by WinoWeights
