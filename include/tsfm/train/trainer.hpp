@@ -673,8 +673,6 @@ class Trainer {
     return train_step(model_, *opt_, b, lc, group_, cfg_.sync_bn, after_backward);
   }
 
-  // The run folder, created if missing and locked against a second trainer; a folder that cannot
-  // be written is refused here, before the first step.
   // Runs f on rank 0 alone (on the one process without a group) and lets every rank know how it
   // went: when it threw, rank 0 rethrows its error and the others throw GroupStopped with its
   // text, so that a failed read or write of the run's files stops every rank here rather than
@@ -701,6 +699,8 @@ class Trainer {
     throw GroupStopped(what);
   }
 
+  // The run folder, created if missing and locked against a second trainer; a folder that cannot
+  // be written is refused here, before the first step.
   void open_run_dir(const std::string& dir, io::detail::LockFile& lock) {
     std::error_code ec;
     std::filesystem::create_directories(dir, ec);
