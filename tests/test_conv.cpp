@@ -241,6 +241,64 @@ TEST_CASE("conv2d: FixedConvWeights gives the same numbers and keeps only the we
   CHECK(same(run(wv), plain));  // no cache: the current value
 }
 
+TEST_CASE("Winograd F(2x2, 3x3) input passes: the vector ones equal the plain loops, bit for bit") {
+  Rng rng(41);
+  for (const Index n : {1, 5, 10, 15, 16, 17, 20, 31, 32, 40, 41, 82}) {
+    CAPTURE(n);
+    // Rows: four image rows of n values into the four rows of Bᵀ d.
+    const Tensor<float> d = Tensor<float>::normal({4, n}, rng);
+    Tensor<float> fast({4, n + 1}), plain({4, n + 1});
+    detail::wino2_rows(fast.data(), fast.data() + (n + 1), fast.data() + 2 * (n + 1),
+                       fast.data() + 3 * (n + 1), d.data(), d.data() + n, d.data() + 2 * n,
+                       d.data() + 3 * n, n);
+    detail::wino2_rows_plain(plain.data(), plain.data() + (n + 1), plain.data() + 2 * (n + 1),
+                             plain.data() + 3 * (n + 1), d.data(), d.data() + n, d.data() + 2 * n,
+                             d.data() + 3 * n, n);
+    CHECK(std::memcmp(fast.data(), plain.data(), sizeof(float) * fast.numel()) == 0);
+    // Columns: n tiles from a row of 2n + 2 values; the vector pass reads no further.
+    const Tensor<float> e = Tensor<float>::normal({2 * n + 2}, rng);
+    std::vector<float> row(e.data(), e.data() + e.numel());
+    row.shrink_to_fit();
+    Tensor<float> vf({4, n}), vp({4, n});
+    detail::wino2_cols(vf.data(), vf.data() + n, vf.data() + 2 * n, vf.data() + 3 * n, row.data(),
+                       n);
+    detail::wino2_cols_plain(vp.data(), vp.data() + n, vp.data() + 2 * n, vp.data() + 3 * n,
+                             row.data(), n);
+    CHECK(std::memcmp(vf.data(), vp.data(), sizeof(float) * vf.numel()) == 0);
+    CHECK(vp[0] == row[0] - row[2]);
+    CHECK(vp[3 * n + n - 1] == row[2 * n - 1] - row[2 * n + 1]);
+  }
+}
+
+TEST_CASE("Winograd F(2x2, 3x3) output rows: the vector pass equals the plain loops, bit for bit") {
+  Rng rng(43);
+  for (const Index Wo : {1, 2, 9, 10, 20, 31, 32, 33, 40, 65}) {
+    const Index tw = (Wo + 1) / 2, s = tw + 3;  // the 16 positions s apart
+    const Tensor<float> m = Tensor<float>::normal({16, s}, rng);
+    const Tensor<float> base = Tensor<float>::normal({2, Wo + 1}, rng);
+    for (const Index nrows : {1, 2})
+      for (const bool accumulate : {false, true}) {
+        CAPTURE(Wo);
+        CAPTURE(nrows);
+        CAPTURE(accumulate);
+        Tensor<float> fast = base, plain = base;  // row a at a·(Wo + 1); the last value a guard
+        std::vector<float> o(static_cast<std::size_t>(4 * tw));
+        detail::wino2_output_row(fast.data(), fast.data() + Wo + 1, nrows, m.data(), s, tw, Wo,
+                                 accumulate, 0.25f, o.data());
+        detail::wino2_output_row_plain(plain.data(), plain.data() + Wo + 1, nrows, m.data(), s, tw,
+                                       Wo, accumulate, 0.25f, o.data());
+        CHECK(std::memcmp(fast.data(), plain.data(), sizeof(float) * fast.numel()) == 0);
+        CHECK(plain[Wo] == base[Wo]);  // nothing past the row
+        if (nrows == 1) CHECK(plain[Wo + 1] == base[Wo + 1]);
+        // Tile 0, output (0, 0): m_0 + m_1 + m_2 over rows, then over columns, (+ 0.25).
+        float e[3];
+        for (int b = 0; b < 3; ++b) e[b] = m[b * s] + m[(4 + b) * s] + m[(8 + b) * s];
+        const float y00 = e[0] + e[1] + e[2];
+        CHECK(plain[0] == (accumulate ? base[0] + y00 : y00 + 0.25f));
+      }
+  }
+}
+
 TEST_CASE("conv2d: results do not depend on the run") {
   Rng rng(33);
   const Tensor<float> x = Tensor<float>::normal({4, 16, 24, 20}, rng);
@@ -318,6 +376,34 @@ TEST_CASE("gemm: equals the triple loop for every transpose and edge") {
       CAPTURE(mode);
       CHECK(g.worst(g.run(kGemm, g.A, g.B), g.run(kGemmNaive, g.A, g.B)) <= g.bound());
     }
+}
+
+TEST_CASE("conv2d: the bias gradient is the sum of dOut, the same bits whatever the thread count") {
+  Rng rng(45);
+  // 37 × 29 pixels: a channel's sum has a tail past its 8 lanes; 9 channels split unevenly.
+  const Tensor<float> x = Tensor<float>::normal({3, 4, 37, 29}, rng);
+  const Tensor<float> w = Tensor<float>::normal({9, 4, 3, 3}, rng);
+  const Tensor<float> b = Tensor<float>::normal({9}, rng);
+  const int threads = max_threads();
+  Tensor<float> dB[2];
+  for (int t = 1; t <= 2; ++t) {
+    set_threads(t);
+    auto xv = parameter(x), wv = parameter(w), bv = parameter(b);
+    Var<float> y = conv2d(xv, wv, bv, {1, 1});
+    mean(square(y)).backward();  // dOut = 2y / numel, dB(co) = Σ over images and pixels of it
+    dB[t - 1] = bv.grad();
+    if (t == 1) {
+      const Index HW = 37 * 29;
+      for (Index co = 0; co < 9; ++co) {
+        double sum = 0;
+        for (Index n = 0; n < 3; ++n)
+          for (Index i = 0; i < HW; ++i) sum += 2.0 * y.value()[(n * 9 + co) * HW + i];
+        CHECK(dB[0][co] == doctest::Approx(sum / double(y.value().numel())).epsilon(1e-5));
+      }
+    }
+  }
+  set_threads(threads);
+  CHECK((dB[0].vec() == dB[1].vec()).all());
 }
 
 TEST_CASE("gemm: the same bits whatever the thread count") {

@@ -50,16 +50,24 @@ Tensor<T> loss_mask(const Tensor<T>& tgt, const Tensor<T>& ref, const Tensor<T>&
   Tensor<T> m = valid;
   if (extra) m.vec() = m.vec().cwiseProduct(extra->vec());
   if (!auto_mask) return m;
-  for (Index n = 0; n < N; ++n)
-    for (Index i = 0; i < HW; ++i) {
-      double warp_err = 0, static_err = 0;
-      for (Index c = 0; c < C; ++c) {
-        const Index k = (n * C + c) * HW + i;
-        warp_err += std::min<double>(std::abs(double(tgt[k]) - double(warped[k])), 1.0);
-        static_err += std::abs(double(tgt[k]) - double(ref[k]));
-      }
-      if (!(warp_err < static_err)) m[n * HW + i] = T(0);
-    }
+  // Each pixel on its own: blocks of pixels split between threads.
+  constexpr Index kBlock = 4096;
+  const Index blocks = (HW + kBlock - 1) / kBlock;
+  parallel_for(
+      N * blocks,
+      [&](Index nb) {
+        const Index n = nb / blocks, i0 = nb % blocks * kBlock, i1 = std::min(HW, i0 + kBlock);
+        for (Index i = i0; i < i1; ++i) {
+          double warp_err = 0, static_err = 0;
+          for (Index c = 0; c < C; ++c) {
+            const Index k = (n * C + c) * HW + i;
+            warp_err += std::min<double>(std::abs(double(tgt[k]) - double(warped[k])), 1.0);
+            static_err += std::abs(double(tgt[k]) - double(ref[k]));
+          }
+          if (!(warp_err < static_err)) m[n * HW + i] = T(0);
+        }
+      },
+      N * HW * C * 8);
   return m;
 }
 }  // namespace detail

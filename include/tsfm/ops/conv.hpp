@@ -118,18 +118,31 @@ void conv2d_backward_naive(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Te
 
 namespace detail {
 // The stacked path pays off where a band would be the whole image and still small.
-// dB += Σ over images and pixels of dOut, in double.
+// dB += Σ over images and pixels of dOut, in double. A channel's sum is one thread's, in 8 lanes
+// (pixel i into lane i mod 8, the lanes summed in order at the end), so that it vectorises and does
+// not wait on each add's latency; the same numbers whatever the thread count. Output channels are
+// split between threads.
 template <class T>
 void conv2d_backward_bias(Tensor<T>& dB, const Tensor<T>& dOut, const ConvGeom& g) {
-  const Index HoWo = g.Ho * g.Wo;
-  for (Index co = 0; co < g.Cout; ++co) {
-    double s = 0;
-    for (Index n = 0; n < dOut.n(); ++n) {
-      const T* p = dOut.data() + (n * g.Cout + co) * HoWo;
-      for (Index i = 0; i < HoWo; ++i) s += p[i];
-    }
-    dB[co] += T(s);
-  }
+  const Index HoWo = g.Ho * g.Wo, N = dOut.n();
+  constexpr Index L = 8;
+  parallel_for(
+      g.Cout,
+      [&](Index co) {
+        double lane[L] = {};
+        for (Index n = 0; n < N; ++n) {
+          const T* p = dOut.data() + (n * g.Cout + co) * HoWo;
+          const Index full = HoWo / L * L;
+          for (Index i = 0; i < full; i += L)
+#pragma omp simd
+            for (Index l = 0; l < L; ++l) lane[l] += double(p[i + l]);
+          for (Index i = full; i < HoWo; ++i) lane[i - full] += double(p[i]);
+        }
+        double s = 0;
+        for (Index l = 0; l < L; ++l) s += lane[l];
+        dB[co] += T(s);
+      },
+      N * g.Cout * HoWo);
 }
 
 inline bool use_stacked(const ConvGeom& g, Index N) {

@@ -6,6 +6,8 @@
 // Under a BatchGroupScope (core/group.hpp) its sums and min_count are the group's: every process
 // gets the whole batch's mean, and the gradient of its own shard's share.
 #pragma once
+#include <vector>
+
 #include "../core/group.hpp"
 #include "../core/parallel.hpp"
 #include "../core/tape.hpp"
@@ -79,7 +81,7 @@ Var<T> mean_hw(const Var<T>& x) {
 }
 
 namespace detail {
-// The masked mean's sums: Σ x·m and Σ m in double, in order over (n, c, i), those of the batch
+// The masked mean's sums: Σ x·m and Σ m in double, those of the batch
 // group under a BatchGroupScope; on: whether the mean is taken (Σ m > min_count).
 struct MaskedSums {
   double num = 0, den = 0;
@@ -87,13 +89,39 @@ struct MaskedSums {
 };
 template <class T>
 MaskedSums masked_sums(const T* px, const T* pm, const Broadcast& bc, double min_count) {
+  // Each plane nc's sums in 8 lanes (value i into lane i mod 8), so that they vectorise instead of
+  // waiting on each add; the planes split between threads, then summed in order: the same numbers
+  // whatever the thread count.
   MaskedSums s;
-  for (Index nc = 0; nc < bc.n * bc.c; ++nc) {
-    const Index im = (bc.b_bc ? nc / bc.c : nc) * bc.hw;
-    for (Index i = 0; i < bc.hw; ++i) {
-      s.num += double(px[nc * bc.hw + i]) * pm[im + i];
-      s.den += pm[im + i];
-    }
+  constexpr Index L = 8;
+  const Index NC = bc.n * bc.c, HW = bc.hw, full = HW / L * L;
+  std::vector<double> part(static_cast<std::size_t>(2 * NC));
+  parallel_for(
+      NC,
+      [&](Index nc) {
+        const Index im = (bc.b_bc ? nc / bc.c : nc) * HW;
+        const T* x = px + nc * HW;
+        const T* m = pm + im;
+        double num[L] = {}, den[L] = {};
+        for (Index i = 0; i < full; i += L)
+#pragma omp simd
+          for (Index l = 0; l < L; ++l) {
+            num[l] += double(x[i + l]) * m[i + l];
+            den[l] += m[i + l];
+          }
+        for (Index i = full; i < HW; ++i) {
+          num[i - full] += double(x[i]) * m[i];
+          den[i - full] += m[i];
+        }
+        double a = 0, b = 0;
+        for (Index l = 0; l < L; ++l) a += num[l], b += den[l];
+        part[static_cast<std::size_t>(2 * nc)] = a;
+        part[static_cast<std::size_t>(2 * nc + 1)] = b;
+      },
+      NC * HW * 2);
+  for (Index nc = 0; nc < NC; ++nc) {
+    s.num += part[static_cast<std::size_t>(2 * nc)];
+    s.den += part[static_cast<std::size_t>(2 * nc + 1)];
   }
   if (batch_groups().loss) {
     double g[3] = {s.num, s.den, min_count};

@@ -42,6 +42,9 @@
 #include "im2col.hpp"
 #include "winograd4.hpp"
 #include "winograd_common.hpp"
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 namespace tsfm::detail {
 
@@ -152,6 +155,98 @@ void wino_weights_adjoint(T* dW, const T* dU, Index Cout, Index Cin) {
   });
 }
 
+// The two passes of F(2×2, 3×3)'s input transform on one channel of one tile row.
+// Rows: e_a[j] = (Bᵀ d)_a over the patch's 4 image rows d_0 .. d_3, j in [0, n):
+//   e_0 = d_0 - d_2,  e_1 = d_1 + d_2,  e_2 = d_2 - d_1,  e_3 = d_1 - d_3.
+// Columns: v_b[tj] = (e B)_b from e[2tj .. 2tj + 3], tj in [0, tw), the same combinations.
+// The plain loops are the reference; on AVX-512 the float passes run in whole 16-float vectors
+// with masked tails, where the short rows of the deep layers (5 to 20 tiles) would otherwise leave
+// most of the work to the loops' scalar remainders. Both do the same single operations, so the
+// numbers are the same, bit for bit.
+template <class T>
+void wino2_rows_plain(T* __restrict e0, T* __restrict e1, T* __restrict e2, T* __restrict e3,
+                      const T* __restrict d0, const T* __restrict d1, const T* __restrict d2,
+                      const T* __restrict d3, Index n) {
+#pragma omp simd
+  for (Index j = 0; j < n; ++j) {
+    e0[j] = d0[j] - d2[j];
+    e1[j] = d1[j] + d2[j];
+    e2[j] = d2[j] - d1[j];
+    e3[j] = d1[j] - d3[j];
+  }
+}
+
+template <class T>
+void wino2_cols_plain(T* __restrict v0, T* __restrict v1, T* __restrict v2, T* __restrict v3,
+                      const T* __restrict e, Index tw) {
+#pragma omp simd
+  for (Index tj = 0; tj < tw; ++tj) {
+    const T q0 = e[2 * tj], q1 = e[2 * tj + 1], q2 = e[2 * tj + 2], q3 = e[2 * tj + 3];
+    v0[tj] = q0 - q2;
+    v1[tj] = q1 + q2;
+    v2[tj] = q2 - q1;
+    v3[tj] = q1 - q3;
+  }
+}
+
+template <class T>
+void wino2_rows(T* e0, T* e1, T* e2, T* e3, const T* d0, const T* d1, const T* d2, const T* d3,
+                Index n) {
+  wino2_rows_plain(e0, e1, e2, e3, d0, d1, d2, d3, n);
+}
+
+template <class T>
+void wino2_cols(T* v0, T* v1, T* v2, T* v3, const T* e, Index tw) {
+  wino2_cols_plain(v0, v1, v2, v3, e, tw);
+}
+
+#if defined(__AVX512F__)
+// The first n (0 .. 16) lanes.
+inline __mmask16 wino_lanes(Index n) {
+  return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << std::max<Index>(n, 0)) - 1u);
+}
+
+template <>
+inline void wino2_rows<float>(float* e0, float* e1, float* e2, float* e3, const float* d0,
+                              const float* d1, const float* d2, const float* d3, Index n) {
+  for (Index j = 0; j < n; j += 16) {
+    const __mmask16 k = wino_lanes(n - j);
+    const __m512 a0 = _mm512_maskz_loadu_ps(k, d0 + j), a1 = _mm512_maskz_loadu_ps(k, d1 + j),
+                 a2 = _mm512_maskz_loadu_ps(k, d2 + j), a3 = _mm512_maskz_loadu_ps(k, d3 + j);
+    _mm512_mask_storeu_ps(e0 + j, k, _mm512_sub_ps(a0, a2));
+    _mm512_mask_storeu_ps(e1 + j, k, _mm512_add_ps(a1, a2));
+    _mm512_mask_storeu_ps(e2 + j, k, _mm512_sub_ps(a2, a1));
+    _mm512_mask_storeu_ps(e3 + j, k, _mm512_sub_ps(a1, a3));
+  }
+}
+
+// 16 tiles at a time: e[2tj .. 2tj + 31] and e[2tj + 2 .. 2tj + 33] as two pairs of vectors, their
+// even and odd lanes the patches' columns 0, 1 and 2, 3. Only e[0 .. 2tw + 2) is read.
+template <>
+inline void wino2_cols<float>(float* v0, float* v1, float* v2, float* v3, const float* e,
+                              Index tw) {
+  const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+  const __m512i odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+  for (Index tj = 0; tj < tw; tj += 16) {
+    const Index nt = std::min<Index>(16, tw - tj), len = 2 * nt + 2;  // floats the tiles read
+    const float* p = e + 2 * tj;
+    const __m512 lo = _mm512_maskz_loadu_ps(wino_lanes(len), p),
+                 hi = _mm512_maskz_loadu_ps(wino_lanes(len - 16), p + 16),
+                 lo2 = _mm512_maskz_loadu_ps(wino_lanes(len - 2), p + 2),
+                 hi2 = _mm512_maskz_loadu_ps(wino_lanes(len - 18), p + 18);
+    const __m512 q0 = _mm512_permutex2var_ps(lo, even, hi),
+                 q1 = _mm512_permutex2var_ps(lo, odd, hi),
+                 q2 = _mm512_permutex2var_ps(lo2, even, hi2),
+                 q3 = _mm512_permutex2var_ps(lo2, odd, hi2);
+    const __mmask16 k = wino_lanes(nt);
+    _mm512_mask_storeu_ps(v0 + tj, k, _mm512_sub_ps(q0, q2));
+    _mm512_mask_storeu_ps(v1 + tj, k, _mm512_add_ps(q1, q2));
+    _mm512_mask_storeu_ps(v2 + tj, k, _mm512_sub_ps(q2, q1));
+    _mm512_mask_storeu_ps(v3 + tj, k, _mm512_sub_ps(q1, q3));
+  }
+}
+#endif
+
 // V[(ξ·C + c)·Tc + t] = (Bᵀ d B)_ξ for the tiles t of tile rows [r0, r1) of x (N, C, H, W).
 // Bᵀ acts on the patch's rows first, on whole image rows (contiguous), giving 4 rows e_a of
 // the padded width, e_a[j] for input column j - pad; the columns' transform then reads e_a at
@@ -171,41 +266,22 @@ void wino_input(T* V, const T* x, Index C, Index H, Index W, Index pad, const Wi
     std::fill(e + a * L + hi, e + (a + 1) * L, T(0));
   }
   if (c1 < 0) c1 = C;
-  for (Index r = r0; r < r1; ++r) {
-    const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
-    for (Index c = c0; c < c1; ++c) {
+  // A channel's tile rows one after the other: its plane is read in order, and each of the output's
+  // rows is written in order (visiting every channel for each tile row jumped by a plane).
+  for (Index c = c0; c < c1; ++c) {
+    for (Index r = r0; r < r1; ++r) {
+      const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
       const T* plane = x + (n * C + c) * H * W;
       const T* d[4];
       for (Index a = 0; a < 4; ++a) {
         const Index i = 2 * ti - pad + a;
         d[a] = i >= 0 && i < H ? plane + i * W : zero;
       }
-      {
-        const T* __restrict d0 = d[0], * __restrict d1 = d[1], * __restrict d2 = d[2], * __restrict d3 = d[3];
-        T* __restrict e0 = e + pad, * __restrict e1 = e0 + L, * __restrict e2 = e1 + L, * __restrict e3 = e2 + L;
-        const Index n_in = hi - pad;
-#pragma omp simd
-        for (Index j = 0; j < n_in; ++j) {
-          e0[j] = d0[j] - d2[j];
-          e1[j] = d1[j] + d2[j];
-          e2[j] = d2[j] - d1[j];
-          e3[j] = d1[j] - d3[j];
-        }
-      }
+      wino2_rows(e + pad, e + L + pad, e + 2 * L + pad, e + 3 * L + pad, d[0], d[1], d[2], d[3],
+                 hi - pad);
       for (Index a = 0; a < 4; ++a) {
-        const T* __restrict ea = e + a * L;
-        T* __restrict v0 = V + ((a * 4 + 0) * C + c) * Tc + t0;
-        T* __restrict v1 = v0 + s;
-        T* __restrict v2 = v1 + s;
-        T* __restrict v3 = v2 + s;
-#pragma omp simd
-        for (Index tj = 0; tj < tw; ++tj) {
-          const T q0 = ea[2 * tj], q1 = ea[2 * tj + 1], q2 = ea[2 * tj + 2], q3 = ea[2 * tj + 3];
-          v0[tj] = q0 - q2;
-          v1[tj] = q1 + q2;
-          v2[tj] = q2 - q1;
-          v3[tj] = q1 - q3;
-        }
+        T* v0 = V + ((a * 4 + 0) * C + c) * Tc + t0;
+        wino2_cols(v0, v0 + s, v0 + 2 * s, v0 + 3 * s, e + a * L, tw);
       }
     }
   }
@@ -219,9 +295,11 @@ void wino_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const Wino
   const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = C * Tc;
   T* in = rows;  // 2 rows × (even, odd), each tw long
   if (c1 < 0) c1 = C;
-  for (Index r = r0; r < r1; ++r) {
-    const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
-    for (Index c = c0; c < c1; ++c) {
+  // A channel's tile rows one after the other: its plane is read in order, and each of the output's
+  // rows is written in order (visiting every channel for each tile row jumped by a plane).
+  for (Index c = c0; c < c1; ++c) {
+    for (Index r = r0; r < r1; ++r) {
+      const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
       const T* plane = dy + (n * C + c) * Ho * Wo;
       for (Index a = 0; a < 2; ++a) {
         const Index i = 2 * ti + a;
@@ -247,6 +325,80 @@ void wino_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const Wino
   }
 }
 
+// One channel's tile row of F(2×2, 3×3)'s output transform: y_a (a < nrows, each Wo long) =
+// (Aᵀ m A)(a, ·) + b0, or += without b0, m_ξ[tj] at m + ξ·s + tj for tj in [0, tw):
+//   e_0 = m_0 + m_1 + m_2,  e_1 = m_1 - m_2 - m_3 over the rows of m, then the same over e's
+// columns, and the two output columns of each tile interleaved into the row. The plain loops
+// are the reference (o: scratch of 4·tw); the AVX-512 float one runs in 16-tile vectors with
+// masked tails and interleaves in registers, the same single operations, so the same bits.
+template <class T>
+void wino2_output_row_plain(T* y0, T* y1, Index nrows, const T* m, Index s, Index tw, Index Wo,
+                            bool accumulate, T b0, T* __restrict o) {
+#pragma omp simd
+  for (Index tj = 0; tj < tw; ++tj) {
+    T e[2][4];  // Aᵀ m
+    for (int b = 0; b < 4; ++b) {
+      const T m0 = m[(0 + b) * s + tj], m1 = m[(4 + b) * s + tj], m2 = m[(8 + b) * s + tj],
+              m3 = m[(12 + b) * s + tj];
+      e[0][b] = m0 + m1 + m2;
+      e[1][b] = m1 - m2 - m3;
+    }
+    for (int a = 0; a < 2; ++a) {  // (a, b) at o[(2a + b)·tw + tj]
+      o[(2 * a) * tw + tj] = e[a][0] + e[a][1] + e[a][2];
+      o[(2 * a + 1) * tw + tj] = e[a][1] - e[a][2] - e[a][3];
+    }
+  }
+  T* y[2] = {y0, y1};
+  for (Index a = 0; a < nrows; ++a) wino_store_row<2>(y[a], o + 2 * a * tw, tw, Wo, accumulate, b0);
+}
+
+template <class T>
+void wino2_output_row(T* y0, T* y1, Index nrows, const T* m, Index s, Index tw, Index Wo,
+                      bool accumulate, T b0, T* o) {
+  wino2_output_row_plain(y0, y1, nrows, m, s, tw, Wo, accumulate, b0, o);
+}
+
+#if defined(__AVX512F__)
+template <>
+inline void wino2_output_row<float>(float* y0, float* y1, Index nrows, const float* m, Index s,
+                                    Index tw, Index Wo, bool accumulate, float b0, float*) {
+  const __m512i lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+  const __m512i hi =
+      _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+  const __m512 bias = _mm512_set1_ps(b0);
+  float* y[2] = {y0, y1};
+  for (Index tj = 0; tj < tw; tj += 16) {
+    const __mmask16 k = wino_lanes(tw - tj);
+    __m512 e[2][4];
+    for (int b = 0; b < 4; ++b) {
+      const __m512 m0 = _mm512_maskz_loadu_ps(k, m + (0 + b) * s + tj),
+                   m1 = _mm512_maskz_loadu_ps(k, m + (4 + b) * s + tj),
+                   m2 = _mm512_maskz_loadu_ps(k, m + (8 + b) * s + tj),
+                   m3 = _mm512_maskz_loadu_ps(k, m + (12 + b) * s + tj);
+      e[0][b] = _mm512_add_ps(_mm512_add_ps(m0, m1), m2);
+      e[1][b] = _mm512_sub_ps(_mm512_sub_ps(m1, m2), m3);
+    }
+    const Index cols = std::min<Index>(32, Wo - 2 * tj);  // output columns of these tiles
+    const __mmask16 klo = wino_lanes(cols), khi = wino_lanes(cols - 16);
+    for (Index a = 0; a < nrows; ++a) {
+      const __m512 o0 = _mm512_add_ps(_mm512_add_ps(e[a][0], e[a][1]), e[a][2]);
+      const __m512 o1 = _mm512_sub_ps(_mm512_sub_ps(e[a][1], e[a][2]), e[a][3]);
+      __m512 v0 = _mm512_permutex2var_ps(o0, lo, o1), v1 = _mm512_permutex2var_ps(o0, hi, o1);
+      float* p = y[a] + 2 * tj;
+      if (accumulate) {
+        v0 = _mm512_add_ps(_mm512_maskz_loadu_ps(klo, p), v0);
+        v1 = _mm512_add_ps(_mm512_maskz_loadu_ps(khi, p + 16), v1);
+      } else {
+        v0 = _mm512_add_ps(v0, bias);
+        v1 = _mm512_add_ps(v1, bias);
+      }
+      _mm512_mask_storeu_ps(p, klo, v0);
+      _mm512_mask_storeu_ps(p + 16, khi, v1);
+    }
+  }
+}
+#endif
+
 // out(n, co, 2ti + a, 2tj + b) = bias(co) + (Aᵀ m A)(a, b), or += without the bias when
 // accumulating; m from M[(ξ·Cout + co)·Tc + t], out (N, Cout, Ho, Wo). rows: scratch of 4·tw.
 template <class T>
@@ -254,30 +406,14 @@ void wino_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout,
                  const WinoTiling& tl, Index r0, Index r1, T* rows, Index c0 = 0, Index c1 = -1) {
   const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = Cout * Tc;
   if (c1 < 0) c1 = Cout;
-  for (Index r = r0; r < r1; ++r) {
-    const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
-    const Index nrows = std::min<Index>(2, Ho - 2 * ti);
-    for (Index co = c0; co < c1; ++co) {
-      const T* m = M + co * Tc + t0;
-      T* __restrict o = rows;  // (a, b) at o[(2a + b)·tw + tj]
-#pragma omp simd
-      for (Index tj = 0; tj < tw; ++tj) {
-        T e[2][4];  // Aᵀ m
-        for (int b = 0; b < 4; ++b) {
-          const T m0 = m[(0 + b) * s + tj], m1 = m[(4 + b) * s + tj], m2 = m[(8 + b) * s + tj],
-                  m3 = m[(12 + b) * s + tj];
-          e[0][b] = m0 + m1 + m2;
-          e[1][b] = m1 - m2 - m3;
-        }
-        for (int a = 0; a < 2; ++a) {
-          o[(2 * a) * tw + tj] = e[a][0] + e[a][1] + e[a][2];
-          o[(2 * a + 1) * tw + tj] = e[a][1] - e[a][2] - e[a][3];
-        }
-      }
-      const T b0 = bias ? bias[co] : T(0);
-      for (Index a = 0; a < nrows; ++a)
-        wino_store_row<2>(out + ((n * Cout + co) * Ho + 2 * ti + a) * Wo, o + 2 * a * tw, tw, Wo,
-                          accumulate, b0);
+  // A channel's tile rows one after the other, as in the input transform.
+  for (Index co = c0; co < c1; ++co) {
+    for (Index r = r0; r < r1; ++r) {
+      const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
+      const Index nrows = std::min<Index>(2, Ho - 2 * ti);
+      T* y0 = out + ((n * Cout + co) * Ho + 2 * ti) * Wo;
+      wino2_output_row(y0, y0 + Wo, nrows, M + co * Tc + t0, s, tw, Wo, accumulate,
+                       bias ? bias[co] : T(0), rows);
     }
   }
 }
