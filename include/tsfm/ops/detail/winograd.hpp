@@ -26,11 +26,13 @@
 // - dW: dg = Gᵀ [ Σ_tiles (A dy Aᵀ) ⊙ (Bᵀ d B) ] G, the sum over tiles being per ξ the GEMM
 //   dU_ξ (Cin, Cout) += V_ξᵀ · Ŷ_ξ with Ŷ = A dy Aᵀ from each tile of dY.
 //
-// Threading: chunks are split between threads (static schedule), each thread with its own
-// buffers and, for dW, its own dU summed in thread order afterwards. GEMMs run on one thread.
-// The deep layers (few tiles) are one wide chunk whose α² GEMMs, and the transforms' channels,
-// are split between threads instead. Either way the split is fixed, so results are the same run
-// to run.
+// Threading: chunks are split between threads, each thread with its own buffers and, for dW,
+// its own dU summed in thread order afterwards. GEMMs run on one thread. The forward and dX
+// chunks are handed out as threads come free (each chunk writes only its own output rows, so
+// which thread takes it changes no number); dW's are split statically, as its sums follow the
+// split. The deep layers (few tiles) are one wide chunk whose α² GEMMs, and the transforms'
+// channels, are split between threads instead, in fixed parts. Either way results are the same
+// run to run.
 #pragma once
 #include <Eigen/Core>
 #include <algorithm>
@@ -418,10 +420,17 @@ void wino_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout,
   }
 }
 
-// Runs chunk(c, tid) for every chunk, the chunks split between `slots` threads.
+// Runs chunk(c, tid) for every chunk, the chunks split between `slots` threads. dynamic: handed
+// out one at a time as threads come free, for chunks whose results do not depend on the thread
+// that computes them (the convolutions' outputs: each chunk writes its own rows, with tid naming
+// only scratch), so that a thread slowed by other work on its core (a shared machine) does not
+// hold the other at the barrier; else a static split (dW, whose per-thread sums follow it).
 template <class F>
-void wino_for_chunks(const WinoTiling& tl, int slots, F&& chunk) {
-  if (slots > 1) {
+void wino_for_chunks(const WinoTiling& tl, int slots, F&& chunk, bool dynamic = false) {
+  if (slots > 1 && dynamic) {
+#pragma omp parallel for schedule(dynamic, 1) num_threads(slots)
+    for (Index c = 0; c < tl.chunks; ++c) chunk(c, thread_id());
+  } else if (slots > 1) {
 #pragma omp parallel for schedule(static) num_threads(slots)
     for (Index c = 0; c < tl.chunks; ++c) chunk(c, thread_id());
   } else {
@@ -504,19 +513,27 @@ void winograd_conv(T* out, const T* x, const T* U, WinoTile tile, bool flipped, 
     return;
   }
   const int slots = std::max(1, std::min<int>(threads, static_cast<int>(tl.chunks)));
+  // Each thread's buffers, made here on the calling thread: which thread takes which chunks, and
+  // so whether a thread takes any, changes from run to run, and the step's allocation plan
+  // (core/alloc_plan.hpp) wants the same blocks asked for in the same order each time.
   std::vector<WinoBuf<T>> Vs(slots), Ms(slots), rows(slots);
-  wino_for_chunks(tl, slots, [&](Index c, int tid) {
-    auto &V = Vs[tid], &M = Ms[tid], &R = rows[tid];
-    V.resize(static_cast<std::size_t>(X * g.Cin * Tmax));
-    M.resize(static_cast<std::size_t>(X * g.Cout * Tmax));
-    R.resize(rs);
-    const Index r0 = c * tl.chunk_rows, r1 = std::min(tl.rows, r0 + tl.chunk_rows);
-    const Index Tc = (r1 - r0) * tl.tw;
-    wino_input_of(tl, V.data(), x, g.Cin, g.H, g.W, g.pad, r0, r1, R.data(), Index(0), g.Cin);
-    for (Index xi = 0; xi < X; ++xi) gemm(V.data(), M.data(), Tc, xi);
-    wino_output_of(tl, out, M.data(), bias, accumulate, g.Cout, g.Ho, g.Wo, r0, r1, R.data(),
-                   Index(0), g.Cout);
-  });
+  for (int t = 0; t < slots; ++t) {
+    Vs[t].resize(static_cast<std::size_t>(X * g.Cin * Tmax));
+    Ms[t].resize(static_cast<std::size_t>(X * g.Cout * Tmax));
+    rows[t].resize(rs);
+  }
+  wino_for_chunks(
+      tl, slots,
+      [&](Index c, int tid) {
+        auto &V = Vs[tid], &M = Ms[tid], &R = rows[tid];
+        const Index r0 = c * tl.chunk_rows, r1 = std::min(tl.rows, r0 + tl.chunk_rows);
+        const Index Tc = (r1 - r0) * tl.tw;
+        wino_input_of(tl, V.data(), x, g.Cin, g.H, g.W, g.pad, r0, r1, R.data(), Index(0), g.Cin);
+        for (Index xi = 0; xi < X; ++xi) gemm(V.data(), M.data(), Tc, xi);
+        wino_output_of(tl, out, M.data(), bias, accumulate, g.Cout, g.Ho, g.Wo, r0, r1, R.data(),
+                       Index(0), g.Cout);
+      },
+      /*dynamic=*/true);
 }
 
 // dW (Cout, Cin, 3, 3) += the weight gradient of the conv of x (N, Cin, H, W) given dy
