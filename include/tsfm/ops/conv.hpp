@@ -25,6 +25,7 @@
 #include "../core/tape.hpp"
 #include "detail/gemm.hpp"
 #include "detail/im2col.hpp"
+#include "detail/lanes.hpp"
 #include "detail/winograd.hpp"
 
 namespace tsfm {
@@ -118,29 +119,21 @@ void conv2d_backward_naive(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Te
 
 namespace detail {
 // The stacked path pays off where a band would be the whole image and still small.
-// dB += Σ over images and pixels of dOut, in double. A channel's sum is one thread's, in 8 lanes
-// (pixel i into lane i mod 8, the lanes summed in order at the end), so that it vectorises and does
-// not wait on each add's latency; the same numbers whatever the thread count. Output channels are
-// split between threads.
+// dB += Σ over images and pixels of dOut, in double: a channel's sum is one thread's, in 8 lanes
+// (detail/lanes.hpp), the same numbers whatever the thread count. Output channels are split
+// between threads.
 template <class T>
 void conv2d_backward_bias(Tensor<T>& dB, const Tensor<T>& dOut, const ConvGeom& g) {
   const Index HoWo = g.Ho * g.Wo, N = dOut.n();
-  constexpr Index L = 8;
   parallel_for(
       g.Cout,
       [&](Index co) {
-        double lane[L] = {};
+        double lane[kSumLanes] = {};
         for (Index n = 0; n < N; ++n) {
           const T* p = dOut.data() + (n * g.Cout + co) * HoWo;
-          const Index full = HoWo / L * L;
-          for (Index i = 0; i < full; i += L)
-#pragma omp simd
-            for (Index l = 0; l < L; ++l) lane[l] += double(p[i + l]);
-          for (Index i = full; i < HoWo; ++i) lane[i - full] += double(p[i]);
+          add_lanes(lane, HoWo, [p](Index i) { return double(p[i]); });
         }
-        double s = 0;
-        for (Index l = 0; l < L; ++l) s += lane[l];
-        dB[co] += T(s);
+        dB[co] += T(sum_lanes(lane));
       },
       N * g.Cout * HoWo);
 }

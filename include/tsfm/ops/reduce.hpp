@@ -11,6 +11,7 @@
 #include "../core/group.hpp"
 #include "../core/parallel.hpp"
 #include "../core/tape.hpp"
+#include "detail/lanes.hpp"
 #include "elementwise.hpp"
 
 namespace tsfm {
@@ -89,34 +90,21 @@ struct MaskedSums {
 };
 template <class T>
 MaskedSums masked_sums(const T* px, const T* pm, const Broadcast& bc, double min_count) {
-  // Each plane nc's sums in 8 lanes (value i into lane i mod 8), so that they vectorise instead of
-  // waiting on each add; the planes split between threads, then summed in order: the same numbers
-  // whatever the thread count.
+  // Each plane's sums in 8 lanes (detail/lanes.hpp), the planes split between threads, then
+  // summed in order: the same numbers whatever the thread count.
   MaskedSums s;
-  constexpr Index L = 8;
-  const Index NC = bc.n * bc.c, HW = bc.hw, full = HW / L * L;
+  const Index NC = bc.n * bc.c, HW = bc.hw;
   std::vector<double> part(static_cast<std::size_t>(2 * NC));
   parallel_for(
       NC,
       [&](Index nc) {
-        const Index im = (bc.b_bc ? nc / bc.c : nc) * HW;
         const T* x = px + nc * HW;
-        const T* m = pm + im;
-        double num[L] = {}, den[L] = {};
-        for (Index i = 0; i < full; i += L)
-#pragma omp simd
-          for (Index l = 0; l < L; ++l) {
-            num[l] += double(x[i + l]) * m[i + l];
-            den[l] += m[i + l];
-          }
-        for (Index i = full; i < HW; ++i) {
-          num[i - full] += double(x[i]) * m[i];
-          den[i - full] += m[i];
-        }
-        double a = 0, b = 0;
-        for (Index l = 0; l < L; ++l) a += num[l], b += den[l];
-        part[static_cast<std::size_t>(2 * nc)] = a;
-        part[static_cast<std::size_t>(2 * nc + 1)] = b;
+        const T* m = pm + (bc.b_bc ? nc / bc.c : nc) * HW;
+        double num[kSumLanes] = {}, den[kSumLanes] = {};
+        add_lanes(num, HW, [x, m](Index i) { return double(x[i]) * m[i]; });
+        add_lanes(den, HW, [m](Index i) { return double(m[i]); });
+        part[static_cast<std::size_t>(2 * nc)] = sum_lanes(num);
+        part[static_cast<std::size_t>(2 * nc + 1)] = sum_lanes(den);
       },
       NC * HW * 2);
   for (Index nc = 0; nc < NC; ++nc) {

@@ -26,6 +26,10 @@
 // - dW: dg = Gᵀ [ Σ_tiles (A dy Aᵀ) ⊙ (Bᵀ d B) ] G, the sum over tiles being per ξ the GEMM
 //   dU_ξ (Cin, Cout) += V_ξᵀ · Ŷ_ξ with Ŷ = A dy Aᵀ from each tile of dY.
 //
+// Each transform (winograd4.hpp's too) takes one channel's tile rows after the other, so that a
+// plane is read, and each of the transform's rows written, in order (visiting every channel for
+// each tile row jumped by a plane between short rows, and stalled on the loads).
+//
 // Threading: chunks are split between threads, each thread with its own buffers and, for dW,
 // its own dU summed in thread order afterwards. GEMMs run on one thread. The forward and dX
 // chunks are handed out as threads come free (each chunk writes only its own output rows, so
@@ -268,8 +272,6 @@ void wino_input(T* V, const T* x, Index C, Index H, Index W, Index pad, const Wi
     std::fill(e + a * L + hi, e + (a + 1) * L, T(0));
   }
   if (c1 < 0) c1 = C;
-  // A channel's tile rows one after the other: its plane is read in order, and each of the output's
-  // rows is written in order (visiting every channel for each tile row jumped by a plane).
   for (Index c = c0; c < c1; ++c) {
     for (Index r = r0; r < r1; ++r) {
       const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
@@ -297,8 +299,6 @@ void wino_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const Wino
   const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = C * Tc;
   T* in = rows;  // 2 rows × (even, odd), each tw long
   if (c1 < 0) c1 = C;
-  // A channel's tile rows one after the other: its plane is read in order, and each of the output's
-  // rows is written in order (visiting every channel for each tile row jumped by a plane).
   for (Index c = c0; c < c1; ++c) {
     for (Index r = r0; r < r1; ++r) {
       const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
@@ -408,7 +408,6 @@ void wino_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout,
                  const WinoTiling& tl, Index r0, Index r1, T* rows, Index c0 = 0, Index c1 = -1) {
   const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = Cout * Tc;
   if (c1 < 0) c1 = Cout;
-  // A channel's tile rows one after the other, as in the input transform.
   for (Index co = c0; co < c1; ++co) {
     for (Index r = r0; r < r1; ++r) {
       const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
@@ -420,14 +419,16 @@ void wino_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout,
   }
 }
 
-// Runs chunk(c, tid) for every chunk, the chunks split between `slots` threads. dynamic: handed
-// out one at a time as threads come free, for chunks whose results do not depend on the thread
-// that computes them (the convolutions' outputs: each chunk writes its own rows, with tid naming
-// only scratch), so that a thread slowed by other work on its core (a shared machine) does not
-// hold the other at the barrier; else a static split (dW, whose per-thread sums follow it).
+// How chunks go to threads. Dynamic: one at a time as threads come free, for chunks whose results
+// do not depend on the thread that computes them (the convolutions' outputs: each chunk writes its
+// own rows, tid naming only scratch), so that a thread slowed by other work on its core does not
+// hold the other at the barrier. Static: a fixed split (dW, whose per-thread sums follow it).
+enum class WinoSchedule { Static, Dynamic };
+
+// Runs chunk(c, tid) for every chunk, the chunks split between `slots` threads.
 template <class F>
-void wino_for_chunks(const WinoTiling& tl, int slots, F&& chunk, bool dynamic = false) {
-  if (slots > 1 && dynamic) {
+void wino_for_chunks(const WinoTiling& tl, int slots, WinoSchedule schedule, F&& chunk) {
+  if (slots > 1 && schedule == WinoSchedule::Dynamic) {
 #pragma omp parallel for schedule(dynamic, 1) num_threads(slots)
     for (Index c = 0; c < tl.chunks; ++c) chunk(c, thread_id());
   } else if (slots > 1) {
@@ -522,18 +523,15 @@ void winograd_conv(T* out, const T* x, const T* U, WinoTile tile, bool flipped, 
     Ms[t].resize(static_cast<std::size_t>(X * g.Cout * Tmax));
     rows[t].resize(rs);
   }
-  wino_for_chunks(
-      tl, slots,
-      [&](Index c, int tid) {
-        auto &V = Vs[tid], &M = Ms[tid], &R = rows[tid];
-        const Index r0 = c * tl.chunk_rows, r1 = std::min(tl.rows, r0 + tl.chunk_rows);
-        const Index Tc = (r1 - r0) * tl.tw;
-        wino_input_of(tl, V.data(), x, g.Cin, g.H, g.W, g.pad, r0, r1, R.data(), Index(0), g.Cin);
-        for (Index xi = 0; xi < X; ++xi) gemm(V.data(), M.data(), Tc, xi);
-        wino_output_of(tl, out, M.data(), bias, accumulate, g.Cout, g.Ho, g.Wo, r0, r1, R.data(),
-                       Index(0), g.Cout);
-      },
-      /*dynamic=*/true);
+  wino_for_chunks(tl, slots, WinoSchedule::Dynamic, [&](Index c, int tid) {
+    auto &V = Vs[tid], &M = Ms[tid], &R = rows[tid];
+    const Index r0 = c * tl.chunk_rows, r1 = std::min(tl.rows, r0 + tl.chunk_rows);
+    const Index Tc = (r1 - r0) * tl.tw;
+    wino_input_of(tl, V.data(), x, g.Cin, g.H, g.W, g.pad, r0, r1, R.data(), Index(0), g.Cin);
+    for (Index xi = 0; xi < X; ++xi) gemm(V.data(), M.data(), Tc, xi);
+    wino_output_of(tl, out, M.data(), bias, accumulate, g.Cout, g.Ho, g.Wo, r0, r1, R.data(),
+                   Index(0), g.Cout);
+  });
 }
 
 // dW (Cout, Cin, 3, 3) += the weight gradient of the conv of x (N, Cin, H, W) given dy
@@ -576,7 +574,7 @@ void winograd_conv_dw(T* dW, const T* x, const T* dy, WinoTile tile, Index N, co
   }
   const int slots = std::max(1, std::min<int>(threads, static_cast<int>(tl.chunks)));
   std::vector<WinoBuf<T>> Vs(slots), Ys(slots), rows(slots), dUs(slots);
-  wino_for_chunks(tl, slots, [&](Index c, int tid) {
+  wino_for_chunks(tl, slots, WinoSchedule::Static, [&](Index c, int tid) {
     auto &V = Vs[tid], &Y = Ys[tid], &R = rows[tid], &dU = dUs[tid];
     const bool first = dU.empty();
     if (first) dU.resize(static_cast<std::size_t>(UU));

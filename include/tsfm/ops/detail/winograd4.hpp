@@ -147,8 +147,6 @@ void wino4_input(T* V, const T* x, Index C, Index H, Index W, Index pad, const T
     std::fill(e + a * L, e + a * L + std::min(pad, L), T(0));
     std::fill(e + a * L + hi, e + (a + 1) * L, T(0));
   }
-  // A channel's tile rows one after the other: its plane is read in order, and each of the output's
-  // rows is written in order (visiting every channel for each tile row jumped by a plane).
   for (Index c = c0; c < c1; ++c) {
     for (Index r = r0; r < r1; ++r) {
       const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
@@ -195,8 +193,6 @@ void wino4_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const Til
                        Index r1, T* rows, Index c0, Index c1) {
   const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = C * Tc;
   T* in = rows;  // row a, phase b at in + (4a + b)·tw
-  // A channel's tile rows one after the other: its plane is read in order, and each of the output's
-  // rows is written in order (visiting every channel for each tile row jumped by a plane).
   for (Index c = c0; c < c1; ++c) {
     for (Index r = r0; r < r1; ++r) {
       const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
@@ -228,7 +224,6 @@ template <class T, class Tiling>
 void wino4_output(T* out, const T* M, const T* bias, bool accumulate, Index Cout, Index Ho,
                   Index Wo, const Tiling& tl, Index r0, Index r1, T* rows, Index c0, Index c1) {
   const Index tw = tl.tw, Tc = (r1 - r0) * tw, s = Cout * Tc;
-  // A channel's tile rows one after the other, as in the input transform.
   for (Index co = c0; co < c1; ++co) {
     for (Index r = r0; r < r1; ++r) {
       const Index n = r / tl.th, ti = r % tl.th, t0 = (r - r0) * tw;
