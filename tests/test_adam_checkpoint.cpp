@@ -32,6 +32,62 @@ TEST_CASE("Adam makes torch.optim.Adam's update") {
   CHECK(opt.steps() == 4);
 }
 
+TEST_CASE("Adam: the vector update is the one-value update bit for bit, at any length") {
+  // adam_update runs 16 or 8 floats at a time where the CPU has the vectors, the rest one by one;
+  // each value must be adam_update_one's. Lengths around the vector widths, values of every sign
+  // and size, second moments from zero up.
+  Rng rng(11);
+  const AdamConsts<float> c{
+      0.9f, 0.999f, 0.01f, 1e-8f, 1.0f / std::sqrt(1 - 0.999f * 0.999f), 0.1f / (1 - 0.9f * 0.9f)};
+  for (Index n : {1, 7, 8, 15, 16, 17, 31, 33, 100}) {
+    CAPTURE(n);
+    std::vector<float> p(n), g(n), m(n), v(n);
+    for (Index i = 0; i < n; ++i) {
+      p[i] = float(rng.normal()) * std::pow(10.f, float(i % 7) - 3);
+      g[i] = float(rng.normal()) * std::pow(10.f, float(i % 5) - 4);
+      m[i] = float(rng.normal()) * 1e-3f;
+      v[i] = i % 4 == 0 ? 0.f : float(rng.uniform()) * 1e-5f;
+    }
+    std::vector<float> p1 = p, m1 = m, v1 = v;
+    adam_update(p.data(), g.data(), m.data(), v.data(), n, c);
+    for (Index i = 0; i < n; ++i) adam_update_one(p1[i], g[i], m1[i], v1[i], c);
+    for (Index i = 0; i < n; ++i) {
+      CAPTURE(i);
+      CHECK(p[i] == p1[i]);
+      CHECK(m[i] == m1[i]);
+      CHECK(v[i] == v1[i]);
+    }
+  }
+}
+
+TEST_CASE("Adam in float follows Adam in double over many blocks of a large tensor") {
+  // 70 000 values: more than one of the update's blocks, split between threads. Float and double
+  // from the same start and gradients agree to float precision after 3 steps.
+  const Index n = 70000;
+  Rng rng(3);
+  std::vector<double> start(n), grad(n);
+  for (Index i = 0; i < n; ++i) start[i] = rng.normal(), grad[i] = rng.normal() * 0.1;
+  auto pf = parameter(Tensor<float>({n}, std::vector<float>(start.begin(), start.end())));
+  auto pd = parameter(Tensor<double>({n}, start));
+  Adam<float> of({{"p", &pf}}, {0.01, 0.9, 0.999, 1e-8, 0.01});
+  Adam<double> od({{"p", &pd}}, {0.01, 0.9, 0.999, 1e-8, 0.01});
+  const Tensor<double> gd({n}, grad);
+  const Tensor<float> gf({n}, std::vector<float>(grad.begin(), grad.end()));
+  for (int step = 0; step < 3; ++step) {
+    of.zero_grad();
+    od.zero_grad();
+    sum(Var<float>(gf) * pf).backward();
+    sum(Var<double>(gd) * pd).backward();
+    of.step();
+    od.step();
+  }
+  double worst = 0;
+  for (Index i = 0; i < n; ++i)
+    worst = std::max(worst, std::abs(double(pf.value()[i]) - pd.value()[i]));
+  CHECK(worst < 1e-5);
+  CHECK(std::abs(pd.value()[0] - start[0]) > 0.02);  // the steps did move it
+}
+
 TEST_CASE("Adam: a parameter group's lr scale is an lr of its own") {
   // Two parameters under one Adam, one at 3·lr, step like two Adams with lr and 3·lr: the update
   // of PyTorch's param_groups with lrs 0.1 and 0.3.
