@@ -83,6 +83,17 @@ TEST_CASE("conv2d: fast equals naive over a table of shapes") {
   }
 }
 
+// The output, dX, dW and dB of conv2d(x, w, b), stride 1, in T (zero's type), given the seed.
+template <class T>
+std::vector<Tensor<T>> conv_values_and_grads(T, ConvImpl impl, Index pad, const Tensor<double>& x,
+                                             const Tensor<double>& w, const Tensor<double>& b,
+                                             const Tensor<double>& seed) {
+  auto xv = parameter(x.cast<T>()), wv = parameter(w.cast<T>()), bv = parameter(b.cast<T>());
+  Var<T> y = conv2d(xv, wv, bv, {1, pad}, impl);
+  backward<T>({y}, {seed.cast<T>()});
+  return {y.value(), xv.grad(), wv.grad(), bv.grad()};
+}
+
 // Winograd's shapes: 3×3, stride 1, padding 0–2, at least 8 channels; odd sizes leave partial
 // tiles, one image or many, and tile rows that span images.
 TEST_CASE("conv2d: Winograd equals naive and GEMM, double and float") {
@@ -103,14 +114,8 @@ TEST_CASE("conv2d: Winograd equals naive and GEMM, double and float") {
     const detail::ConvGeom g =
         detail::conv_geom({c.N, c.Cin, c.H, c.W}, {c.Cout, c.Cin, 3, 3}, 1, c.pad);
     REQUIRE(detail::winograd_applies(g));
-    auto run = [&](auto zero, ConvImpl impl, const auto& x, const auto& w, const auto& b,
-                   const auto& seed) {
-      using T = decltype(zero);
-      auto xv = parameter(x.template cast<T>()), wv = parameter(w.template cast<T>()),
-           bv = parameter(b.template cast<T>());
-      Var<T> y = conv2d(xv, wv, bv, {1, c.pad}, impl);
-      backward<T>({y}, {seed.template cast<T>()});
-      return std::vector<Tensor<T>>{y.value(), xv.grad(), wv.grad(), bv.grad()};
+    auto run = [&](auto zero, ConvImpl impl, const auto&... t) {
+      return conv_values_and_grads(zero, impl, c.pad, t...);
     };
     const Tensor<double> x = Tensor<double>::normal({c.N, c.Cin, c.H, c.W}, rng);
     const Tensor<double> w = Tensor<double>::normal({c.Cout, c.Cin, 3, 3}, rng);
@@ -135,6 +140,82 @@ TEST_CASE("conv2d: Winograd equals naive and GEMM, double and float") {
                          tile == detail::WinoTile::F2 ? 1e-5 : 1e-4);
       }
     }
+  }
+}
+
+// One output channel at stride 1 takes the direct kernel (detail/conv_single.hpp): the disparity
+// heads. Kernels 1×1 to 5×5, zero padding 0 to 2, images narrower and shorter than the kernel's
+// reach, one image or many.
+TEST_CASE(
+    "conv2d: one output channel, the direct kernel, equals naive and GEMM, double and float") {
+  struct Case {
+    Index N, Cin, H, W, kh, kw, pad;
+  };
+  const Case cases[] = {{1, 1, 5, 6, 3, 3, 1},    {2, 16, 9, 37, 3, 3, 1}, {3, 4, 7, 5, 5, 5, 2},
+                        {2, 3, 6, 8, 1, 1, 0},    {1, 5, 8, 9, 3, 3, 0},   {4, 2, 3, 2, 3, 3, 2},
+                        {2, 32, 12, 20, 3, 3, 1}, {1, 3, 4, 11, 2, 3, 1}};
+  Rng rng(36);
+  for (const Case& c : cases) {
+    CAPTURE(c.N);
+    CAPTURE(c.Cin);
+    CAPTURE(c.H);
+    CAPTURE(c.W);
+    CAPTURE(c.kh);
+    CAPTURE(c.kw);
+    CAPTURE(c.pad);
+    const detail::ConvGeom g =
+        detail::conv_geom({c.N, c.Cin, c.H, c.W}, {1, c.Cin, c.kh, c.kw}, 1, c.pad);
+    REQUIRE(detail::conv_single_applies(g));
+    auto run = [&](auto zero, ConvImpl impl, const auto&... t) {
+      return conv_values_and_grads(zero, impl, c.pad, t...);
+    };
+    const Tensor<double> x = Tensor<double>::normal({c.N, c.Cin, c.H, c.W}, rng);
+    const Tensor<double> w = Tensor<double>::normal({1, c.Cin, c.kh, c.kw}, rng);
+    const Tensor<double> b = Tensor<double>::normal({1}, rng);
+    const Tensor<double> seed = Tensor<double>::normal({c.N, 1, g.Ho, g.Wo}, rng);
+    const auto naive = run(0.0, ConvImpl::Naive, x, w, b, seed);
+    const auto gemm = run(0.0, ConvImpl::Gemm, x, w, b, seed);
+    const auto fast = run(0.0, ConvImpl::Fast, x, w, b, seed);
+    const auto fastf = run(0.0f, ConvImpl::Fast, x, w, b, seed);
+    for (int k = 0; k < 4; ++k) {
+      CAPTURE(k);  // output, dX, dW, dB
+      TSFM_CHECK_CLOSE(fast[k], naive[k], 1e-12);
+      TSFM_CHECK_CLOSE(gemm[k], naive[k], 1e-12);
+      TSFM_CHECK_CLOSE(fastf[k].template cast<double>(), naive[k], 1e-5);
+    }
+  }
+}
+
+TEST_CASE("conv2d: one output channel, gradient checks and the same bits at 1 and 2 threads") {
+  Rng rng(37);
+  for (Index pad : {0, 1, 2}) {
+    CAPTURE(pad);
+    const Tensor<double> x = Tensor<double>::normal({2, 3, 7, 6}, rng);
+    const Tensor<double> w = Tensor<double>::normal({1, 3, 3, 3}, rng);
+    const Tensor<double> b = Tensor<double>::normal({1}, rng);
+    auto f = [&](const Vs& v) { return Vs{conv2d(v[0], v[1], v[2], {1, pad}, ConvImpl::Fast)}; };
+    TSFM_CHECK_GRADCHECK(gradcheck(f, {x, w, b}, {true, true, true}));
+  }
+  // The heads' shape, smaller: the values and all three gradients, bit for bit, whatever the
+  // thread count.
+  const Tensor<float> x = Tensor<float>::normal({3, 16, 20, 36}, rng);
+  const Tensor<float> w = Tensor<float>::normal({1, 16, 3, 3}, rng, 0, 0.1);
+  const Tensor<float> b = Tensor<float>::normal({1}, rng);
+  const Tensor<float> seed = Tensor<float>::normal({3, 1, 20, 36}, rng);
+  std::vector<Tensor<float>> at[2];
+  const int threads = max_threads();
+  for (int k = 0; k < 2; ++k) {
+    set_threads(k == 0 ? 1 : 2);
+    auto xv = parameter(x), wv = parameter(w), bv = parameter(b);
+    Var<float> y = conv2d(xv, wv, bv, {1, 1});
+    backward<float>({y}, {seed});
+    at[k] = {y.value(), xv.grad(), wv.grad(), bv.grad()};
+  }
+  set_threads(threads);
+  for (int k = 0; k < 4; ++k) {
+    CAPTURE(k);
+    CHECK((at[0][static_cast<std::size_t>(k)].vec() == at[1][static_cast<std::size_t>(k)].vec())
+              .all());
   }
 }
 

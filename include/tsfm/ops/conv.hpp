@@ -12,7 +12,8 @@
 //   for out, dcol and dW, so the GEMM's inner dimension is N·P rather than P.
 // - fast: Winograd (detail/winograd.hpp) for the 3×3 stride-1 convolutions with at least 8
 //   channels in and out, which are most of the networks' arithmetic: F(4×4, 3×3) on the wide
-//   layers (winograd4.hpp), F(2×2, 3×3) on the others; gemm for the rest.
+//   layers (winograd4.hpp), F(2×2, 3×3) on the others; a direct convolution for one output
+//   channel at stride 1 (detail/conv_single.hpp: the disparity heads); gemm for the rest.
 // Threading (gemm): forward splits (image, band) tasks between threads; backward splits images,
 // each thread adding dW into its own buffer, and the buffers are summed in thread order. With
 // fewer images than threads, and on the stacked path, the GEMM splits its columns between the
@@ -23,6 +24,7 @@
 
 #include "../core/parallel.hpp"
 #include "../core/tape.hpp"
+#include "detail/conv_single.hpp"
 #include "detail/gemm.hpp"
 #include "detail/im2col.hpp"
 #include "detail/lanes.hpp"
@@ -30,8 +32,8 @@
 
 namespace tsfm {
 
-// Fast: Winograd where it applies (3×3, stride 1, padding ≤ 2, ≥ 8 channels in and out), else
-// Gemm; Gemm: banded im2col + GEMM for every shape; Naive: the plain loops.
+// Fast: Winograd where it applies (3×3, stride 1, padding ≤ 2, ≥ 8 channels in and out), the
+// direct single-channel kernel for one output channel at stride 1, else Gemm; Gemm: banded im2col + GEMM for every shape; Naive: the plain loops.
 enum class ConvImpl { Fast, Gemm, Naive };
 
 struct Conv2dArgs {
@@ -314,6 +316,9 @@ template <class T>
 void conv2d_forward_fast(Tensor<T>& out, const Tensor<T>& x, const Tensor<T>& w, const Tensor<T>* b,
                          Index stride, Index pad) {
   const detail::ConvGeom g = detail::conv_geom(x.shape(), w.shape(), stride, pad);
+  if (detail::conv_single_applies(g))
+    return detail::conv_single_forward(out.data(), x.data(), w.data(), b ? b->data() : nullptr,
+                                       x.n(), g);
   if (!detail::winograd_applies(g)) return conv2d_forward_gemm(out, x, w, b, stride, pad);
   detail::winograd_forward(out.data(), x.data(), w.data(), b ? b->data() : nullptr, x.n(), g);
 }
@@ -322,6 +327,13 @@ template <class T>
 void conv2d_backward_fast(Tensor<T>* dX, Tensor<T>* dW, Tensor<T>* dB, const Tensor<T>& dOut,
                           const Tensor<T>& x, const Tensor<T>& w, Index stride, Index pad) {
   const detail::ConvGeom g = detail::conv_geom(x.shape(), w.shape(), stride, pad);
+  if (detail::conv_single_applies(g)) {
+    // dW first: with dX the input's own buffer (conv2d_act's backward), x is read before dX is.
+    if (dW) detail::conv_single_backward_dw(dW->data(), x.data(), dOut.data(), x.n(), g);
+    if (dX) detail::conv_single_backward_dx(dX->data(), dOut.data(), w.data(), x.n(), g);
+    if (dB) detail::conv2d_backward_bias(*dB, dOut, g);
+    return;
+  }
   if (!detail::winograd_applies(g))
     return conv2d_backward_gemm(dX, dW, dB, dOut, x, w, stride, pad);
   detail::winograd_backward(dX ? dX->data() : nullptr, dW ? dW->data() : nullptr, dOut.data(),
