@@ -67,9 +67,10 @@ void disp_eval_b1(benchmark::State& state, bool folded) {
   NoGradGuard ng;
   const FixedConvWeights<float> fixed(folded ? nn::parameter_data<float>(fnet)
                                              : nn::parameter_data<float>(net));
-  const auto forward = [&] { return folded ? fnet(x) : net(x); };
+  // The full-resolution disparity alone, as tsfm-infer asks for it.
+  const auto forward = [&] { return folded ? fnet(x, 1) : net(x, 1); };
   if (folded) {  // max |folded - unfolded| / max |unfolded| over the full-resolution disparity
-    const Tensor<float> a = fnet(x)[0].value(), b = net(x)[0].value();
+    const Tensor<float> a = fnet(x, 1)[0].value(), b = net(x, 1)[0].value();
     const double err = ((a.vec() - b.vec()).abs().maxCoeff()) / b.vec().abs().maxCoeff();
     state.counters["rel_err"] = err;
     if (!(err < 1e-4)) state.SkipWithError("folded forward differs from the unfolded one");

@@ -146,7 +146,7 @@ inline void evaluate_depth(nn::DispResNet<float>& disp, const data::Sequence& s,
     std::vector<Tensor<float>> xs;
     for (std::size_t i = a; i < e; ++i)
       xs.push_back(frame_input(s, frames[i], opt.data, range, opt.rgb_input));
-    const Tensor<float> d = disp(Var<float>(stack(xs)))[0].value();  // (B, 1, H, W)
+    const Tensor<float> d = disp(Var<float>(stack(xs)), 1)[0].value();  // (B, 1, H, W)
     for (std::size_t i = a; i < e; ++i) {
       const std::string path = s.depth_path(frames[i]);
       const Tensor<float> gt = io::read_npy<float>(path);

@@ -113,7 +113,7 @@ inline io::Image8 frame_figure(const std::string& root, const std::string& seque
     d.input_norm = m.input_norm;
     const nn::ModeGuard eval_mode(Mode::Eval, m.disp);
     const Tensor<float> x = frame_input(s, frame, d, range, rgb);
-    const Tensor<float> disp = (*m.disp)(Var<float>(x))[0].value();  // (1, 1, H, W)
+    const Tensor<float> disp = (*m.disp)(Var<float>(x), 1)[0].value();  // (1, 1, H, W)
     std::vector<float> pred_valid;
     for (std::size_t i = 0; i < gt.size(); ++i)
       if (valid[i]) pred_valid.push_back(1.0f / disp.data()[i]);

@@ -467,7 +467,7 @@ inline InferResult infer_folder(const std::string& input, const std::string& out
     Tensor<float> x = clipped;  // (m, 1, H, W) the network input, normalised image by image
     for (Index j = 0; j < m; ++j) thermal::normalise_input(x.data() + j * hw, hw, opt.input_norm);
 
-    const Tensor<float> d = fdisp(Var<float>(x))[0].value();  // (m, 1, H, W)
+    const Tensor<float> d = fdisp(Var<float>(x), 1)[0].value();  // (m, 1, H, W)
     for (Index j = 0; j < m; ++j) {
       const std::string name =
           std::filesystem::path(folder.paths[static_cast<std::size_t>(index[b0 + j])])
@@ -573,7 +573,7 @@ inline StreamResult infer_stream(std::istream& in, const std::string& in_name, s
           so.bits == 16 ? static_cast<std::uint16_t>(buf[2 * i] | (buf[2 * i + 1] << 8)) : buf[i];
     Tensor<float> x = clipped_thermal(th, H, W, opt.range, opt.camera);
     thermal::normalise_input(x.data(), x.numel(), opt.input_norm);
-    const Tensor<float> d = fdisp(Var<float>(x))[0].value();  // (1, 1, H, W)
+    const Tensor<float> d = fdisp(Var<float>(x), 1)[0].value();  // (1, 1, H, W)
     for (std::size_t i = 0; i < net_depth.size(); ++i)
       net_depth[i] = 1.0f / d[static_cast<Index>(i)];
     data::resample(net_depth.data(), 1, H, W, false, depth.data(), so.height, so.width,

@@ -2,7 +2,8 @@
 // For level i = 4..0: y = ELU(conv3x3_reflect(y)) → nearest ×2 → concat encoder feature i-1
 // (i > 0) → ELU(conv3x3_reflect). Channels 256, 128, 64, 32, 16. At levels 3..0 a
 // conv3x3_reflect to one channel gives disp = 10·sigmoid(·) + 0.01. Returns the disparities
-// [scale 0 (full resolution), 1, 2, 3]; depth = 1 / disp.
+// [scale 0 (full resolution), 1, 2, 3], or the first of them that the caller asks for (training
+// with one scale, evaluation and inference); depth = 1 / disp.
 // Parameter names: encoder.encoder.*, decoder.decoder.{0..9}.conv.conv.*, decoder.decoder.{10..13}.conv.*
 #pragma once
 #include <vector>
@@ -61,17 +62,23 @@ struct DispResNet {
     for (int s = 0; s < 4; ++s) decoder.emplace_back(kDec[s], 1, rng);
   }
 
-  // x (N, in_ch, H, W) -> disparities (N, 1, H / 2^s, W / 2^s) for s = 0..3
-  std::vector<Var<T>> operator()(const Var<T>& x) { return decode(decoder, encoder(x, mode)); }
+  // x (N, in_ch, H, W) -> disparities (N, 1, H / 2^s, W / 2^s) for s = 0 .. scales - 1
+  // (scales 1 to 4): the heads of the other scales are not run.
+  std::vector<Var<T>> operator()(const Var<T>& x, int scales = 4) {
+    return decode(decoder, encoder(x, mode), scales);
+  }
 
-  // The decoder on the encoder's five features f -> the disparities at scales 0..3.
+  // The decoder on the encoder's five features f -> the disparities at scales 0 .. scales - 1.
   static std::vector<Var<T>> decode(const std::vector<Conv3x3Reflect<T>>& decoder,
-                                    const std::array<Var<T>, 5>& f) {
-    std::vector<Var<T>> disp(4);
+                                    const std::array<Var<T>, 5>& f, int scales = 4) {
+    check(scales >= 1 && scales <= 4, "DispResNet: scales must be 1 to 4, got ", scales);
+    std::vector<Var<T>> disp(static_cast<std::size_t>(scales));
     Var<T> y = f[4];
     for (int k = 0, i = 4; i >= 0; ++k, --i) {
       y = decoder[2 * k + 1].up_elu(decoder[2 * k].elu(y), i > 0 ? f[i - 1] : Var<T>());
-      if (i < 4) disp[i] = sigmoid(decoder[10 + i](y)) * T(kDispScale) + T(kDispMin);
+      if (i < scales)
+        disp[static_cast<std::size_t>(i)] =
+            sigmoid(decoder[10 + i](y)) * T(kDispScale) + T(kDispMin);
     }
     return disp;
   }

@@ -131,14 +131,15 @@ struct FoldedResNet18Encoder {
   }
 };
 
-// DispResNet in eval mode, batch norm folded. x (N, in_ch, H, W) -> disparities at scales 0..3.
+// DispResNet in eval mode, batch norm folded. x (N, in_ch, H, W) -> disparities at scales 0 ..
+// scales - 1, as DispResNet's.
 template <class T>
 struct FoldedDispResNet {
   FoldedResNet18Encoder<T> encoder;
   std::vector<Conv3x3Reflect<T>> decoder;  // copies of DispResNet's
 
-  std::vector<Var<T>> operator()(const Var<T>& x) const {
-    return DispResNet<T>::decode(decoder, encoder(x));
+  std::vector<Var<T>> operator()(const Var<T>& x, int scales = 4) const {
+    return DispResNet<T>::decode(decoder, encoder(x), scales);
   }
 
   template <class F>

@@ -106,9 +106,7 @@ inline loss::Predictions<float> predict(TrainModel& m, const data::Batch& b, los
   const std::size_t scales = std::size_t(std::max(1, std::min(num_scales, 4)));
   // Run again during backward, after predict has returned: capture nothing local by reference.
   const auto disp = [&m, scales](const std::vector<Var<float>>& in) {
-    std::vector<Var<float>> d = m.disp(in[0]);
-    d.resize(std::min(scales, d.size()));
-    return d;
+    return m.disp(in[0], static_cast<int>(scales));  // the other scales' heads are not run
   };
   const auto pose = [&m](const std::vector<Var<float>>& in) {
     return std::vector<Var<float>>{m.pose(in[0], in[1])};
