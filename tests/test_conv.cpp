@@ -351,6 +351,66 @@ TEST_CASE("Winograd F(2x2, 3x3) input passes: the vector ones equal the plain lo
   }
 }
 
+TEST_CASE("Winograd F(4x4, 3x3) input passes: the vector ones equal the plain loops, bit for bit") {
+  Rng rng(47);
+  for (const Index n : {1, 3, 5, 10, 15, 16, 17, 20, 31, 32, 33, 40, 47, 82}) {
+    CAPTURE(n);
+    // Rows: six image rows of n values into the six rows of Bᵀ d, ld n + 1.
+    const Tensor<float> d = Tensor<float>::normal({6, n}, rng);
+    const float* rows[6];
+    for (int a = 0; a < 6; ++a) rows[a] = d.data() + a * n;
+    Tensor<float> fast({6, n + 1}), plain({6, n + 1});
+    detail::wino4_rows(fast.data(), n + 1, rows, n);
+    detail::wino4_rows_plain(plain.data(), n + 1, rows, n);
+    CHECK(std::memcmp(fast.data(), plain.data(), sizeof(float) * fast.numel()) == 0);
+    // r_0 = 4 d_0 - 5 d_2 + d_4 exactly where the values are small integers.
+    const float ints[6] = {1, 2, 3, 4, 5, 6};
+    const float* irows[6];
+    for (int a = 0; a < 6; ++a) irows[a] = &ints[a];
+    float ie[6 * 2];
+    detail::wino4_rows(ie, 2, irows, 1);
+    CHECK(ie[0] == 4 * 1 - 5 * 3 + 5);
+    CHECK(ie[10] == 4 * 2 - 5 * 4 + 6);
+    // Columns: n tiles from a row of 4n + 4 values, the output rows 6 apart by s = n + 3.
+    const Tensor<float> e = Tensor<float>::normal({4 * n + 4}, rng);
+    std::vector<float> row(e.data(), e.data() + e.numel());
+    row.shrink_to_fit();
+    const Index s = n + 3;
+    std::vector<float> vf(6 * s, 7.0f), vp(6 * s, 7.0f), ph(4 * (n + 1));
+    detail::wino4_cols(vf.data(), s, row.data(), n, ph.data());
+    detail::wino4_cols_plain(vp.data(), s, row.data(), n, ph.data());
+    CHECK(std::memcmp(vf.data(), vp.data(), sizeof(float) * vf.size()) == 0);
+    CHECK(vp[n] == 7.0f);                       // past the tiles: untouched
+    const float* q = row.data() + 4 * (n - 1);  // the last tile's columns
+    CHECK(vp[5 * s + n - 1] == 4 * q[1] - 5 * q[3] + q[5]);
+  }
+}
+
+TEST_CASE("Winograd F(4x4, 3x3) output and gradient tiles: the vector ones equal the plain loops") {
+  Rng rng(53);
+  for (const Index tw : {1, 3, 5, 10, 15, 16, 17, 20, 33, 40, 80}) {
+    CAPTURE(tw);
+    const Index s = tw + 5;  // ξ stride, wider than the tiles
+    const Tensor<float> m = Tensor<float>::normal({36 * s}, rng);
+    std::vector<float> of(16 * tw), op(16 * tw);
+    detail::wino4_output_tiles(of.data(), m.data(), s, tw);
+    detail::wino4_output_tiles_plain(op.data(), m.data(), s, tw);
+    CHECK(std::memcmp(of.data(), op.data(), sizeof(float) * of.size()) == 0);
+    // Output (0, 0) of a tile is the sum of m over ξ = 6a + b, a, b < 5.
+    double sum = 0;
+    for (int a = 0; a < 5; ++a)
+      for (int b = 0; b < 5; ++b) sum += m[(6 * a + b) * s + tw - 1];
+    CHECK(op[tw - 1] == doctest::Approx(sum).epsilon(1e-5));
+    const Tensor<float> d = Tensor<float>::normal({16 * tw}, rng);
+    std::vector<float> yf(36 * s, 7.0f), yp(36 * s, 7.0f);
+    detail::wino4_grad_tiles(yf.data(), s, d.data(), tw);
+    detail::wino4_grad_tiles_plain(yp.data(), s, d.data(), tw);
+    CHECK(std::memcmp(yf.data(), yp.data(), sizeof(float) * yf.size()) == 0);
+    CHECK(yp[tw] == 7.0f);                              // past the tiles: untouched
+    CHECK(yp[35 * s + tw - 1] == d[15 * tw + tw - 1]);  // ξ = 35 is d(3, 3)
+  }
+}
+
 TEST_CASE("Winograd F(2x2, 3x3) output rows: the vector pass equals the plain loops, bit for bit") {
   Rng rng(43);
   for (const Index Wo : {1, 2, 9, 10, 20, 31, 32, 33, 40, 65}) {

@@ -207,11 +207,6 @@ void wino2_cols(T* v0, T* v1, T* v2, T* v3, const T* e, Index tw) {
 }
 
 #if defined(__AVX512F__)
-// The first n (0 .. 16) lanes.
-inline __mmask16 wino_lanes(Index n) {
-  return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << std::max<Index>(n, 0)) - 1u);
-}
-
 template <>
 inline void wino2_rows<float>(float* e0, float* e1, float* e2, float* e3, const float* d0,
                               const float* d1, const float* d2, const float* d3, Index n) {

@@ -11,8 +11,18 @@
 #include <algorithm>
 
 #include "../../core/parallel.hpp"
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 namespace tsfm::detail {
+
+#if defined(__AVX512F__)
+// The first n (0 .. 16) lanes.
+inline __mmask16 wino_lanes(Index n) {
+  return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << std::max<Index>(n, 0)) - 1u);
+}
+#endif
 
 constexpr Index kWinoBlock = 64;
 template <class T>
