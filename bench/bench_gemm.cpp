@@ -44,7 +44,7 @@ std::vector<GemmShape> shapes() {
     const std::string n = s.name;
     if (detail::winograd_applies(g)) {
       // The chunk size of a 2-thread run (the wide layers' GEMMs are the whole tile count).
-      const detail::WinoTiling tl = detail::wino_tiling(g, bench::kBatch, 2);
+      const detail::WinoTiling tl = detail::wino_tiling(g, bench::kBatch, 2, detail::wino_tile(g));
       const Index T = tl.chunk_rows * tl.tw;
       out.push_back({"wino_fwd/" + n, T, g.Cout, g.Cin, false, false, false});
       out.push_back({"wino_bwd_data/" + n, T, g.Cin, g.Cout, false, true, false});

@@ -591,13 +591,15 @@ void winograd_conv_dw(T* dW, const T* x, const T* dy, WinoTile tile, Index N, co
 
 // ---- which tile -------------------------------------------------------------------------------
 // 4×4 tiles where the layer's output is at least kWino4Width columns wide and its weights are at
-// most kWino4Weights floats, else 2×2. Narrower rows give the 4×4 transforms' loops too few tiles
-// to fill a vector (at 32×40, 128 → 128 they lose 6 % fwd+bwd; at 64×80 and wider they win up to
-// 22 %, bench_conv's conv_fwd_bwd_f2 against _f4), and large weights make its weight transform,
-// 36/9 of them, cost more than its GEMMs save. WinoTileGuard forces one tile on this thread while
-// it lives (tests, benchmarks).
-constexpr Index kWino4Width = 64;
-constexpr Index kWino4Weights = Index(1) << 18;
+// most kWino4Weights floats, else 2×2. On narrower rows the GEMMs are short (a few tiles a row,
+// few rows), and large weights make the 4×4 weight transform, 36/9 of them, cost more than its
+// GEMMs save. bench_conv's conv_fwd_bwd_f2 against _f4, B = 4, 2 threads, 2-core AVX-512 EPYC,
+// since the 4×4 passes run in masked vectors (2026-12-25): at 32×40, 128 → 128 8.7 → 6.5 ms and
+// 256 → 128 (295 k weights) 16.5 → 12.3 ms with 4×4 tiles; at 16×20, 256 → 256 7.0 → 8.0 ms and
+// 512 → 256 14.6 → 15.2 ms, at 8×10 twice the time. WinoTileGuard forces one tile on this thread
+// while it lives (tests, benchmarks).
+constexpr Index kWino4Width = 32;
+constexpr Index kWino4Weights = Index(1) << 19;
 
 inline int& wino_forced_tile() {
   thread_local int forced = -1;  // -1: chosen by shape; else a WinoTile
