@@ -1,3 +1,5 @@
+#include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <limits>
 #include <tsfm/ops/conv.hpp>
@@ -408,6 +410,65 @@ TEST_CASE("Winograd F(4x4, 3x3) output and gradient tiles: the vector ones equal
     CHECK(std::memcmp(yf.data(), yp.data(), sizeof(float) * yf.size()) == 0);
     CHECK(yp[tw] == 7.0f);                              // past the tiles: untouched
     CHECK(yp[35 * s + tw - 1] == d[15 * tw + tw - 1]);  // ξ = 35 is d(3, 3)
+  }
+}
+
+TEST_CASE("Winograd F(4x4, 3x3) output rows: the vector interleave equals the plain loops") {
+  Rng rng(59);
+  for (const Index Wo : {1, 2, 3, 4, 5, 7, 8, 10, 20, 31, 40, 63, 64, 65, 66, 80, 130, 320}) {
+    CAPTURE(Wo);
+    const Index ld = (Wo + 3) / 4 + 2;  // phases a little longer than the row needs
+    const Tensor<float> o = Tensor<float>::normal({4 * ld}, rng);
+    const Tensor<float> y0 = Tensor<float>::normal({Wo + 8}, rng);
+    for (const bool accumulate : {false, true}) {
+      CAPTURE(accumulate);
+      std::vector<float> yf(y0.data(), y0.data() + y0.numel()), yp = yf;
+      detail::wino_store_row<4>(yf.data(), o.data(), ld, Wo, accumulate, 0.375f);
+      detail::wino_store_row_plain<4>(yp.data(), o.data(), ld, Wo, accumulate, 0.375f);
+      CHECK(std::memcmp(yf.data(), yp.data(), sizeof(float) * yf.size()) == 0);
+      CHECK(yp[Wo] == y0[Wo]);  // past the row: untouched
+      const Index last = Wo - 1;
+      const float want = o[(last % 4) * ld + last / 4];
+      CHECK(yp[last] == (accumulate ? y0[last] + want : want + 0.375f));
+    }
+  }
+}
+
+TEST_CASE(
+    "Winograd F(2x2, 3x3) gradient passes: the vector ones equal the plain loops, bit for bit") {
+  Rng rng(61);
+  for (const Index tw : {1, 3, 5, 10, 15, 16, 17, 20, 33, 40, 80}) {
+    for (const Index Wo : {2 * tw - 1, 2 * tw}) {
+      CAPTURE(tw);
+      CAPTURE(Wo);
+      // Split: a row of Wo values (and a missing one) into even and odd columns.
+      const Tensor<float> row = Tensor<float>::normal({Wo}, rng);
+      std::vector<float> exact(row.data(), row.data() + Wo);  // no slack past the row
+      std::vector<float> pf(2 * tw, 7.0f), pp(2 * tw, 7.0f);
+      detail::wino2_split_dy(pf.data(), tw, exact.data(), Wo);
+      detail::wino2_split_dy_plain(pp.data(), tw, exact.data(), Wo);
+      CHECK(std::memcmp(pf.data(), pp.data(), sizeof(float) * pf.size()) == 0);
+      CHECK(pp[((Wo - 1) % 2) * tw + (Wo - 1) / 2] == exact[Wo - 1]);  // the last column
+      if (Wo % 2) CHECK(pp[2 * tw - 1] == 0.0f);                       // past the row: zero
+      detail::wino2_split_dy(pf.data(), tw, static_cast<const float*>(nullptr), Wo);
+      CHECK(
+          std::all_of(pf.begin(), pf.end(), [](float v) { return v == 0.0f && !std::signbit(v); }));
+      // Tiles: from two split rows, one of them zero (the bottom edge) and the other negative,
+      // where the signs of zeros tell the forms apart.
+      for (const bool edge : {false, true}) {
+        Tensor<float> in = Tensor<float>::normal({4 * tw}, rng);
+        if (edge)
+          for (Index j = 0; j < 4 * tw; ++j) in[j] = j < 2 * tw ? -std::abs(in[j]) : 0.0f;
+        const Index s = tw + 3;
+        std::vector<float> yf(16 * s, 7.0f), yp(16 * s, 7.0f);
+        detail::wino2_grad_tiles(yf.data(), s, in.data(), tw);
+        detail::wino2_grad_tiles_plain(yp.data(), s, in.data(), tw);
+        CHECK(std::memcmp(yf.data(), yp.data(), sizeof(float) * yf.size()) == 0);
+        CHECK(yp[tw] == 7.0f);  // past the tiles: untouched
+        CHECK(yp[15 * s + tw - 1] ==
+              in[3 * tw + tw - 1]);  // ξ = 15: q1's odd column, negated twice
+      }
+    }
   }
 }
 

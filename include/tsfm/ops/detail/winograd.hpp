@@ -286,6 +286,94 @@ void wino_input(T* V, const T* x, Index C, Index H, Index W, Index pad, const Wi
   }
 }
 
+// The two passes of F(2×2, 3×3)'s gradient-output transform on one channel of one tile row.
+// Split: a row of dy (Wo long; null: zero) into its even and odd columns, ph[j] and ph[tw + j]
+// for j in [0, tw), zero past Wo. Tiles: y_ξ[tj] at y + ξ·s = (A d Aᵀ)_ξ from the tile row's two
+// rows split so, q0 at in, q1 at in + 2tw: row a of A d is q0, q0 + q1, q0 - q1, -q1, and the
+// same over the columns. The plain loops are the reference; on AVX-512 the float ones run in
+// 16-tile vectors with masked tails (the deep layers' rows are 5 to 20 tiles), even and odd
+// columns picked by permutes; the same single operations, so the same bits.
+template <class T>
+void wino2_split_dy_plain(T* ph, Index tw, const T* row, Index Wo) {
+  wino_split_row<2>(ph, tw, row, Wo, Index(0), tw);
+}
+
+template <class T>
+void wino2_grad_tiles_plain(T* y, Index s, const T* in, Index tw) {
+  const T *q0e = in, *q0o = in + tw, *q1e = in + 2 * tw, *q1o = in + 3 * tw;
+  for (Index a = 0; a < 4; ++a) {
+    const T sa = a == 3 ? T(0) : T(1), sb = a == 0 ? T(0) : a == 1 ? T(1) : T(-1);
+    T* __restrict v0 = y + (4 * a) * s;
+    T* __restrict v1 = v0 + s;
+    T* __restrict v2 = v1 + s;
+    T* __restrict v3 = v2 + s;
+#pragma omp simd
+    for (Index tj = 0; tj < tw; ++tj) {
+      const T e = sa * q0e[tj] + sb * q1e[tj], o = sa * q0o[tj] + sb * q1o[tj];
+      v0[tj] = e;
+      v1[tj] = e + o;
+      v2[tj] = e - o;
+      v3[tj] = -o;
+    }
+  }
+}
+
+template <class T>
+void wino2_split_dy(T* ph, Index tw, const T* row, Index Wo) {
+  wino2_split_dy_plain(ph, tw, row, Wo);
+}
+
+template <class T>
+void wino2_grad_tiles(T* y, Index s, const T* in, Index tw) {
+  wino2_grad_tiles_plain(y, s, in, tw);
+}
+
+#if defined(__AVX512F__)
+template <>
+inline void wino2_split_dy<float>(float* ph, Index tw, const float* row, Index Wo) {
+  const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+  const __m512i odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+  for (Index j = 0; j < tw; j += 16) {
+    const __mmask16 k = wino_lanes(tw - j);
+    __m512 lo = _mm512_setzero_ps(), hi = _mm512_setzero_ps();
+    if (row) {
+      const Index left = Wo - 2 * j;  // columns of the row from 2j on
+      lo = _mm512_maskz_loadu_ps(wino_lanes(left), row + 2 * j);
+      hi = _mm512_maskz_loadu_ps(wino_lanes(left - 16), row + 2 * j + 16);
+    }
+    _mm512_mask_storeu_ps(ph + j, k, _mm512_permutex2var_ps(lo, even, hi));
+    _mm512_mask_storeu_ps(ph + tw + j, k, _mm512_permutex2var_ps(lo, odd, hi));
+  }
+}
+
+template <>
+inline void wino2_grad_tiles<float>(float* y, Index s, const float* in, Index tw) {
+  for (Index tj = 0; tj < tw; tj += 16) {
+    const __mmask16 k = wino_lanes(tw - tj);
+    const __m512 q0e = _mm512_maskz_loadu_ps(k, in + tj),
+                 q0o = _mm512_maskz_loadu_ps(k, in + tw + tj),
+                 q1e = _mm512_maskz_loadu_ps(k, in + 2 * tw + tj),
+                 q1o = _mm512_maskz_loadu_ps(k, in + 3 * tw + tj);
+    // Row a of A d as the plain loop forms it, sa·q0 + sb·q1 (products by 0 and ±1 are exact,
+    // so this rounds, signed zeros included, as the loop does with or without contraction), and
+    // -o as a product by -1 (0 - o would turn -0 into +0).
+    const __m512 minus1 = _mm512_set1_ps(-1.0f);
+    for (int a = 0; a < 4; ++a) {
+      const __m512 sa = _mm512_set1_ps(a == 3 ? 0.0f : 1.0f), sb = _mm512_set1_ps(a == 0   ? 0.0f
+                                                                                  : a == 1 ? 1.0f
+                                                                                           : -1.0f);
+      const __m512 e = _mm512_add_ps(_mm512_mul_ps(sa, q0e), _mm512_mul_ps(sb, q1e)),
+                   o = _mm512_add_ps(_mm512_mul_ps(sa, q0o), _mm512_mul_ps(sb, q1o));
+      float* v = y + (4 * a) * s + tj;
+      _mm512_mask_storeu_ps(v, k, e);
+      _mm512_mask_storeu_ps(v + s, k, _mm512_add_ps(e, o));
+      _mm512_mask_storeu_ps(v + 2 * s, k, _mm512_sub_ps(e, o));
+      _mm512_mask_storeu_ps(v + 3 * s, k, _mm512_mul_ps(minus1, o));
+    }
+  }
+}
+#endif
+
 // Ŷ[(ξ·C + c)·Tc + t] = (A dy Aᵀ)_ξ for the 2×2 tiles of dy (N, C, Ho, Wo), zero past Ho, Wo.
 // rows: scratch of 16·(tw + 1).
 template <class T>
@@ -300,24 +388,9 @@ void wino_grad_output(T* Y, const T* dy, Index C, Index Ho, Index Wo, const Wino
       const T* plane = dy + (n * C + c) * Ho * Wo;
       for (Index a = 0; a < 2; ++a) {
         const Index i = 2 * ti + a;
-        wino_split_row<2>(in + 2 * a * tw, tw, i < Ho ? plane + i * Wo : nullptr, Wo, Index(0), tw);
+        wino2_split_dy(in + 2 * a * tw, tw, i < Ho ? plane + i * Wo : nullptr, Wo);
       }
-      const T *q0e = in, *q0o = in + tw, *q1e = in + 2 * tw, *q1o = in + 3 * tw;
-      for (Index a = 0; a < 4; ++a) {  // row a of A dy: q0, q0 + q1, q0 - q1, -q1
-        const T sa = a == 3 ? T(0) : T(1), sb = a == 0 ? T(0) : a == 1 ? T(1) : T(-1);
-        T* __restrict v0 = Y + ((a * 4 + 0) * C + c) * Tc + t0;
-        T* __restrict v1 = v0 + s;
-        T* __restrict v2 = v1 + s;
-        T* __restrict v3 = v2 + s;
-#pragma omp simd
-        for (Index tj = 0; tj < tw; ++tj) {
-          const T e = sa * q0e[tj] + sb * q1e[tj], o = sa * q0o[tj] + sb * q1o[tj];
-          v0[tj] = e;
-          v1[tj] = e + o;
-          v2[tj] = e - o;
-          v3[tj] = -o;
-        }
-      }
+      wino2_grad_tiles(Y + c * Tc + t0, s, in, tw);
     }
   }
 }

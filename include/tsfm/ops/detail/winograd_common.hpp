@@ -83,10 +83,13 @@ void wino_split_row(T* __restrict ph, Index ld, const T* __restrict row, Index W
 }
 
 // The inverse for an output row y (Wo long) from its m phases o[k·ld + j] = y(m·j + k):
-// y = o + b0, or y += o when accumulating (b0 unused).
+// y = o + b0, or y += o when accumulating (b0 unused). The plain loops are the reference; on
+// AVX-512 the float one for m = 4 interleaves 16 tiles' 4 phases in registers (a 4 × 4 transpose
+// of 4-float blocks) and stores whole vectors with masked tails, the same single additions, so
+// the same bits.
 template <int m, class T>
-void wino_store_row(T* __restrict y, const T* __restrict o, Index ld, Index Wo, bool accumulate,
-                    T b0) {
+void wino_store_row_plain(T* __restrict y, const T* __restrict o, Index ld, Index Wo,
+                          bool accumulate, T b0) {
   const Index full = Wo / m, rem = Wo % m;
   if (accumulate) {
 #pragma omp simd
@@ -100,5 +103,50 @@ void wino_store_row(T* __restrict y, const T* __restrict o, Index ld, Index Wo, 
     for (Index k = 0; k < rem; ++k) y[m * full + k] = o[k * ld + full] + b0;
   }
 }
+
+template <int m, class T>
+void wino_store_row(T* y, const T* o, Index ld, Index Wo, bool accumulate, T b0) {
+  wino_store_row_plain<m>(y, o, ld, Wo, accumulate, b0);
+}
+
+#if defined(__AVX512F__)
+template <>
+inline void wino_store_row<4, float>(float* y, const float* o, Index ld, Index Wo, bool accumulate,
+                                     float b0) {
+  const Index n = (Wo + 3) / 4;  // tiles that reach into the row
+  const __m512 bias = _mm512_set1_ps(b0);
+  for (Index j = 0; j < n; j += 16) {
+    const __mmask16 k = wino_lanes(n - j);
+    const __m512 p0 = _mm512_maskz_loadu_ps(k, o + j), p1 = _mm512_maskz_loadu_ps(k, o + ld + j),
+                 p2 = _mm512_maskz_loadu_ps(k, o + 2 * ld + j),
+                 p3 = _mm512_maskz_loadu_ps(k, o + 3 * ld + j);
+    // In each 4-float block b, u_i = the 4 phases of tile 4b + i.
+    const __m512 t0 = _mm512_unpacklo_ps(p0, p1), t1 = _mm512_unpackhi_ps(p0, p1),
+                 t2 = _mm512_unpacklo_ps(p2, p3), t3 = _mm512_unpackhi_ps(p2, p3);
+    const __m512 u0 = _mm512_shuffle_ps(t0, t2, _MM_SHUFFLE(1, 0, 1, 0)),
+                 u1 = _mm512_shuffle_ps(t0, t2, _MM_SHUFFLE(3, 2, 3, 2)),
+                 u2 = _mm512_shuffle_ps(t1, t3, _MM_SHUFFLE(1, 0, 1, 0)),
+                 u3 = _mm512_shuffle_ps(t1, t3, _MM_SHUFFLE(3, 2, 3, 2));
+    // Output vector q: block b of u_0 .. u_3 for b = q, i.e. tiles 4q .. 4q + 3 in order.
+    const __m512 v0 = _mm512_shuffle_f32x4(u0, u1, _MM_SHUFFLE(1, 0, 1, 0)),
+                 v1 = _mm512_shuffle_f32x4(u2, u3, _MM_SHUFFLE(1, 0, 1, 0)),
+                 v2 = _mm512_shuffle_f32x4(u0, u1, _MM_SHUFFLE(3, 2, 3, 2)),
+                 v3 = _mm512_shuffle_f32x4(u2, u3, _MM_SHUFFLE(3, 2, 3, 2));
+    const __m512 out[4] = {_mm512_shuffle_f32x4(v0, v1, _MM_SHUFFLE(2, 0, 2, 0)),
+                           _mm512_shuffle_f32x4(v0, v1, _MM_SHUFFLE(3, 1, 3, 1)),
+                           _mm512_shuffle_f32x4(v2, v3, _MM_SHUFFLE(2, 0, 2, 0)),
+                           _mm512_shuffle_f32x4(v2, v3, _MM_SHUFFLE(3, 1, 3, 1))};
+    for (int q = 0; q < 4; ++q) {
+      const Index at = 4 * j + 16 * q;
+      const __mmask16 kq = wino_lanes(Wo - at);
+      if (!kq) break;
+      float* yq = y + at;
+      const __m512 r = accumulate ? _mm512_add_ps(_mm512_maskz_loadu_ps(kq, yq), out[q])
+                                  : _mm512_add_ps(out[q], bias);
+      _mm512_mask_storeu_ps(yq, kq, r);
+    }
+  }
+}
+#endif
 
 }  // namespace tsfm::detail
