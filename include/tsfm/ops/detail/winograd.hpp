@@ -226,8 +226,7 @@ inline void wino2_rows<float>(float* e0, float* e1, float* e2, float* e3, const 
 template <>
 inline void wino2_cols<float>(float* v0, float* v1, float* v2, float* v3, const float* e,
                               Index tw) {
-  const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
-  const __m512i odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+  const __m512i even = wino_pick_lanes(0), odd = wino_pick_lanes(1);
   for (Index tj = 0; tj < tw; tj += 16) {
     const Index nt = std::min<Index>(16, tw - tj), len = 2 * nt + 2;  // floats the tiles read
     const float* p = e + 2 * tj;
@@ -331,8 +330,7 @@ void wino2_grad_tiles(T* y, Index s, const T* in, Index tw) {
 #if defined(__AVX512F__)
 template <>
 inline void wino2_split_dy<float>(float* ph, Index tw, const float* row, Index Wo) {
-  const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
-  const __m512i odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+  const __m512i even = wino_pick_lanes(0), odd = wino_pick_lanes(1);
   for (Index j = 0; j < tw; j += 16) {
     const __mmask16 k = wino_lanes(tw - j);
     __m512 lo = _mm512_setzero_ps(), hi = _mm512_setzero_ps();

@@ -151,17 +151,7 @@ void wino4_rows_plain(T* e, Index ld, const T* const* d, Index n) {
 template <class T>
 void wino4_cols_plain(T* v, Index s, const T* e, Index tw, T* ph) {
   const Index P = tw + 1;
-  {
-    const T* __restrict ea = e;
-    T* __restrict p0 = ph, * __restrict p1 = ph + P, * __restrict p2 = ph + 2 * P, * __restrict p3 = ph + 3 * P;
-#pragma omp simd
-    for (Index m = 0; m < P; ++m) {
-      p0[m] = ea[4 * m];
-      p1[m] = ea[4 * m + 1];
-      p2[m] = ea[4 * m + 2];
-      p3[m] = ea[4 * m + 3];
-    }
-  }
+  wino_split_row<4>(ph, P, e, 4 * P, Index(0), P);  // phase k at ph + k·P
   const T* __restrict p0 = ph, * __restrict p1 = ph + P, * __restrict p2 = ph + 2 * P, * __restrict p3 = ph + 3 * P;
   T* __restrict v0 = v, * __restrict v1 = v0 + s, * __restrict v2 = v1 + s, * __restrict v3 = v2 + s, * __restrict v4 = v3 + s, * __restrict v5 = v4 + s;
 #pragma omp simd

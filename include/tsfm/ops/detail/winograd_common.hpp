@@ -22,6 +22,13 @@ namespace tsfm::detail {
 inline __mmask16 wino_lanes(Index n) {
   return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << std::max<Index>(n, 0)) - 1u);
 }
+
+// permutex2var indices of the even (first = 0) or odd (first = 1) lanes of a pair of vectors.
+inline __m512i wino_pick_lanes(int first) {
+  return _mm512_add_epi32(
+      _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30),
+      _mm512_set1_epi32(first));
+}
 #endif
 
 constexpr Index kWinoBlock = 64;
